@@ -1,0 +1,21 @@
+"""Centroidal quadruped model (DESIGN §1)."""
+
+from vnqp.dynamics.centroidal import (
+    GRAVITY,
+    NX,
+    NU,
+    CentroidalParams,
+    centroidal_dynamics,
+    linearize,
+    velocity_input_matrix,
+)
+
+__all__ = [
+    "GRAVITY",
+    "NX",
+    "NU",
+    "CentroidalParams",
+    "centroidal_dynamics",
+    "linearize",
+    "velocity_input_matrix",
+]
