@@ -1,0 +1,35 @@
+"""Optimal control: a generic box-constrained DDP and the centroidal locomotion OCP."""
+
+from vnqp.ocp.boxddp import (
+    BoxDDPOptions,
+    BoxDDPSolution,
+    Status,
+    box_qp,
+    boxddp,
+    default_tolerance,
+)
+from vnqp.ocp.centroidal import (
+    CentroidalOCP,
+    force_bounds,
+    gravity_compensation,
+    make_problem,
+    reference_state,
+    solve,
+    trajectory_cost,
+)
+
+__all__ = [
+    "BoxDDPOptions",
+    "BoxDDPSolution",
+    "CentroidalOCP",
+    "Status",
+    "box_qp",
+    "boxddp",
+    "default_tolerance",
+    "force_bounds",
+    "gravity_compensation",
+    "make_problem",
+    "reference_state",
+    "solve",
+    "trajectory_cost",
+]

@@ -1,0 +1,400 @@
+"""Box-constrained DDP (iLQR with the control step of Tassa, Mansard & Todorov 2014).
+
+Problem, for a horizon of T knots::
+
+    min_{u_0..u_{T-1}}  Σ_t cost(x_t, u_t, t, params) + terminal_cost(x_T, params)
+    s.t.  x_{t+1} = dynamics(x_t, u_t, t, params),   u_lb_t ≤ u_t ≤ u_ub_t,   x_0 given.
+
+Backward pass (Gauss-Newton, i.e. without the dynamics' second derivatives)::
+
+    Q^x  = l^x  + f^xᵀ V^x'            Q^u  = l^u  + f^uᵀ V^x'
+    Q^xx = l^xx + f^xᵀ V^xx' f^x       Q^ux = l^ux + f^uᵀ V^xx' f^x
+    Q^uu = l^uu + f^uᵀ V^xx' f^u (+ μ I while iterating)
+
+The control step ``k`` solves the box QP ``min ½ δuᵀ Q^uu δu + Q^uᵀ δu`` over
+``u_lb − u ≤ δu ≤ u_ub − u`` by projected Newton; the feedback ``K = −(Q^uu_ff)⁻¹ Q^ux_f``
+acts on the free controls only (clamped rows are zero). The value expansion is then::
+
+    V^x  = Q^x  + Kᵀ Q^uu k + Kᵀ Q^u + Q^uxᵀ k
+    V^xx = Q^xx + Kᵀ Q^uu K + Kᵀ Q^ux + Q^uxᵀ K
+
+Forward pass: ``u = clip(ū + α k + K (x − x̄))`` with backtracking on ``α``; the
+Levenberg-Marquardt ``μ`` grows on a failed step and shrinks on a good one. The stop test
+is Crocoddyl's ``th_stop``: the expected improvement of a full step,
+``|Σ_t k_tᵀ Q^u_t + ½ k_tᵀ Q^uu_t k_t|``, below ``tolerance``.
+
+At the returned solution one more backward pass (μ = 0) gives ``V^x_t, V^xx_t`` at every
+knot: Gauss-Newton (what Crocoddyl reports) or, with ``hessian="full"``, with the terms
+``V^x' · f^xx``, ``V^x' · f^ux``, ``V^x' · f^uu`` added — only this one is the Hessian of
+the optimal cost-to-go. At knot T they are the terminal cost's derivatives.
+
+Iterations run in a ``lax.while_loop``; time in ``lax.scan``. Everything is a pure
+function of arrays, so ``jax.vmap`` over problems is the batched solver; under ``vmap`` each
+problem keeps its own convergence flag and the loop ends when all are done.
+"""
+
+from collections.abc import Callable
+from enum import IntEnum
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+Dynamics = Callable[[jax.Array, jax.Array, jax.Array, Any], jax.Array]
+Cost = Callable[[jax.Array, jax.Array, jax.Array, Any], jax.Array]
+TerminalCost = Callable[[jax.Array, Any], jax.Array]
+
+
+class Status(IntEnum):
+    """Why the solver stopped."""
+
+    CONVERGED = 0  # expected improvement below tolerance
+    MAX_ITERATIONS = 1  # iteration budget spent
+    REGULARIZATION_LIMIT = 2  # no acceptable step even with the largest μ
+    NONFINITE = 3  # NaN/inf in the input, the rollout or the value expansion
+    INVALID_BOUNDS = 4  # u_lb > u_ub somewhere
+
+
+class BoxDDPOptions(NamedTuple):
+    """Hyperparameters (static under jit)."""
+
+    max_iterations: int = 100
+    tolerance: float | None = None  # None: 1e-4 (float32) / 1e-9 (float64)
+    mu_init: float = 1e-8
+    mu_min: float = 1e-10
+    mu_max: float = 1e10
+    mu_factor: float = 10.0
+    line_search_steps: int = 12  # α = 1, 1/2, ..., 2^-(steps-1)
+    accept_ratio: float = 1e-4  # actual ≥ accept_ratio × expected reduction
+    box_qp_iterations: int = 20
+    hessian: str = "gauss_newton"  # expansion at the solution: "gauss_newton" | "full"
+
+
+class BoxDDPSolution(NamedTuple):
+    """Solver output. Shapes for one problem of horizon T, nx states, nu controls.
+
+    xs [T+1, nx]; us [T, nu]; cost []; Vx [T+1, nx]; Vxx [T+1, nx, nx];
+    K [T, nu, nx] feedback; free [T, nu] bool (controls not clamped by the box at the
+    solution); iterations []; converged [] bool; status [] (a :class:`Status`);
+    expected_improvement [] (the last stop-test value).
+    """
+
+    xs: jax.Array
+    us: jax.Array
+    cost: jax.Array
+    Vx: jax.Array
+    Vxx: jax.Array
+    K: jax.Array
+    free: jax.Array
+    iterations: jax.Array
+    converged: jax.Array
+    status: jax.Array
+    expected_improvement: jax.Array
+
+
+def default_tolerance(dtype) -> float:
+    """Stop tolerance on the expected improvement for a dtype."""
+    return 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
+
+
+# --- box QP -------------------------------------------------------------------------------
+
+
+def _masked_solve(H, b, free):
+    """Solve H_ff y_f = b_f (y = 0 on clamped rows) with a Cholesky of the masked matrix.
+
+    Returns (y, finite): ``finite`` is False when H_ff is not positive definite.
+    """
+    both = free[:, None] & free[None, :]
+    Hm = jnp.where(both, H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0).astype(H.dtype))
+    L = jnp.linalg.cholesky(Hm)
+    ok = jnp.all(jnp.isfinite(L))
+    L = jnp.where(ok, L, jnp.eye(H.shape[0], dtype=H.dtype))
+    y = jax.scipy.linalg.cho_solve((L, True), jnp.where(free, b, 0.0))
+    return jnp.where(free, y, 0.0), ok, L
+
+
+class BoxQPResult(NamedTuple):
+    x: jax.Array  # [n] minimiser
+    free: jax.Array  # [n] bool, not clamped at the solution
+    chol: jax.Array  # [n, n] Cholesky factor of the free block (identity on clamped)
+    ok: jax.Array  # [] bool, the free block was positive definite
+
+
+def box_qp(H, q, lower, upper, x0, iterations: int = 20) -> BoxQPResult:
+    """``min ½ xᵀHx + qᵀx`` s.t. ``lower ≤ x ≤ upper`` by projected Newton (Tassa 2014).
+
+    H [n, n] (positive definite on the free subspace), q, lower, upper, x0 [n].
+    Each iteration fixes the clamped set (at a bound with the gradient pointing out),
+    takes the Newton step on the free set and an Armijo projected line search.
+    """
+    dtype = H.dtype
+    alphas = 0.5 ** jnp.arange(10, dtype=dtype)
+
+    def objective(x):
+        return 0.5 * x @ H @ x + q @ x
+
+    def clamped_set(x, grad):
+        return ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)) | (upper <= lower)
+
+    def body(state):
+        x, _, it, done, ok = state
+        grad = q + H @ x
+        free = ~clamped_set(x, grad)
+        step, ok_i, _ = _masked_solve(H, -grad, free)
+        # Projected Armijo search over a fixed set of step lengths.
+        cands = jnp.clip(x[None] + alphas[:, None] * step[None], lower, upper)
+        f0 = objective(x)
+        f = jax.vmap(objective)(cands)
+        armijo = f0 - f >= 0.1 * jnp.sum(grad * (x[None] - cands), axis=-1)
+        i = jnp.argmax(armijo)
+        found = jnp.any(armijo)
+        x_new = jnp.where(found, cands[i], x)
+        small = jnp.max(jnp.abs(x_new - x)) <= 1e3 * jnp.finfo(dtype).eps * (
+            1.0 + jnp.max(jnp.abs(x)))
+        done = ~found | small | ~ok_i
+        return x_new, free, it + 1, done, ok & ok_i
+
+    def cond(state):
+        _, _, it, done, _ = state
+        return (it < iterations) & ~done
+
+    x0 = jnp.clip(x0, lower, upper)
+    init = (x0, jnp.ones_like(x0, dtype=bool), jnp.array(0), jnp.array(False), jnp.array(True))
+    x, _, _, _, ok = jax.lax.while_loop(cond, body, init)
+    grad = q + H @ x
+    free = ~clamped_set(x, grad)
+    _, ok_f, chol = _masked_solve(H, grad, free)
+    return BoxQPResult(x=x, free=free, chol=chol, ok=ok & ok_f)
+
+
+# --- derivatives --------------------------------------------------------------------------
+
+
+class Quadratization(NamedTuple):
+    fx: jax.Array  # [T, nx, nx]
+    fu: jax.Array  # [T, nx, nu]
+    lx: jax.Array  # [T+1, nx] (terminal gradient last)
+    lu: jax.Array  # [T, nu]
+    lxx: jax.Array  # [T+1, nx, nx]
+    luu: jax.Array  # [T, nu, nu]
+    lux: jax.Array  # [T, nu, nx]
+
+
+def quadratize(dynamics, cost, terminal_cost, xs, us, params) -> Quadratization:
+    """Dynamics Jacobians and cost derivatives along (xs [T+1], us [T]), vmapped over t."""
+    T = us.shape[0]
+    ts = jnp.arange(T)
+    fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)), (0, 0, 0, None))(
+        xs[:-1], us, ts, params)
+    lx, lu = jax.vmap(jax.grad(cost, argnums=(0, 1)), (0, 0, 0, None))(xs[:-1], us, ts, params)
+    (lxx, lxu), (_, luu) = jax.vmap(jax.hessian(cost, argnums=(0, 1)), (0, 0, 0, None))(
+        xs[:-1], us, ts, params)
+    lx_T = jax.grad(terminal_cost)(xs[-1], params)
+    lxx_T = jax.hessian(terminal_cost)(xs[-1], params)
+    return Quadratization(
+        fx=fx, fu=fu,
+        lx=jnp.concatenate([lx, lx_T[None]]), lu=lu,
+        lxx=jnp.concatenate([lxx, lxx_T[None]]), luu=luu,
+        lux=jnp.swapaxes(lxu, -1, -2),
+    )
+
+
+def rollout(dynamics, x0, us, params):
+    """States [T+1, nx] from x0 [nx] under open-loop controls us [T, nu]."""
+
+    def step(x, inp):
+        u, t = inp
+        x_next = dynamics(x, u, t, params)
+        return x_next, x_next
+
+    _, xs = jax.lax.scan(step, x0, (us, jnp.arange(us.shape[0])))
+    return jnp.concatenate([x0[None], xs])
+
+
+def trajectory_cost(cost, terminal_cost, xs, us, params):
+    """Total cost [] of a trajectory."""
+    ts = jnp.arange(us.shape[0])
+    running = jax.vmap(cost, (0, 0, 0, None))(xs[:-1], us, ts, params)
+    return jnp.sum(running) + terminal_cost(xs[-1], params)
+
+
+# --- backward pass ------------------------------------------------------------------------
+
+
+class BackwardPass(NamedTuple):
+    k: jax.Array  # [T, nu]
+    K: jax.Array  # [T, nu, nx]
+    free: jax.Array  # [T, nu]
+    Vx: jax.Array  # [T+1, nx]
+    Vxx: jax.Array  # [T+1, nx, nx]
+    dV: jax.Array  # [2]: Σ kᵀQu, Σ ½ kᵀQuu k
+    ok: jax.Array  # [] bool
+
+
+def backward_pass(dynamics, quad: Quadratization, xs, us, u_lb, u_ub, k_warm, mu, params,
+                  *, second_order: bool, box_qp_iterations: int) -> BackwardPass:
+    """Riccati recursion with the box-QP control step; see the module docstring."""
+    nu = us.shape[-1]
+    eye_u = jnp.eye(nu, dtype=us.dtype)
+    T = us.shape[0]
+
+    def contract(vx_next, x, u, t):
+        """(V^x'·f^xx, V^x'·f^ux, V^x'·f^uu) at (x, u): Hessians of V^x'·f."""
+        hxx, hxu, huu = _hessian_blocks(lambda x_, u_: vx_next @ dynamics(x_, u_, t, params),
+                                        x, u)
+        return hxx, hxu.T, huu
+
+    def step(carry, inp):
+        Vx, Vxx, ok = carry
+        fx, fu, lx, lu, lxx, luu, lux, x, u, lb, ub, kw, t = inp
+        Qx = lx + fx.T @ Vx
+        Qu = lu + fu.T @ Vx
+        Qxx = lxx + fx.T @ Vxx @ fx
+        Qux = lux + fu.T @ Vxx @ fx
+        Quu = luu + fu.T @ Vxx @ fu
+        if second_order:
+            hxx, hux, huu = contract(Vx, x, u, t)
+            Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
+        Quu = 0.5 * (Quu + Quu.T)
+        qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, box_qp_iterations)
+        k = qp.x
+        K = -jax.scipy.linalg.cho_solve((qp.chol, True), jnp.where(qp.free[:, None], Qux, 0.0))
+        K = jnp.where(qp.free[:, None], K, 0.0)
+        Vx_new = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k
+        Vxx_new = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
+        Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
+        ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
+        dv = jnp.stack([k @ Qu, 0.5 * k @ Quu @ k])
+        return (Vx_new, Vxx_new, ok), (k, K, qp.free, Vx_new, Vxx_new, dv)
+
+    inputs = (quad.fx, quad.fu, quad.lx[:-1], quad.lu, quad.lxx[:-1], quad.luu, quad.lux,
+              xs[:-1], us, u_lb, u_ub, k_warm, jnp.arange(T))
+    init = (quad.lx[-1], quad.lxx[-1], jnp.array(True))
+    (_, _, ok), (k, K, free, Vx, Vxx, dv) = jax.lax.scan(step, init, inputs, reverse=True)
+    Vx = jnp.concatenate([Vx, quad.lx[-1][None]])
+    Vxx = jnp.concatenate([Vxx, quad.lxx[-1][None]])
+    return BackwardPass(k=k, K=K, free=free, Vx=Vx, Vxx=Vxx, dV=jnp.sum(dv, axis=0), ok=ok)
+
+
+def _hessian_blocks(fn, x, u):
+    """Blocks (∂²/∂x², ∂²/∂x∂u, ∂²/∂u²) of a scalar fn(x, u)."""
+    (hxx, hxu), (_, huu) = jax.hessian(fn, argnums=(0, 1))(x, u)
+    return hxx, hxu, huu
+
+
+# --- forward pass -------------------------------------------------------------------------
+
+
+def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params):
+    """Closed-loop rollout ``u = clip(ū + α k + K (x − x̄))``; returns (xs, us)."""
+
+    def step(x, inp):
+        x_bar, u_bar, k_t, K_t, lb, ub, t = inp
+        u = jnp.clip(u_bar + alpha * k_t + K_t @ (x - x_bar), lb, ub)
+        x_next = dynamics(x, u, t, params)
+        return x_next, (x_next, u)
+
+    T = us.shape[0]
+    _, (xs_new, us_new) = jax.lax.scan(
+        step, xs[0], (xs[:-1], us, k, K, u_lb, u_ub, jnp.arange(T)))
+    return jnp.concatenate([xs[0][None], xs_new]), us_new
+
+
+# --- the solver ---------------------------------------------------------------------------
+
+
+class _LoopState(NamedTuple):
+    xs: jax.Array
+    us: jax.Array
+    cost: jax.Array
+    k: jax.Array  # last control steps (box-QP warm start)
+    mu: jax.Array
+    iteration: jax.Array
+    status: jax.Array  # -1 while running
+    expected: jax.Array
+
+
+def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_init, params,
+           u_lb, u_ub, options: BoxDDPOptions = BoxDDPOptions()) -> BoxDDPSolution:
+    """Solve the box-constrained optimal control problem of the module docstring.
+
+    Args:
+      dynamics, cost: ``f(x, u, t, params)``; terminal_cost: ``l_T(x, params)``.
+      x0 [nx]; us_init [T, nu] (clipped into the box); params: any pytree;
+      u_lb, u_ub [T, nu]; options: :class:`BoxDDPOptions` (static).
+    Returns:
+      A :class:`BoxDDPSolution`. Never raises on numerical trouble: a NaN input or a failed
+      solve is reported through ``converged``/``status``.
+    """
+    if options.hessian not in ("gauss_newton", "full"):
+        raise ValueError(f"hessian must be 'gauss_newton' or 'full', got {options.hessian!r}")
+    dtype = jnp.result_type(x0)
+    tol = options.tolerance if options.tolerance is not None else default_tolerance(dtype)
+    bad_bounds = jnp.any(u_lb > u_ub)
+    us0 = jnp.clip(us_init, u_lb, u_ub)
+    xs0 = rollout(dynamics, x0, us0, params)
+    cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
+    finite0 = jnp.all(jnp.isfinite(xs0)) & jnp.isfinite(cost0)
+    status0 = jnp.where(bad_bounds, Status.INVALID_BOUNDS,
+                        jnp.where(finite0, -1, Status.NONFINITE))
+    alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
+
+    def iterate(s: _LoopState) -> _LoopState:
+        quad = quadratize(dynamics, cost, terminal_cost, s.xs, s.us, params)
+        bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, s.k, s.mu, params,
+                           second_order=False, box_qp_iterations=options.box_qp_iterations)
+        expected = -(bp.dV[0] + bp.dV[1])  # predicted reduction of a full step
+        converged = bp.ok & (jnp.abs(bp.dV[0] + bp.dV[1]) < tol)
+
+        def ls_cond(c):
+            i, accepted, _, _, _ = c
+            return (i < options.line_search_steps) & ~accepted
+
+        def ls_body(c):
+            i, _, _, _, _ = c
+            a = alphas[i]
+            xs_n, us_n = forward_pass(dynamics, s.xs, s.us, bp.k, bp.K, u_lb, u_ub, a, params)
+            cost_n = trajectory_cost(cost, terminal_cost, xs_n, us_n, params)
+            exp_a = -(a * bp.dV[0] + a * a * bp.dV[1])
+            ok = jnp.isfinite(cost_n) & (s.cost - cost_n >= options.accept_ratio * exp_a) \
+                & (cost_n <= s.cost)
+            return i + 1, ok, xs_n, us_n, cost_n
+
+        run_ls = bp.ok & ~converged
+        ls0 = (jnp.where(run_ls, 0, options.line_search_steps), jnp.array(False), s.xs, s.us,
+               s.cost)
+        _, accepted, xs_n, us_n, cost_n = jax.lax.while_loop(ls_cond, ls_body, ls0)
+        accepted = accepted & run_ls
+        mu = jnp.where(accepted, jnp.maximum(s.mu / options.mu_factor, options.mu_min),
+                       s.mu * options.mu_factor)
+        mu = jnp.where(converged, s.mu, mu)
+        status = jnp.where(converged, Status.CONVERGED,
+                           jnp.where(mu > options.mu_max, Status.REGULARIZATION_LIMIT, -1))
+        it = s.iteration + jnp.where(converged, 0, 1)
+        status = jnp.where((status < 0) & (it >= options.max_iterations),
+                           Status.MAX_ITERATIONS, status)
+        return _LoopState(
+            xs=jnp.where(accepted, xs_n, s.xs), us=jnp.where(accepted, us_n, s.us),
+            cost=jnp.where(accepted, cost_n, s.cost),
+            k=jnp.where(bp.ok, bp.k, jnp.zeros_like(bp.k)), mu=mu, iteration=it,
+            status=status, expected=jnp.where(bp.ok, expected, s.expected))
+
+    init = _LoopState(xs=xs0, us=us0, cost=cost0, k=jnp.zeros_like(us0),
+                      mu=jnp.asarray(options.mu_init, dtype), iteration=jnp.array(0),
+                      status=jnp.asarray(status0), expected=jnp.asarray(jnp.inf, dtype))
+    s = jax.lax.while_loop(lambda s: s.status < 0, iterate, init)
+
+    # The value expansion at the solution: one more backward pass, μ = 0.
+    quad = quadratize(dynamics, cost, terminal_cost, s.xs, s.us, params)
+    bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, jnp.zeros_like(s.us),
+                       jnp.asarray(0.0, dtype), params,
+                       second_order=options.hessian == "full",
+                       box_qp_iterations=options.box_qp_iterations)
+    finite = (bp.ok & jnp.all(jnp.isfinite(s.xs)) & jnp.all(jnp.isfinite(s.us))
+              & jnp.isfinite(s.cost))
+    status = jnp.where((s.status == Status.CONVERGED) & ~finite, Status.NONFINITE, s.status)
+    return BoxDDPSolution(
+        xs=s.xs, us=s.us, cost=s.cost, Vx=bp.Vx, Vxx=bp.Vxx, K=bp.K, free=bp.free,
+        iterations=s.iteration, converged=status == Status.CONVERGED, status=status,
+        expected_improvement=s.expected)

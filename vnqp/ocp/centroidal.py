@@ -1,0 +1,191 @@
+"""The centroidal locomotion OCP (DESIGN §3) as a plug-in of the generic BoxDDP.
+
+Cost ``l_t = ½ (x_t − x̂_t)ᵀ Q (x_t − x̂_t) + ½ u_tᵀ R u_t``, terminal
+``½ (x_T − x̂_T)ᵀ Q_f (x_T − x̂_T)``, diagonal ``Q = diag(q)``, ``Q_f = diag(q_final)``,
+``R = diag(r)``; dynamics :func:`vnqp.dynamics.centroidal_dynamics` with the foot positions
+of knot ``t``; bounds ``u_lb_t ≤ u_t ≤ u_ub_t`` (see :func:`force_bounds`).
+"""
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vnqp.dynamics import GRAVITY, NU, NX, CentroidalParams, centroidal_dynamics
+from vnqp.gait import Gait, plan_footholds
+from vnqp.ocp import boxddp as _ddp
+from vnqp.ocp.boxddp import BoxDDPOptions, BoxDDPSolution, boxddp
+
+COM_HEIGHT = 0.21
+DEFAULT_Q = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
+DEFAULT_R = 1e-3
+FZ_MAX = 30.0
+F_XY_MAX = 18.0  # μ · fz_max with μ = 0.6
+
+
+class CentroidalOCP(NamedTuple):
+    """One centroidal OCP (a pytree; stack along a leading axis for a batch).
+
+    Attributes:
+      mass: [] total mass [kg]. inertia: [3, 3] world inertia about the CoM.
+      dt: [] knot interval [s]. foot_pos: [T, 4, 3]. contact: [T, 4] bool.
+      x_ref: [T+1, 12] reference states. q, q_final, r: [12] diagonal weights.
+      u_lb, u_ub: [T, 12] force bounds.
+    """
+
+    mass: jax.Array
+    inertia: jax.Array
+    dt: jax.Array
+    foot_pos: jax.Array
+    contact: jax.Array
+    x_ref: jax.Array
+    q: jax.Array
+    q_final: jax.Array
+    r: jax.Array
+    u_lb: jax.Array
+    u_ub: jax.Array
+
+    @property
+    def horizon(self) -> int:
+        return self.foot_pos.shape[-3]
+
+
+class _Params(NamedTuple):
+    ocp: CentroidalOCP
+    inertia_inv: jax.Array
+
+
+def _dynamics(x, u, t, p: _Params):
+    o = p.ocp
+    return centroidal_dynamics(x, u, CentroidalParams(o.mass, p.inertia_inv, o.foot_pos[t], o.dt))
+
+
+def _cost(x, u, t, p: _Params):
+    dx = x - p.ocp.x_ref[t]
+    return 0.5 * jnp.sum(p.ocp.q * dx * dx) + 0.5 * jnp.sum(p.ocp.r * u * u)
+
+
+def _terminal_cost(x, p: _Params):
+    dx = x - p.ocp.x_ref[-1]
+    return 0.5 * jnp.sum(p.ocp.q_final * dx * dx)
+
+
+def force_bounds(contact, fz_max=FZ_MAX, f_xy_max=F_XY_MAX):
+    """Box bounds from contact flags: stance ``|F_x|, |F_y| ≤ f_xy_max``, ``0 ≤ F_z ≤ fz_max``;
+    swing ``F = 0``. contact [..., 4] -> (u_lb, u_ub) [..., 12]."""
+    c = jnp.asarray(contact, bool)[..., None]
+    dtype = jnp.result_type(float)
+    ub = jnp.asarray([f_xy_max, f_xy_max, fz_max], dtype)
+    lb = jnp.asarray([-f_xy_max, -f_xy_max, 0.0], dtype)
+    shape = c.shape[:-2] + (NU,)
+    u_ub = jnp.where(c, ub, 0.0).reshape(shape)
+    u_lb = jnp.where(c, lb, 0.0).reshape(shape)
+    return u_lb, u_ub
+
+
+def gravity_compensation(contact, mass):
+    """Weight shared equally by the stance feet: contact [T, 4] -> us [T, 12]."""
+    c = jnp.asarray(contact).astype(jnp.result_type(float))
+    fz = mass * GRAVITY * c / jnp.maximum(jnp.sum(c, axis=-1, keepdims=True), 1.0)
+    f = jnp.zeros(c.shape + (3,), c.dtype).at[..., 2].set(fz)
+    return f.reshape(c.shape[:-1] + (NU,))
+
+
+def reference_state(v_cmd, horizon: int, com_height=COM_HEIGHT, dtype=None):
+    """``x̂ = [0, 0, h, 0, 0, 0, v_x, v_y, 0, 0, 0, 0]`` at every knot: [T+1, 12]."""
+    v = jnp.asarray(v_cmd, dtype)
+    x = jnp.zeros(NX, v.dtype).at[2].set(com_height).at[6].set(v[0]).at[7].set(v[1])
+    return jnp.broadcast_to(x, (horizon + 1, NX))
+
+
+def make_problem(gait: Gait, x0, v_cmd, horizon: int, *, mass, inertia, shoulders,
+                 phase=0.0, dt=0.004, q=DEFAULT_Q, q_final=None, r=DEFAULT_R,
+                 fz_max=FZ_MAX, f_xy_max=F_XY_MAX, com_height=COM_HEIGHT) -> CentroidalOCP:
+    """A locomotion OCP from state ``x0`` [12] under command ``v_cmd`` [2] (jit/vmap-able).
+
+    Footholds come from the Raibert pattern generator along the planned CoM
+    (:func:`vnqp.gait.plan_footholds`); ``q_final`` defaults to ``10 q``.
+    """
+    x0 = jnp.asarray(x0)
+    dtype = x0.dtype
+    plan = plan_footholds(gait, phase, x0[0:3], x0[6:9], jnp.asarray(v_cmd, dtype), shoulders,
+                          horizon, dt)
+    q = jnp.broadcast_to(jnp.asarray(q, dtype), (NX,))
+    q_final = 10.0 * q if q_final is None else jnp.broadcast_to(jnp.asarray(q_final, dtype), (NX,))
+    u_lb, u_ub = force_bounds(plan.contact, fz_max, f_xy_max)
+    return CentroidalOCP(
+        mass=jnp.asarray(mass, dtype), inertia=jnp.asarray(inertia, dtype),
+        dt=jnp.asarray(dt, dtype), foot_pos=plan.foot_pos.astype(dtype), contact=plan.contact,
+        x_ref=reference_state(v_cmd, horizon, com_height, dtype),
+        q=q, q_final=q_final, r=jnp.broadcast_to(jnp.asarray(r, dtype), (NU,)),
+        u_lb=u_lb.astype(dtype), u_ub=u_ub.astype(dtype))
+
+
+def _check(ocp: CentroidalOCP, x0, us_init):
+    """Static shape checks and, for concrete inputs, value checks. Raises ValueError."""
+    T = ocp.foot_pos.shape[-3] if np.ndim(ocp.foot_pos) >= 3 else None
+    expect = {
+        "inertia": (3, 3), "foot_pos": (T, 4, 3), "contact": (T, 4), "x_ref": (T + 1, NX)
+        if T is not None else None, "q": (NX,), "q_final": (NX,), "r": (NU,),
+        "u_lb": (T, NU), "u_ub": (T, NU),
+    }
+    if T is None:
+        raise ValueError(f"foot_pos must be [T, 4, 3], got shape {np.shape(ocp.foot_pos)}")
+    for name, shape in expect.items():
+        got = tuple(np.shape(getattr(ocp, name)))
+        if got != shape:
+            raise ValueError(f"CentroidalOCP.{name} must have shape {list(shape)}, got {list(got)}")
+    for name in ("mass", "dt"):
+        if np.ndim(getattr(ocp, name)) != 0:
+            raise ValueError(f"CentroidalOCP.{name} must be a scalar, got shape "
+                             f"{np.shape(getattr(ocp, name))}")
+    if tuple(np.shape(x0)) != (NX,):
+        raise ValueError(f"x0 must have shape [{NX}], got {list(np.shape(x0))}")
+    if us_init is not None and tuple(np.shape(us_init)) != (T, NU):
+        raise ValueError(f"us_init must have shape [{T}, {NU}], got {list(np.shape(us_init))}")
+    if not isinstance(ocp.u_lb, jax.core.Tracer) and not isinstance(ocp.u_ub, jax.core.Tracer):
+        bad = np.argwhere(np.asarray(ocp.u_lb) > np.asarray(ocp.u_ub))
+        if bad.size:
+            t, i = bad[0]
+            raise ValueError(f"u_lb > u_ub at knot {t}, control {i}: "
+                             f"{float(ocp.u_lb[t, i])} > {float(ocp.u_ub[t, i])}")
+    for name in ("mass", "dt"):
+        v = getattr(ocp, name)
+        if not isinstance(v, jax.core.Tracer) and not float(v) > 0:
+            raise ValueError(f"CentroidalOCP.{name} must be positive, got {float(v)}")
+
+
+def solve(ocp: CentroidalOCP, x0, us_init=None, max_iterations: int = 100,
+          tolerance: float | None = None, hessian: str = "gauss_newton",
+          options: BoxDDPOptions | None = None) -> BoxDDPSolution:
+    """Solve one centroidal OCP with BoxDDP from ``x0`` [12].
+
+    ``us_init`` [T, 12] warm start (None: gravity compensation on the stance feet).
+    ``tolerance``: stop when the expected improvement of a step is below it (None: 1e-4 in
+    float32, 1e-9 in float64). ``hessian``: the value expansion at the solution,
+    "gauss_newton" (Crocoddyl's ``Vxx``) or "full" (adds ``V^x f^ux``; the Hessian of the
+    optimal cost). jit-able; ``jax.vmap(solve)`` over ``(ocp, x0, us_init)`` is the batched
+    solver. Shape errors and (for concrete inputs) ``u_lb > u_ub`` raise ``ValueError``;
+    NaN inputs or a failed solve come back with ``converged = False`` and a ``status``.
+    """
+    _check(ocp, x0, us_init)
+    if us_init is None:
+        us_init = gravity_compensation(ocp.contact, ocp.mass).astype(jnp.result_type(x0))
+    opts = options or BoxDDPOptions()
+    opts = opts._replace(max_iterations=max_iterations, tolerance=tolerance, hessian=hessian)
+    return _solve(ocp, jnp.asarray(x0), jnp.asarray(us_init, jnp.result_type(x0)), opts)
+
+
+@functools.partial(jax.jit, static_argnames="options")
+def _solve(ocp: CentroidalOCP, x0, us_init, options: BoxDDPOptions) -> BoxDDPSolution:
+    params = _Params(ocp, jnp.linalg.inv(ocp.inertia))
+    return boxddp(_dynamics, _cost, _terminal_cost, x0, us_init, params, ocp.u_lb, ocp.u_ub,
+                  options)
+
+
+def trajectory_cost(ocp: CentroidalOCP, xs, us):
+    """Cost [] of a trajectory (xs [T+1, 12], us [T, 12]) under ``ocp``."""
+    params = _Params(ocp, jnp.linalg.inv(ocp.inertia))
+    return _ddp.trajectory_cost(_cost, _terminal_cost, xs, us, params)
