@@ -1,6 +1,6 @@
 """Optimal control: a generic box-constrained DDP and the centroidal locomotion OCP."""
 
-from vnqp.ocp.boxddp import (
+from vnqp.ocp.ddp import (
     BoxDDPOptions,
     BoxDDPSolution,
     Status,

@@ -15,8 +15,9 @@ import numpy as np
 
 from vnqp.dynamics import GRAVITY, NU, NX, CentroidalParams, centroidal_dynamics
 from vnqp.gait import Gait, plan_footholds
-from vnqp.ocp import boxddp as _ddp
-from vnqp.ocp.boxddp import BoxDDPOptions, BoxDDPSolution, boxddp
+from vnqp.robot import solo12_constants
+from vnqp.ocp import ddp as _ddp
+from vnqp.ocp.ddp import BoxDDPOptions, BoxDDPSolution, boxddp
 
 COM_HEIGHT = 0.21
 DEFAULT_Q = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
@@ -100,14 +101,22 @@ def reference_state(v_cmd, horizon: int, com_height=COM_HEIGHT, dtype=None):
     return jnp.broadcast_to(x, (horizon + 1, NX))
 
 
-def make_problem(gait: Gait, x0, v_cmd, horizon: int, *, mass, inertia, shoulders,
+def make_problem(gait: Gait, x0, v_cmd, horizon: int, *, mass=None, inertia=None,
+                 shoulders=None,
                  phase=0.0, dt=0.004, q=DEFAULT_Q, q_final=None, r=DEFAULT_R,
                  fz_max=FZ_MAX, f_xy_max=F_XY_MAX, com_height=COM_HEIGHT) -> CentroidalOCP:
     """A locomotion OCP from state ``x0`` [12] under command ``v_cmd`` [2] (jit/vmap-able).
 
     Footholds come from the Raibert pattern generator along the planned CoM
-    (:func:`vnqp.gait.plan_footholds`); ``q_final`` defaults to ``10 q``.
+    (:func:`vnqp.gait.plan_footholds`); ``q_final`` defaults to ``10 q``. ``mass``,
+    ``inertia`` [3, 3] and ``shoulders`` [4, 3] (the neutral footholds relative to the CoM)
+    default to Solo12's (:func:`vnqp.robot.solo12_constants`: ``nominal_feet``).
     """
+    if mass is None or inertia is None or shoulders is None:
+        robot = solo12_constants()
+        mass = robot.mass if mass is None else mass
+        inertia = robot.inertia if inertia is None else inertia
+        shoulders = robot.nominal_feet if shoulders is None else shoulders
     x0 = jnp.asarray(x0)
     dtype = x0.dtype
     plan = plan_footholds(gait, phase, x0[0:3], x0[6:9], jnp.asarray(v_cmd, dtype), shoulders,

@@ -1,0 +1,198 @@
+"""One-step box/friction force QP of the ValueNetQP controller (paper eq.
+"min_qp_min_final", DESIGN §6).
+
+With the learned value expansion ``g`` [6], ``H`` [6, 6] of the next velocity
+``v' = v + B^F F + B^0`` (:func:`vnqp.dynamics.velocity_input_matrix`)::
+
+    min_F  gᵀv' + ½ v'ᵀ H̃ v' + ½ Fᵀ diag(r) F          H̃ = project_psd(H, psd_floor)
+    s.t.   |F_x,i| ≤ μ F_z,i,  |F_y,i| ≤ μ F_z,i,  0 ≤ F_z,i ≤ fz_max     (feet in contact)
+           F_i = 0                                                   (feet in swing)
+
+i.e. ``min ½ Fᵀ P F + qᵀ F`` with ``P = B_Fᵀ H̃ B_F + diag(r)`` and
+``q = B_Fᵀ (g + H̃ (v + B^0))`` [12]. Swing feet are pinned by masking (identity block in
+``P``, zero in ``q``, rows off), so every instance has the same shapes and ``vmap`` applies.
+``F = 0`` is always feasible: no instance is infeasible.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from vnqp.dynamics import velocity_input_matrix
+from vnqp.qp.psd import min_eigenvalue, project_psd
+from vnqp.qp.solvers import (
+    ROWS_PER_FOOT,
+    QPStatus,
+    constraint_rows,
+    default_tol,
+    solve_ipm,
+    solve_jaxopt,
+    solve_unconstrained,
+)
+
+SOLVERS = ("ipm", "jaxopt")
+
+
+@struct.dataclass
+class ForceQPParams:
+    """Parameters of the force QP (a pytree; ``constrained``, ``solver``, ``max_iter`` and
+    ``tol`` are static).
+
+    Attributes:
+      mass: total mass [kg]; inertia: [3, 3] world-frame inertia about the CoM [kg m²];
+      dt: knot interval of the learned value [s] (0.004); mu: friction coefficient;
+      fz_max: normal-force bound [N]; r: force weight, scalar or [12];
+      psd_floor: eigenvalue floor of the projection of ``H``;
+      constrained: False drops friction, unilateral and fz bounds (ablation);
+      solver: ``"ipm"`` (default, interior point + active-set polish) or ``"jaxopt"``;
+      max_iter: iteration cap (None: 30 for ipm, 4000 for jaxopt);
+      tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.solvers.default_tol`).
+    """
+
+    mass: float = 2.5
+    inertia: jax.Array = struct.field(default_factory=lambda: jnp.diag(jnp.array([0.04, 0.1, 0.12])))
+    dt: float = 0.004
+    mu: float = 0.6
+    fz_max: float = 30.0
+    r: jax.Array | float = 1e-3
+    psd_floor: float = 1e-6
+    constrained: bool = struct.field(pytree_node=False, default=True)
+    solver: str = struct.field(pytree_node=False, default="ipm")
+    max_iter: int | None = struct.field(pytree_node=False, default=None)
+    tol: float | None = struct.field(pytree_node=False, default=None)
+
+
+class ForceQPResult(NamedTuple):
+    """Result of :func:`solve_force_qp`.
+
+    Attributes:
+      forces: [12] world-frame foot forces, exactly 0 for swing feet.
+      status: int32 bit set of :class:`QPStatus` (0 = SOLVED).
+      violation: max constraint violation of ``forces`` [N] (0 when unconstrained).
+      iterations: solver iterations (int32).
+      objective: gᵀv' + ½v'ᵀH̃v' + ½FᵀRF at ``forces`` (with the projected H̃).
+    """
+
+    forces: jax.Array
+    status: jax.Array
+    violation: jax.Array
+    iterations: jax.Array
+    objective: jax.Array
+
+
+class ForceQP(NamedTuple):
+    """Dense QP data: P [12, 12], q [12], G [24, 12], h [24], row_mask [24], B_F [6, 12],
+    B_0 [6], H [6, 6] (projected), foot mask [12]."""
+
+    P: jax.Array
+    q: jax.Array
+    G: jax.Array
+    h: jax.Array
+    row_mask: jax.Array
+    B_F: jax.Array
+    B_0: jax.Array
+    H: jax.Array
+    var_mask: jax.Array
+
+
+def build_force_qp(g, H, v, com, foot_pos, contact, params: ForceQPParams) -> ForceQP:
+    """Assemble the dense QP. g [6], H [6, 6], v [6], com [3], foot_pos [4, 3], contact [4]."""
+    dtype = g.dtype
+    inertia = jnp.asarray(params.inertia, dtype)
+    b_f, b_0 = velocity_input_matrix(
+        com, foot_pos, jnp.asarray(params.mass, dtype), jnp.linalg.inv(inertia),
+        jnp.asarray(params.dt, dtype),
+    )
+    var_mask = jnp.repeat(contact, 3)
+    b_f = b_f * var_mask[None, :].astype(dtype)
+    Hp = project_psd(H, jnp.asarray(params.psd_floor, dtype))
+    r = jnp.broadcast_to(jnp.asarray(params.r, dtype), (12,))
+    P = b_f.T @ Hp @ b_f + jnp.diag(r)
+    pair = var_mask[:, None] & var_mask[None, :]
+    P = jnp.where(pair, P, jnp.eye(12, dtype=dtype))
+    P = 0.5 * (P + P.T)
+    q = b_f.T @ (g + Hp @ (v + b_0))
+    G, h = constraint_rows(params.mu, params.fz_max, dtype)
+    row_mask = jnp.repeat(contact, ROWS_PER_FOOT)
+    return ForceQP(P, q, G, h, row_mask, b_f, b_0, Hp, var_mask)
+
+
+def qp_objective(forces, g, Hp, v, b_f, b_0, r):
+    """gᵀv' + ½v'ᵀ Hp v' + ½Fᵀdiag(r)F with v' = v + B_F F + B_0; forces [12] -> scalar."""
+    vn = v + b_f @ forces + b_0
+    return g @ vn + 0.5 * vn @ Hp @ vn + 0.5 * jnp.sum(r * forces * forces)
+
+
+def _finite(*xs):
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in xs]))
+
+
+def solve_force_qp(
+    g, H, v, com, foot_pos, contact, params: ForceQPParams, solver: str | None = None
+) -> ForceQPResult:
+    """Solve the one-step force QP for one robot (``vmap`` for a batch; ``jit``-able).
+
+    Args:
+      g: [6] value gradient w.r.t. v'; H: [6, 6] value Hessian (any square matrix; it is
+        symmetrised and its eigenvalues clamped at ``params.psd_floor``); v: [6] = [ċ, ω];
+        com: [3]; foot_pos: [4, 3]; contact: [4] bool; params: :class:`ForceQPParams`;
+      solver: overrides ``params.solver`` (static under jit).
+
+    Returns:
+      :class:`ForceQPResult`. NaN/inf anywhere in the inputs gives zero forces and
+      ``NONFINITE_INPUT``; the output is always finite. Differentiable (reverse mode) in
+      g, H, v, r, com and foot_pos where the active set does not change.
+    """
+    solver = params.solver if solver is None else solver
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown force-QP solver {solver!r}; choose from {SOLVERS}")
+    g, H, v = jnp.asarray(g), jnp.asarray(H), jnp.asarray(v)
+    dtype = jnp.result_type(g, H, v, com, foot_pos, jnp.float32)
+    g, H, v = g.astype(dtype), H.astype(dtype), v.astype(dtype)
+    com, foot_pos = jnp.asarray(com, dtype), jnp.asarray(foot_pos, dtype)
+    r = jnp.broadcast_to(jnp.asarray(params.r, dtype), (12,))
+    contact = jnp.asarray(contact).astype(bool)
+    finite = _finite(g, H, v, com, foot_pos, r)
+    # Sanitise (where-guarded so that neither values nor gradients become NaN).
+    g = jnp.where(finite, g, 0.0)
+    H = jnp.where(finite, H, jnp.eye(6, dtype=dtype))
+    v = jnp.where(finite, v, 0.0)
+    com = jnp.where(finite, com, 0.0)
+    foot_pos = jnp.where(finite, foot_pos, 0.0)
+    r = jnp.where(finite, r, 1.0)
+    params = params.replace(r=r)
+    qp = build_force_qp(g, H, v, com, foot_pos, contact, params)
+
+    if not params.constrained:
+        forces = jnp.where(qp.var_mask, solve_unconstrained(qp.P, qp.q), 0.0)
+        status = jnp.zeros((), jnp.int32)
+        iterations = jnp.zeros((), jnp.int32)
+        violation = jnp.zeros((), dtype)
+    else:
+        mu = jnp.asarray(params.mu, dtype)
+        if solver == "ipm":
+            tol = default_tol(dtype) if params.tol is None else params.tol
+            max_iter = 30 if params.max_iter is None else params.max_iter
+            d = jnp.where(qp.var_mask, r, 1.0)
+            factors = (qp.B_F, qp.H, d)
+            sol = solve_ipm(qp.P, qp.q, qp.G, qp.h, qp.row_mask, mu, factors, max_iter, tol)
+        else:
+            tol = 1e-6 if params.tol is None else params.tol
+            max_iter = 4000 if params.max_iter is None else params.max_iter
+            sol = solve_jaxopt(qp.P, qp.q, qp.G, qp.h, qp.row_mask, mu, max_iter, tol)
+        forces = jnp.where(qp.var_mask, sol.x, 0.0)
+        status, iterations = sol.status, sol.iterations
+        violation = jnp.max(
+            jnp.where(qp.row_mask, qp.G @ forces - qp.h, -jnp.inf), initial=0.0
+        ).astype(dtype)
+
+    projected = min_eigenvalue(H) < params.psd_floor
+    status = status | jnp.where(projected, int(QPStatus.H_PROJECTED), 0)
+    status = jnp.where(jnp.any(contact), status, int(QPStatus.NO_CONTACT))
+    status = jnp.where(finite, status, int(QPStatus.NONFINITE_INPUT)).astype(jnp.int32)
+    forces = jnp.where(finite & qp.var_mask, forces, 0.0)
+    violation = jnp.where(finite, violation, 0.0)
+    objective = qp_objective(forces, g, qp.H, v, qp.B_F, qp.B_0, r)
+    return ForceQPResult(forces, status, violation, iterations, objective)

@@ -1,0 +1,59 @@
+"""Projection of a square matrix onto the positive-definite cone (paper §"Learning the value
+function gradient and Hessian", DESIGN §6).
+
+``project_psd(H, floor) = U diag(max(λ, floor)) Uᵀ`` where ``U diag(λ) Uᵀ = ½(H + Hᵀ)``.
+
+Autodiff through ``eigh`` divides by ``λ_i − λ_j`` and is NaN at repeated eigenvalues. The
+custom JVP below uses the Daleckii–Krein formula instead,
+
+    d f(A) = U (K ∘ (Uᵀ dA U)) Uᵀ,   K_ij = (f(λ_i) − f(λ_j)) / (λ_i − λ_j),
+
+with ``K_ij = ½(f'(λ_i) + f'(λ_j))`` where ``λ_i ≈ λ_j``. ``f = max(·, floor)`` is monotone and
+1-Lipschitz, so every ``K_ij`` lies in [0, 1] and the derivative is finite for any symmetric
+input, repeated eigenvalues included.
+"""
+
+import jax
+import jax.numpy as jnp
+
+
+def _sym(a: jax.Array) -> jax.Array:
+    return 0.5 * (a + jnp.swapaxes(a, -1, -2))
+
+
+@jax.custom_jvp
+def project_psd(H: jax.Array, floor) -> jax.Array:
+    """Symmetrise ``H`` [n, n] and clamp its eigenvalues from below at ``floor`` (scalar > 0).
+
+    Returns the projected matrix [n, n]. Differentiable in ``H`` and ``floor`` with a
+    derivative that stays finite at repeated eigenvalues.
+    """
+    lam, u = jnp.linalg.eigh(_sym(H))
+    return (u * jnp.maximum(lam, floor)) @ u.T
+
+
+@project_psd.defjvp
+def _project_psd_jvp(primals, tangents):
+    H, floor = primals
+    dH, dfloor = tangents
+    floor = jnp.asarray(floor, H.dtype)
+    dfloor = jnp.asarray(dfloor, H.dtype)
+    lam, u = jnp.linalg.eigh(_sym(H))
+    f = jnp.maximum(lam, floor)
+    fp = (lam > floor).astype(H.dtype)
+    diff = lam[:, None] - lam[None, :]
+    scale = jnp.maximum(jnp.max(jnp.abs(lam)), jnp.abs(floor)) + jnp.finfo(H.dtype).tiny
+    close = jnp.abs(diff) <= 16 * jnp.finfo(H.dtype).eps * scale
+    k = jnp.where(
+        close,
+        0.5 * (fp[:, None] + fp[None, :]),
+        (f[:, None] - f[None, :]) / jnp.where(close, 1.0, diff),
+    )
+    da = u.T @ _sym(dH) @ u
+    dout = u @ (k * da + jnp.diag((1.0 - fp) * dfloor)) @ u.T
+    return (u * f) @ u.T, dout
+
+
+def min_eigenvalue(H: jax.Array) -> jax.Array:
+    """Smallest eigenvalue of ½(H + Hᵀ); H [n, n] -> scalar (no gradient needed)."""
+    return jnp.linalg.eigvalsh(_sym(jax.lax.stop_gradient(H)))[0]

@@ -1,0 +1,358 @@
+"""Dense solvers for the 12-variable foot-force QP (DESIGN §6).
+
+Problem (one robot, fixed shapes so it vmaps)::
+
+    min_x ½ xᵀ P x + qᵀ x    s.t.  G x ≤ h  on the rows where ``row_mask`` holds
+
+``x = [F_FL, F_FR, F_HL, F_HR]`` [12]; ``P`` [12, 12] positive definite; rows come in six per
+foot (:func:`constraint_rows`), in this order::
+
+    0: Fx − μFz ≤ 0   1: −Fx − μFz ≤ 0   2: Fy − μFz ≤ 0   3: −Fy − μFz ≤ 0
+    4: −Fz ≤ 0        5: Fz ≤ fz_max
+
+Row 4 is implied by rows 0–3; it is kept so that a foot whose force is zero ("apex") has a
+simple description. Swing feet have all rows masked and their variables pinned by the caller
+(identity block in ``P``, zero in ``q``).
+
+Default solver (``"ipm"``): a Mehrotra predictor–corrector primal–dual interior-point method
+on the dense 12×12 normal equations (Cholesky), run for at most ``max_iter`` iterations in a
+``lax.while_loop``, then *polished*: the active set is read off the iterate (``s < λ``),
+a foot with two opposite friction faces (or ``Fz ≥ 0``) active is put at the apex, and the
+equality-constrained QP on that active set is solved exactly (Schur complement on the
+Cholesky factor of ``P``). The polished point is accepted only if it is primal feasible and
+its multipliers have the right signs (for an apex foot: the objective gradient lies in the
+dual cone of the pyramid, ``w_z ≥ μ(|w_x| + |w_y|)``); otherwise the interior-point iterate is
+returned and the status says so. Apex feet make the friction rows linearly dependent, which
+is why they are pinned as a whole (three independent rows 0, 2, 4) rather than kept row by row.
+
+Derivatives (``jax.custom_vjp``): implicit differentiation of the equality KKT system of the
+final active set, ``P x + q + G_Aᵀ λ = 0, G_A x = h_A``, reusing the forward factorisation
+pattern; exact wherever the active set does not change.
+
+``"jaxopt"``: :class:`jaxopt.BoxOSQP` (ADMM) on the same problem, with jaxopt's own implicit
+differentiation; kept selectable for comparison.
+"""
+
+from enum import IntFlag
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+NV = 12
+ROWS_PER_FOOT = 6
+NC = 4 * ROWS_PER_FOOT
+# Rows that pin an apex foot to F = 0: Fx = μFz, Fy = μFz, Fz = 0.
+_APEX_ROWS = jnp.array([True, False, True, False, True, False])
+
+
+class QPStatus(IntFlag):
+    """Status of a force-QP solve, a bit set (``int32`` in results).
+
+    ``SOLVED`` (0) alone means a KKT-certified solution; ``H_PROJECTED`` alone also gives one,
+    of the problem with ``H`` replaced by its PD projection. Any of ``MAX_ITER``,
+    ``POLISH_FAILED`` means the forces are the best iterate (feasible up to clipping, less
+    accurate). ``NONFINITE_INPUT`` means NaN/inf in the inputs: forces are zero (finite)
+    and the caller picks the fallback. ``NO_CONTACT``: all feet in swing, forces exactly zero.
+    """
+
+    SOLVED = 0
+    H_PROJECTED = 1  # H had eigenvalues below the floor (non-PD) and was clamped
+    MAX_ITER = 2  # interior point stopped at max_iter before its tolerance
+    POLISH_FAILED = 4  # active-set refinement not certified; iterate returned
+    NO_CONTACT = 8  # no foot in contact: F = 0
+    NONFINITE_INPUT = 16  # NaN or inf in g, H, v, com, foot_pos or r: F = 0
+
+    @staticmethod
+    def accurate(status) -> jax.Array:
+        """True where ``status`` certifies the forces (SOLVED, H_PROJECTED, NO_CONTACT)."""
+        bad = QPStatus.MAX_ITER | QPStatus.POLISH_FAILED | QPStatus.NONFINITE_INPUT
+        return (jnp.asarray(status) & int(bad)) == 0
+
+
+class QPSolution(NamedTuple):
+    """Solver output. x [12]; lam [24] multipliers; active [24] rows held as equalities
+    (apex feet as rows 0, 2, 4); status int32 (:class:`QPStatus`); iterations int32."""
+
+    x: jax.Array
+    lam: jax.Array
+    active: jax.Array
+    status: jax.Array
+    iterations: jax.Array
+
+
+def constraint_rows(mu, fz_max, dtype) -> tuple[jax.Array, jax.Array]:
+    """Friction-pyramid and Fz rows for all four feet: G [24, 12], h [24]."""
+    mu = jnp.asarray(mu, dtype)
+    z = jnp.zeros((), dtype)
+    one = jnp.ones((), dtype)
+    foot = jnp.stack(
+        [
+            jnp.stack([one, z, -mu]),
+            jnp.stack([-one, z, -mu]),
+            jnp.stack([z, one, -mu]),
+            jnp.stack([z, -one, -mu]),
+            jnp.stack([z, z, -one]),
+            jnp.stack([z, z, one]),
+        ]
+    )
+    G = jnp.kron(jnp.eye(4, dtype=dtype), foot)
+    h_foot = jnp.concatenate([jnp.zeros(5, dtype), jnp.asarray(fz_max, dtype)[None]])
+    return G, jnp.tile(h_foot, 4)
+
+
+def default_tol(dtype) -> float:
+    """Interior-point stopping tolerance for ``dtype``: 1e-8 (float64), 1e-5 (float32).
+
+    The interior point only has to find the active set; the polish gives the accuracy.
+    """
+    return 1e-8 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+
+
+# ----------------------------------------------------------------------------- interior point
+class _IPMState(NamedTuple):
+    x: jax.Array
+    s: jax.Array
+    lam: jax.Array
+    it: jax.Array
+    done: jax.Array  # converged to tol
+    stalled: jax.Array  # stopped on a non-finite step
+
+
+def _max_step(z, dz):
+    """Largest α ∈ (0, 1] with z + α dz ≥ 0 (z > 0)."""
+    ratio = jnp.where(dz < 0, -z / jnp.where(dz < 0, dz, -1.0), jnp.inf)
+    return jnp.minimum(1.0, jnp.min(ratio))
+
+
+def interior_point(P, q, G, h, row_mask, max_iter: int, tol: float) -> _IPMState:
+    """Mehrotra predictor–corrector IPM. P [12, 12], q [12], G [24, 12], h [24], row_mask [24].
+
+    Masked rows are frozen at s = 1, λ = 0. Stops when the scaled dual and primal residuals and
+    the mean complementarity are below ``tol`` or after ``max_iter`` iterations.
+    """
+    dtype = P.dtype
+    mf = row_mask.astype(dtype)
+    m = jnp.maximum(jnp.sum(mf), 1.0)
+    Gm = G * mf[:, None]
+    hm = jnp.where(row_mask, h, 1.0)
+    fz_max = h[5]
+    foot_on = row_mask.reshape(4, ROWS_PER_FOOT)[:, 0]
+    x0 = jnp.zeros((4, 3), dtype).at[:, 2].set(jnp.where(foot_on, 0.25 * fz_max, 0.0)).ravel()
+    s0 = jnp.where(row_mask, hm - Gm @ x0, 1.0)
+    qscale = 1.0 + jnp.max(jnp.abs(q))
+    lam0 = mf * jnp.sqrt(qscale)
+    hscale = 1.0 + jnp.max(jnp.abs(h))
+
+    def residuals(st):
+        rd = P @ st.x + q + Gm.T @ st.lam
+        rp = mf * (Gm @ st.x + st.s - hm)
+        mu = jnp.dot(st.s, st.lam) / m
+        return rd, rp, mu
+
+    def converged(rd, rp, mu):
+        return (
+            (jnp.max(jnp.abs(rd)) <= tol * qscale)
+            & (jnp.max(jnp.abs(rp)) <= tol * hscale)
+            & (mu <= tol * tol * qscale * hscale)
+        )
+
+    def cond(st):
+        return (~st.done) & (~st.stalled) & (st.it < max_iter)
+
+    def body(st):
+        rd, rp, mu = residuals(st)
+        w = mf * st.lam / st.s
+        L = jnp.linalg.cholesky(P + Gm.T @ (w[:, None] * Gm))
+
+        def direction(rc):
+            rhs = -rd - Gm.T @ (w * rp - mf * rc / st.s)
+            dx = jax.scipy.linalg.cho_solve((L, True), rhs)
+            gdx = Gm @ dx
+            dlam = mf * (w * (gdx + rp) - rc / st.s)
+            ds = mf * (-rp - gdx)
+            return dx, ds, dlam
+
+        rc_aff = st.s * st.lam
+        dx_a, ds_a, dl_a = direction(rc_aff)
+        a_aff = jnp.minimum(_max_step(st.s, ds_a), _max_step(st.lam + (1 - mf), dl_a))
+        mu_aff = jnp.dot(st.s + a_aff * ds_a, st.lam + a_aff * dl_a) / m
+        sigma = jnp.clip(mu_aff / jnp.maximum(mu, jnp.finfo(dtype).tiny), 0.0, 1.0) ** 3
+        rc = mf * (st.s * st.lam + ds_a * dl_a - sigma * mu)
+        dx, ds, dl = direction(rc)
+        alpha = 0.99 * jnp.minimum(_max_step(st.s, ds), _max_step(st.lam + (1 - mf), dl))
+        alpha = jnp.minimum(alpha, 1.0)
+        new = _IPMState(
+            st.x + alpha * dx,
+            jnp.where(row_mask, st.s + alpha * ds, 1.0),
+            mf * (st.lam + alpha * dl),
+            st.it + 1,
+            st.done,
+            st.stalled,
+        )
+        # A non-finite step (Cholesky breakdown when λ/s overflows near the end) keeps the
+        # previous iterate and stops; the polish then decides.
+        finite = jnp.all(jnp.isfinite(new.x)) & jnp.all(jnp.isfinite(new.lam))
+        finite &= jnp.all(new.s > 0)
+        new = jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, st._replace(it=st.it + 1))
+        return new._replace(done=converged(*residuals(new)), stalled=~finite)
+
+    st = _IPMState(x0, s0, lam0, jnp.zeros((), jnp.int32), jnp.zeros((), bool), jnp.zeros((), bool))
+    st = st._replace(done=converged(*residuals(st)))
+    return lax.while_loop(cond, body, st)
+
+
+# ------------------------------------------------------------------ equality KKT (active set)
+class _EqKKT(NamedTuple):
+    """Factorisation of the equality KKT system on an active set: P = L Lᵀ, Schur Ls."""
+
+    L: jax.Array
+    Ga: jax.Array
+    af: jax.Array
+    Ls: jax.Array
+
+
+def _eq_factor(L, G, active) -> _EqKKT:
+    af = active.astype(L.dtype)
+    Ga = G * af[:, None]
+    Y = jax.scipy.linalg.solve_triangular(L, Ga.T, lower=True)  # L⁻¹ G_Aᵀ  [12, 24]
+    Ls = jnp.linalg.cholesky(Y.T @ Y + jnp.diag(1.0 - af))
+    return _EqKKT(L, Ga, af, Ls)
+
+
+def _eq_solve(f: _EqKKT, q, h):
+    """x [12], λ [24] with P x + q + G_Aᵀλ = 0, G_A x = h_A (λ = 0 off the active set)."""
+    xu = jax.scipy.linalg.cho_solve((f.L, True), -q)
+    lam = f.af * jax.scipy.linalg.cho_solve((f.Ls, True), f.Ga @ xu - f.af * h)
+    x = xu - jax.scipy.linalg.cho_solve((f.L, True), f.Ga.T @ lam)
+    return x, lam
+
+
+def _eq_qp_refined(f: _EqKKT, pmv, q, h, n_refine: int):
+    """Equality-QP solve plus ``n_refine`` steps of iterative refinement whose residuals use
+    the matvec ``pmv`` (the factored ``B_Fᵀ H B_F x + r x``: accurate in the directions that
+    only ``r`` weights, where an explicitly formed float32 ``P`` is not)."""
+    x, lam = _eq_solve(f, q, h)
+    for _ in range(n_refine):
+        rd = pmv(x) + q + f.Ga.T @ lam
+        rp = f.af * (f.Ga @ x - h)
+        dx, dlam = _eq_solve(f, rd, -rp)
+        x, lam = x + dx, lam + dlam
+    return x, lam
+
+
+def _active_set(s, lam, row_mask):
+    """Active rows [24] from an interior iterate; apex feet become rows 0, 2, 4."""
+    act = ((s < lam) & row_mask).reshape(4, ROWS_PER_FOOT)
+    apex = (act[:, 0] & act[:, 1]) | (act[:, 2] & act[:, 3]) | act[:, 4]
+    act = jnp.where(apex[:, None], _APEX_ROWS[None, :], act)
+    return (act & row_mask.reshape(4, ROWS_PER_FOOT)).ravel(), apex
+
+
+def _certify(P, q, G, h, row_mask, mu, x, lam, active, apex, tol):
+    """True if (x, λ) is primal feasible and dual feasible on the active set (``tol`` scaled)."""
+    viol = jnp.max(jnp.where(row_mask, G @ x - h, -jnp.inf), initial=0.0)
+    primal_ok = viol <= tol * (1.0 + jnp.max(jnp.abs(h)))
+    grad = (P @ x + q).reshape(4, 3)
+    dscale = 1.0 + jnp.max(jnp.abs(q))
+    lam_f = lam.reshape(4, ROWS_PER_FOOT)
+    face_ok = jnp.all(jnp.where(apex[:, None], True, lam_f >= -tol * dscale))
+    cone = grad[:, 2] - mu * (jnp.abs(grad[:, 0]) + jnp.abs(grad[:, 1]))
+    on = row_mask.reshape(4, ROWS_PER_FOOT)[:, 0]
+    apex_ok = jnp.all(jnp.where(apex & on, cone >= -tol * dscale, True))
+    return primal_ok & face_ok & apex_ok & jnp.all(jnp.isfinite(x))
+
+
+def _clip_to_pyramid(x, row_mask, mu, fz_max):
+    """Round-off clean-up: clip each contact foot into its pyramid (moves x by ≤ violation)."""
+    f = x.reshape(4, 3)
+    on = row_mask.reshape(4, ROWS_PER_FOOT)[:, 0]
+    fz = jnp.clip(f[:, 2], 0.0, fz_max)
+    fx = jnp.clip(f[:, 0], -mu * fz, mu * fz)
+    fy = jnp.clip(f[:, 1], -mu * fz, mu * fz)
+    out = jnp.stack([fx, fy, fz], axis=1)
+    return jnp.where(on[:, None], out, 0.0).ravel()
+
+
+def _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol):
+    fz_max = h[5]
+    st = interior_point(P, q, G, h, row_mask, max_iter, tol)
+    active, apex = _active_set(st.s, st.lam, row_mask)
+    L = jnp.linalg.cholesky(P)
+    fac = _eq_factor(L, G, active)
+    if factors is None:
+        x_pol, lam_pol = _eq_solve(fac, q, h)
+    else:
+        b_f, hp, d = factors
+        pmv = lambda x: b_f.T @ (hp @ (b_f @ x)) + d * x
+        x_pol, lam_pol = _eq_qp_refined(fac, pmv, q, h, 3 if P.dtype == jnp.float32 else 1)
+    cert_tol = 1e3 * jnp.finfo(P.dtype).eps ** 0.5 if P.dtype == jnp.float32 else 1e-7
+    ok = _certify(P, q, G, h, row_mask, mu, x_pol, lam_pol, active, apex, cert_tol)
+    x = jnp.where(ok, x_pol, st.x)
+    lam = jnp.where(ok, lam_pol, st.lam)
+    x = _clip_to_pyramid(x, row_mask, mu, fz_max)
+    # A certified polish is exact whatever the IPM's own stopping test said.
+    failed = int(QPStatus.POLISH_FAILED) | jnp.where(st.done, 0, int(QPStatus.MAX_ITER))
+    status = jnp.where(ok, 0, failed)
+    sol = QPSolution(x, lam, active, status.astype(jnp.int32), st.it)
+    return sol, fac
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(7, 8))
+def solve_ipm(
+    P, q, G, h, row_mask, mu, factors=None, max_iter: int = 30, tol: float = 1e-8
+) -> QPSolution:
+    """Interior point + active-set polish (module docstring). Differentiable in P and q.
+
+    P [12, 12] PD, q [12], G [24, 12], h [24], row_mask [24] bool, mu scalar;
+    factors: optional ``(B [6, 12], H [6, 6], d [12])`` with ``P = Bᵀ H B + diag(d)``, used
+    for iterative refinement of the polish (needed for 1e-3 N accuracy in float32); treated
+    as constants by the derivative (P carries it).
+    """
+    return _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol)[0]
+
+
+def _solve_ipm_fwd(P, q, G, h, row_mask, mu, factors, max_iter, tol):
+    sol, fac = _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol)
+    return sol, (fac, sol.x)
+
+
+def _solve_ipm_bwd(max_iter, tol, res, ct):
+    fac, x = res
+    # u = Z x̄ with Z the reduced inverse on the active set: the eq-QP with linear term −x̄.
+    u, _ = _eq_solve(fac, -ct.x, jnp.zeros(fac.Ga.shape[0], fac.L.dtype))
+    qbar = -u
+    Pbar = -jnp.outer(u, x)
+    return (Pbar, qbar, None, None, None, None, None)
+
+
+solve_ipm.defvjp(_solve_ipm_fwd, _solve_ipm_bwd)
+
+
+# ---------------------------------------------------------------------------------- jaxopt
+def solve_jaxopt(P, q, G, h, row_mask, mu, max_iter: int = 4000, tol: float = 1e-6):
+    """jaxopt.BoxOSQP on the same problem (raw ADMM output, swing variables zeroed).
+
+    Same arguments as :func:`solve_ipm`; jaxopt's implicit differentiation gives gradients.
+    """
+    from jaxopt import BoxOSQP
+
+    dtype = P.dtype
+    upper = jnp.where(row_mask, h, jnp.inf)
+    lower = jnp.full_like(upper, -jnp.inf)
+    solver = BoxOSQP(tol=tol, maxiter=max_iter, check_primal_dual_infeasability=False)
+    out = solver.run(params_obj=(P, q), params_eq=G, params_ineq=(lower, upper))
+    x = out.params.primal[0]
+    on = jnp.repeat(row_mask.reshape(4, ROWS_PER_FOOT)[:, 0], 3)
+    x = jnp.where(on, x, 0.0)
+    lam = out.params.dual_ineq
+    status = jnp.where(out.state.status == 1, 0, int(QPStatus.MAX_ITER)).astype(jnp.int32)
+    active = (lam > 0) & row_mask
+    return QPSolution(x.astype(dtype), lam, active, status, out.state.iter_num.astype(jnp.int32))
+
+
+def solve_unconstrained(P, q) -> jax.Array:
+    """Ablation without friction/unilateral/fz bounds: x = −P⁻¹q [12]."""
+    return jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(P), True), -q)
