@@ -2,8 +2,8 @@
 
 from vnqp.dynamics.centroidal import (
     GRAVITY,
-    NX,
     NU,
+    NX,
     CentroidalParams,
     centroidal_dynamics,
     linearize,

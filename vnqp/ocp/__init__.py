@@ -1,13 +1,5 @@
 """Optimal control: a generic box-constrained DDP and the centroidal locomotion OCP."""
 
-from vnqp.ocp.ddp import (
-    BoxDDPOptions,
-    BoxDDPSolution,
-    Status,
-    box_qp,
-    boxddp,
-    default_tolerance,
-)
 from vnqp.ocp.centroidal import (
     CentroidalOCP,
     force_bounds,
@@ -16,6 +8,14 @@ from vnqp.ocp.centroidal import (
     reference_state,
     solve,
     trajectory_cost,
+)
+from vnqp.ocp.ddp import (
+    BoxDDPOptions,
+    BoxDDPSolution,
+    Status,
+    box_qp,
+    boxddp,
+    default_tolerance,
 )
 
 __all__ = [

@@ -15,9 +15,9 @@ import numpy as np
 
 from vnqp.dynamics import GRAVITY, NU, NX, CentroidalParams, centroidal_dynamics
 from vnqp.gait import Gait, plan_footholds
-from vnqp.robot import solo12_constants
 from vnqp.ocp import ddp as _ddp
 from vnqp.ocp.ddp import BoxDDPOptions, BoxDDPSolution, boxddp
+from vnqp.robot import solo12_constants
 
 COM_HEIGHT = 0.21
 DEFAULT_Q = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)

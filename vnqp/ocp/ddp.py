@@ -60,8 +60,8 @@ class BoxDDPOptions(NamedTuple):
 
     max_iterations: int = 100
     tolerance: float | None = None  # None: 1e-4 (float32) / 1e-9 (float64)
-    mu_init: float = 1e-8
-    mu_min: float = 1e-10
+    mu_init: float = 0.0  # Levenberg-Marquardt μ on Q^uu; 0: exact Newton steps
+    mu_min: float = 1e-9  # smallest non-zero μ (below it, μ drops back to 0)
     mu_max: float = 1e10
     mu_factor: float = 10.0
     line_search_steps: int = 12  # α = 1, 1/2, ..., 2^-(steps-1)
@@ -316,7 +316,7 @@ class _LoopState(NamedTuple):
 
 
 def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_init, params,
-           u_lb, u_ub, options: BoxDDPOptions = BoxDDPOptions()) -> BoxDDPSolution:
+           u_lb, u_ub, options: BoxDDPOptions | None = None) -> BoxDDPSolution:
     """Solve the box-constrained optimal control problem of the module docstring.
 
     Args:
@@ -327,6 +327,7 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
       A :class:`BoxDDPSolution`. Never raises on numerical trouble: a NaN input or a failed
       solve is reported through ``converged``/``status``.
     """
+    options = options or BoxDDPOptions()
     if options.hessian not in ("gauss_newton", "full"):
         raise ValueError(f"hessian must be 'gauss_newton' or 'full', got {options.hessian!r}")
     dtype = jnp.result_type(x0)
@@ -366,8 +367,9 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
                s.cost)
         _, accepted, xs_n, us_n, cost_n = jax.lax.while_loop(ls_cond, ls_body, ls0)
         accepted = accepted & run_ls
-        mu = jnp.where(accepted, jnp.maximum(s.mu / options.mu_factor, options.mu_min),
-                       s.mu * options.mu_factor)
+        mu_down = s.mu / options.mu_factor
+        mu = jnp.where(accepted, jnp.where(mu_down < options.mu_min, 0.0, mu_down),
+                       jnp.maximum(s.mu * options.mu_factor, options.mu_min))
         mu = jnp.where(converged, s.mu, mu)
         status = jnp.where(converged, Status.CONVERGED,
                            jnp.where(mu > options.mu_max, Status.REGULARIZATION_LIMIT, -1))

@@ -1,0 +1,350 @@
+"""BoxDDP and the centroidal OCP against independent references.
+
+References: central finite differences (float64) for the model's and cost's derivatives and
+for the value function (re-solved optimal cost); a NumPy Riccati recursion on a linear-
+quadratic problem; the gradient of the total cost through the rollout (jax.grad, no DDP
+code) for the box-QP optimality conditions.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vnqp.dynamics import CentroidalParams, centroidal_dynamics, linearize
+from vnqp.gait import bound, trot
+from vnqp.ocp import (
+    BoxDDPOptions,
+    Status,
+    boxddp,
+    force_bounds,
+    make_problem,
+    solve,
+    trajectory_cost,
+)
+from vnqp.robot import solo12_constants
+
+ROBOT = solo12_constants()
+
+
+@pytest.fixture(scope="module")
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def _x0(dtype, seed=0, scale=1.0):
+    """Standing at 0.21 m plus a small deterministic perturbation (DESIGN §2 ranges)."""
+    rng = np.random.default_rng(seed)
+    lim = np.array([0.02, 0.02, 0.02, 0.1, 0.1, 0.1, 0.3, 0.3, 0.3, 0.5, 0.5, 0.5])
+    x = np.zeros(12)
+    x[2] = 0.21
+    x += scale * rng.uniform(-1, 1, 12) * lim
+    return jnp.asarray(x, dtype)
+
+
+def _central_jacobian(f, x, eps):
+    cols = []
+    for i in range(x.size):
+        e = np.zeros_like(x)
+        e[i] = eps
+        cols.append((np.asarray(f(x + e)) - np.asarray(f(x - e))) / (2 * eps))
+    return np.stack(cols, axis=-1)
+
+
+# --- model and cost derivatives -----------------------------------------------------------
+
+
+def test_dynamics_jacobians_match_finite_differences(x64):
+    rng = np.random.default_rng(1)
+    x = np.asarray(_x0(jnp.float64, 1))
+    u = rng.uniform(-5, 15, 12)
+    feet = ROBOT.nominal_feet + np.array([0.0, 0.0, 0.21]) + rng.normal(0, 0.02, (4, 3))
+    p = CentroidalParams(ROBOT.mass, jnp.linalg.inv(ROBOT.inertia), jnp.asarray(feet), 0.004)
+    fx, fu = linearize(jnp.asarray(x), jnp.asarray(u), p)
+    fx_fd = _central_jacobian(lambda x_: centroidal_dynamics(jnp.asarray(x_), u, p), x, 1e-6)
+    fu_fd = _central_jacobian(lambda u_: centroidal_dynamics(x, jnp.asarray(u_), p), u, 1e-6)
+    np.testing.assert_allclose(fx, fx_fd, atol=1e-8)
+    np.testing.assert_allclose(fu, fu_fd, atol=1e-8)
+    # The physically right moment sign: a foot ahead of the CoM pushing up pitches nose-up
+    # (negative rotation about +y).
+    up = np.zeros(12)
+    up[2] = 10.0
+    p1 = p._replace(foot_pos=jnp.asarray(np.tile([0.2, 0.0, 0.0], (4, 1))))
+    x1 = np.zeros(12)
+    x1[2] = 0.21
+    omega_y = centroidal_dynamics(jnp.asarray(x1), jnp.asarray(up), p1)[10]
+    assert omega_y < 0
+
+
+def test_cost_derivatives_match_finite_differences(x64):
+    ocp = make_problem(trot(), _x0(jnp.float64), jnp.array([0.3, 0.1]), 20)
+    rng = np.random.default_rng(2)
+    us = rng.uniform(0, 10, (20, 12))
+    xs = np.asarray(ocp.x_ref) + rng.normal(0, 0.05, (21, 12))
+
+    def total(z):
+        return trajectory_cost(ocp, jnp.asarray(z[: 21 * 12].reshape(21, 12)),
+                               jnp.asarray(z[21 * 12:].reshape(20, 12)))
+
+    z = np.concatenate([xs.ravel(), us.ravel()])
+    grad = np.asarray(jax.grad(total)(jnp.asarray(z)))
+    grad_fd = _central_jacobian(lambda z_: total(z_)[None], z, 1e-6)[0]
+    np.testing.assert_allclose(grad, grad_fd, rtol=1e-7, atol=1e-6)
+
+
+# --- linear-quadratic problem: LQR optimum in one iteration -------------------------------
+
+
+def _riccati(A, B, c, Q, R, Qf, x_ref, x0, T):
+    """NumPy finite-horizon LQR for x' = A x + B u + c, cost ½|x − x̂|²_Q + ½|u|²_R."""
+    P, p = Qf.copy(), -Qf @ x_ref[T]
+    Ps, ps, Ks, ks = [P], [p], [], []
+    for t in reversed(range(T)):
+        Qxx = Q + A.T @ P @ A
+        Quu = R + B.T @ P @ B
+        Qux = B.T @ P @ A
+        qx = -Q @ x_ref[t] + A.T @ (P @ c + p)
+        qu = B.T @ (P @ c + p)
+        K = -np.linalg.solve(Quu, Qux)
+        k = -np.linalg.solve(Quu, qu)
+        P = Qxx + Qux.T @ K
+        P = 0.5 * (P + P.T)
+        p = qx + Qux.T @ k
+        Ps.insert(0, P)
+        ps.insert(0, p)
+        Ks.insert(0, K)
+        ks.insert(0, k)
+    xs, us = [x0], []
+    for t in range(T):
+        u = ks[t] + Ks[t] @ xs[-1]
+        us.append(u)
+        xs.append(A @ xs[-1] + B @ u + c)
+    return np.array(xs), np.array(us), np.array(Ps), np.array(ps)
+
+
+def test_lq_problem_reaches_lqr_optimum_in_one_iteration(x64):
+    T = 40
+    x0 = np.asarray(_x0(jnp.float64, 3))
+    u_bar = np.tile([0.0, 0.0, ROBOT.mass * 9.81 / 4], 4)
+    feet = jnp.asarray(ROBOT.nominal_feet + np.array([0, 0, 0.21]))
+    p = CentroidalParams(ROBOT.mass, jnp.linalg.inv(ROBOT.inertia), feet, 0.004)
+    # The centroidal model linearised at a standing point: a fixed affine map.
+    A, B = (np.asarray(m) for m in linearize(jnp.asarray(x0), jnp.asarray(u_bar), p))
+    c = np.asarray(centroidal_dynamics(jnp.asarray(x0), jnp.asarray(u_bar), p)) - A @ x0 - B @ u_bar
+    q = np.array([1.0, 1.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0])
+    Q, Qf, R = np.diag(q), np.diag(10 * q), 1e-3 * np.eye(12)
+    x_ref = np.tile(np.r_[0, 0, 0.21, np.zeros(3), 0.3, 0, np.zeros(4)], (T + 1, 1))
+
+    def dyn(x, u, t, _):
+        return jnp.asarray(A) @ x + jnp.asarray(B) @ u + jnp.asarray(c)
+
+    def cost(x, u, t, _):
+        dx = x - jnp.asarray(x_ref)[t]
+        return 0.5 * dx @ jnp.asarray(Q) @ dx + 0.5 * u @ jnp.asarray(R) @ u
+
+    def final(x, _):
+        dx = x - jnp.asarray(x_ref)[T]
+        return 0.5 * dx @ jnp.asarray(Qf) @ dx
+
+    big = jnp.full((T, 12), 1e6)
+    sol = boxddp(dyn, cost, final, jnp.asarray(x0), jnp.zeros((T, 12)), None, -big, big,
+                 BoxDDPOptions(max_iterations=1))
+    xs, us, Ps, ps = _riccati(A, B, c, Q, R, Qf, x_ref, x0, T)
+    np.testing.assert_allclose(sol.us, us, rtol=1e-7, atol=1e-7 * np.abs(us).max())
+    np.testing.assert_allclose(sol.xs, xs, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(sol.Vxx, Ps, rtol=1e-8, atol=1e-8 * np.abs(Ps).max())
+    Vx_ref = np.einsum("tij,tj->ti", Ps, xs) + ps
+    np.testing.assert_allclose(sol.Vx, Vx_ref, rtol=1e-7, atol=1e-7 * np.abs(Vx_ref).max())
+    # The next iteration finds nothing left to improve: one step was the optimum.
+    sol2 = boxddp(dyn, cost, final, jnp.asarray(x0), jnp.zeros((T, 12)), None, -big, big,
+                  BoxDDPOptions(max_iterations=5, tolerance=1e-12))
+    assert bool(sol2.converged) and int(sol2.iterations) == 1
+
+
+# --- bounds and box-QP optimality ---------------------------------------------------------
+
+
+def test_bounds_hold_and_kkt_conditions_with_active_bounds(x64):
+    x0 = _x0(jnp.float64, 4)
+    # A tight fz_max and horizontal bound make bounds active along the trajectory.
+    ocp = make_problem(trot(), x0, jnp.array([0.6, 0.0]), 100, fz_max=16.0, f_xy_max=1.0)
+    sol = solve(ocp, x0, tolerance=1e-12, max_iterations=200)
+    assert bool(sol.converged), int(sol.status)
+    us, lb, ub = np.asarray(sol.us), np.asarray(ocp.u_lb), np.asarray(ocp.u_ub)
+    assert np.all(us >= lb) and np.all(us <= ub)  # exactly, no tolerance
+    at_lb, at_ub = (us == lb) & (lb < ub), (us == ub) & (lb < ub)
+    free = (us > lb) & (us < ub)
+    assert at_lb.sum() > 10 and at_ub.sum() > 10, "the problem must have active bounds"
+
+    def total(u):
+        xs = [x0]
+        for t in range(u.shape[0]):
+            p = CentroidalParams(ocp.mass, jnp.linalg.inv(ocp.inertia), ocp.foot_pos[t], ocp.dt)
+            xs.append(centroidal_dynamics(xs[-1], u[t], p))
+        return trajectory_cost(ocp, jnp.stack(xs), u)
+
+    grad = np.asarray(jax.jit(jax.grad(total))(sol.us))
+    scale = np.abs(grad).max()
+    assert np.abs(grad[free]).max() <= 1e-5 * scale
+    assert grad[at_lb].min() >= -1e-5 * scale  # at a lower bound, pushing down helps nothing
+    assert grad[at_ub].max() <= 1e-5 * scale
+
+
+# --- the value function -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def value_cases(x64):
+    """Per gait: the solve at x0 and re-solves at x0 ± δ e_i, all float64, tol 1e-12."""
+    out = {}
+    T = 100  # a whole trot cycle / two bound cycles: contacts switch inside the horizon
+    for name, gait in (("trot", trot()), ("bound", bound())):
+        x0 = _x0(jnp.float64, 5, scale=0.3)
+        ocp = make_problem(gait, x0, jnp.array([0.3, -0.2]), T, phase=0.3)
+        full = solve(ocp, x0, tolerance=1e-12, max_iterations=200, hessian="full")
+        gn = solve(ocp, x0, tolerance=1e-12, max_iterations=200)
+        assert bool(full.converged) and bool(gn.converged)
+        eye = np.eye(12)
+        pert = {}
+        for delta in (1e-5, 1e-3):
+            x_pm = jnp.asarray(np.concatenate([np.asarray(x0) + delta * eye,
+                                               np.asarray(x0) - delta * eye]))
+            batch = jax.vmap(lambda x, o=ocp, w=full.us: solve(o, x, w, tolerance=1e-12,
+                                             max_iterations=200, hessian="full"))(x_pm)
+            assert bool(jnp.all(batch.converged))
+            pert[delta] = batch
+        out[name] = (x0, ocp, full, gn, pert)
+    return out
+
+
+@pytest.mark.parametrize("gait", ["trot", "bound"])
+def test_vx_is_gradient_of_optimal_cost(value_cases, gait):
+    x0, ocp, full, gn, pert = value_cases[gait]
+    d = 1e-5
+    b = pert[d]
+    grad_fd = (np.asarray(b.cost[:12]) - np.asarray(b.cost[12:])) / (2 * d)
+    np.testing.assert_allclose(full.Vx[0], grad_fd, rtol=1e-6,
+                               atol=1e-6 * np.abs(grad_fd).max())
+    # Gauss-Newton and full expansions share the gradient.
+    np.testing.assert_allclose(gn.Vx[0], full.Vx[0], rtol=1e-6, atol=1e-7 * np.abs(grad_fd).max())
+
+
+@pytest.mark.parametrize("gait", ["trot", "bound"])
+def test_full_vxx_is_hessian_of_optimal_cost(value_cases, gait):
+    x0, ocp, full, gn, pert = value_cases[gait]
+    # Hessian as the central difference of the (checked) gradient of the re-solved cost.
+    d = 1e-5
+    b = pert[d]
+    H_fd = (np.asarray(b.Vx[:12, 0]) - np.asarray(b.Vx[12:, 0])).T / (2 * d)
+    H_fd = 0.5 * (H_fd + H_fd.T)
+    scale = np.abs(H_fd).max()
+    np.testing.assert_allclose(full.Vxx[0], H_fd, rtol=1e-4, atol=1e-4 * scale)
+    # Diagonal by second differences of the optimal cost itself.
+    d2 = 1e-3
+    b2 = pert[d2]
+    diag_fd = (np.asarray(b2.cost[:12]) - 2 * float(full.cost) + np.asarray(b2.cost[12:])) / d2**2
+    np.testing.assert_allclose(np.diag(full.Vxx[0]), diag_fd, rtol=2e-3, atol=1e-3 * scale)
+    # The Gauss-Newton expansion is measurably not the Hessian (velocity block).
+    vv = slice(6, 12)
+    gn_err = np.abs(np.asarray(gn.Vxx[0])[vv, vv] - H_fd[vv, vv]).max() / np.abs(H_fd[vv, vv]).max()
+    assert gn_err > 1e-3
+
+
+# --- batching, retracing, dtypes ----------------------------------------------------------
+
+
+def test_vmap_equals_single_solves_and_no_retrace():
+    n, T = 64, 60
+    rng = np.random.default_rng(6)
+    x0s = jnp.stack([_x0(jnp.float32, i, scale=0.5) for i in range(n)])
+    ang = rng.uniform(0, 2 * np.pi, n)
+    speed = rng.uniform(0, 0.6, n)
+    v = jnp.asarray(np.stack([speed * np.cos(ang), speed * np.sin(ang)], -1), jnp.float32)
+    phase = jnp.asarray(rng.uniform(0, 1, n), jnp.float32)
+    build = jax.vmap(lambda x, v_, ph: make_problem(trot(), x, v_, T, phase=ph))
+    ocps = build(x0s, v, phase)
+    traces = []
+
+    def counted(ocp, x0):
+        traces.append(1)
+        return solve(ocp, x0, max_iterations=60)
+
+    batched = jax.jit(jax.vmap(counted))
+    sol = batched(ocps, x0s)
+    jax.block_until_ready(sol)
+    sol_again = batched(ocps, x0s * 1.0)
+    jax.block_until_ready(sol_again)
+    assert len(traces) == 1, "second call retraced"
+    assert sol.xs.dtype == jnp.float32 and sol.Vxx.dtype == jnp.float32
+    for i in range(0, n, 9):
+        one = solve(jax.tree.map(lambda a, i=i: a[i], ocps), x0s[i], max_iterations=60)
+        assert int(one.iterations) == int(sol.iterations[i])
+        np.testing.assert_allclose(one.us, sol.us[i], rtol=1e-4, atol=1e-3)
+        np.testing.assert_allclose(one.cost, sol.cost[i], rtol=1e-5)
+    assert float(jnp.mean(sol.converged)) > 0.9
+
+
+def test_float64_reaches_tight_tolerance(x64):
+    x0 = _x0(jnp.float64, 7)
+    ocp = make_problem(trot(), x0, jnp.array([0.4, 0.0]), 250)
+    sol = solve(ocp, x0, tolerance=1e-12, max_iterations=200)
+    assert sol.xs.dtype == jnp.float64
+    assert bool(sol.converged) and int(sol.status) == Status.CONVERGED
+    assert float(sol.expected_improvement) < 1e-12
+
+
+# --- locomotion problems ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("gait_name", ["trot", "bound"])
+def test_gaits_converge_hold_height_and_follow_command(gait_name):
+    gait = {"trot": trot(), "bound": bound()}[gait_name]
+    T = 250
+    cmds = jnp.array([[0.6, 0.0], [-0.6, 0.0], [0.0, 0.6], [0.3, -0.3]], jnp.float32)
+    x0 = jnp.zeros(12, jnp.float32).at[2].set(0.21)
+    ocps = jax.vmap(lambda v: make_problem(gait, x0, v, T))(cmds)
+    sol = jax.jit(jax.vmap(lambda o: solve(o, x0, max_iterations=150)))(ocps)
+    assert bool(jnp.all(sol.converged)), np.asarray(sol.status)
+    z = np.asarray(sol.xs[:, :, 2])
+    height_tol = 0.03 if gait_name == "trot" else 0.04
+    assert np.abs(z - 0.21).max() < height_tol
+    # Mean horizontal velocity over the middle of the horizon (whole gait cycles, after the
+    # planned velocity has converged) follows the command.
+    cycle_knots = int(round(float(gait.cycle) / 0.004))
+    start = 100
+    stop = start + cycle_knots * ((200 - start) // cycle_knots)
+    v_mean = np.asarray(sol.xs[:, start:stop, 6:8]).mean(axis=1)
+    np.testing.assert_allclose(v_mean, np.asarray(cmds), atol=0.1)
+
+
+# --- bad input ----------------------------------------------------------------------------
+
+
+def test_bad_input_is_reported():
+    x0 = jnp.zeros(12).at[2].set(0.21)
+    ocp = make_problem(trot(), x0, jnp.array([0.2, 0.0]), 30)
+    with pytest.raises(ValueError, match="x0 must have shape"):
+        solve(ocp, jnp.zeros(11))
+    with pytest.raises(ValueError, match="foot_pos"):
+        solve(ocp._replace(foot_pos=ocp.foot_pos[:, :3]), x0)
+    with pytest.raises(ValueError, match="u_lb > u_ub at knot 3, control 5"):
+        solve(ocp._replace(u_lb=ocp.u_lb.at[3, 5].set(50.0)), x0)
+    with pytest.raises(ValueError, match="mass must be positive"):
+        solve(ocp._replace(mass=jnp.asarray(-1.0)), x0)
+    sol = solve(ocp, x0.at[4].set(jnp.nan))
+    assert not bool(sol.converged) and int(sol.status) == Status.NONFINITE
+    # Under vmap the bound check cannot raise: the bad member is flagged, the others solve.
+    lbs = jnp.stack([ocp.u_lb, ocp.u_lb.at[3, 5].set(50.0)])
+    ocps = jax.tree.map(lambda a: jnp.stack([a, a]), ocp)._replace(u_lb=lbs)
+    sols = jax.vmap(lambda o: solve(o, x0))(ocps)
+    assert bool(sols.converged[0]) and int(sols.status[1]) == Status.INVALID_BOUNDS
+    with pytest.raises(ValueError, match="hessian"):
+        solve(ocp, x0, hessian="newton")
+
+
+def test_force_bounds_from_contacts():
+    contact = jnp.array([[True, False, False, True]])
+    lb, ub = force_bounds(contact, fz_max=30.0, f_xy_max=18.0)
+    np.testing.assert_array_equal(ub[0], [18, 18, 30, 0, 0, 0, 0, 0, 0, 18, 18, 30])
+    np.testing.assert_array_equal(lb[0], [-18, -18, 0, 0, 0, 0, 0, 0, 0, -18, -18, 0])
