@@ -33,6 +33,7 @@ from vnqp.qp.solvers import (
 )
 
 SOLVERS = ("ipm", "jaxopt")
+_TEST_INERTIA = (0.04, 0.10, 0.12)  # placeholder default [kg m²]; pass the robot's inertia
 
 
 @struct.dataclass
@@ -52,7 +53,7 @@ class ForceQPParams:
     """
 
     mass: float = 2.5
-    inertia: jax.Array = struct.field(default_factory=lambda: jnp.diag(jnp.array([0.04, 0.1, 0.12])))
+    inertia: jax.Array = struct.field(default_factory=lambda: jnp.diag(jnp.array(_TEST_INERTIA)))
     dt: float = 0.004
     mu: float = 0.6
     fz_max: float = 30.0

@@ -1,7 +1,8 @@
 """Projection of a square matrix onto the positive-definite cone (paper §"Learning the value
 function gradient and Hessian", DESIGN §6).
 
-``project_psd(H, floor) = U diag(max(λ, floor)) Uᵀ`` where ``U diag(λ) Uᵀ = ½(H + Hᵀ)``.
+``project_psd(H, floor) = U diag(max(λ, floor)) Uᵀ`` where ``U diag(λ) Uᵀ = ½(H + Hᵀ)``
+(returned as ``½(H + Hᵀ)`` exactly when no eigenvalue is below the floor).
 
 Autodiff through ``eigh`` divides by ``λ_i − λ_j`` and is NaN at repeated eigenvalues. The
 custom JVP below uses the Daleckii–Krein formula instead,
@@ -28,8 +29,10 @@ def project_psd(H: jax.Array, floor) -> jax.Array:
     Returns the projected matrix [n, n]. Differentiable in ``H`` and ``floor`` with a
     derivative that stays finite at repeated eigenvalues.
     """
-    lam, u = jnp.linalg.eigh(_sym(H))
-    return (u * jnp.maximum(lam, floor)) @ u.T
+    A = _sym(H)
+    lam, u = jnp.linalg.eigh(A)
+    # Already PD: return ½(H + Hᵀ) itself (a reconstruction would add round-off).
+    return jnp.where(lam[0] >= floor, A, (u * jnp.maximum(lam, floor)) @ u.T)
 
 
 @project_psd.defjvp
@@ -38,7 +41,8 @@ def _project_psd_jvp(primals, tangents):
     dH, dfloor = tangents
     floor = jnp.asarray(floor, H.dtype)
     dfloor = jnp.asarray(dfloor, H.dtype)
-    lam, u = jnp.linalg.eigh(_sym(H))
+    A = _sym(H)
+    lam, u = jnp.linalg.eigh(A)
     f = jnp.maximum(lam, floor)
     fp = (lam > floor).astype(H.dtype)
     diff = lam[:, None] - lam[None, :]
@@ -51,7 +55,7 @@ def _project_psd_jvp(primals, tangents):
     )
     da = u.T @ _sym(dH) @ u
     dout = u @ (k * da + jnp.diag((1.0 - fp) * dfloor)) @ u.T
-    return (u * f) @ u.T, dout
+    return jnp.where(lam[0] >= floor, A, (u * f) @ u.T), dout
 
 
 def min_eigenvalue(H: jax.Array) -> jax.Array:

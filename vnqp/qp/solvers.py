@@ -243,26 +243,65 @@ def _eq_qp_refined(f: _EqKKT, pmv, q, h, n_refine: int):
     return x, lam
 
 
-def _active_set(s, lam, row_mask):
-    """Active rows [24] from an interior iterate; apex feet become rows 0, 2, 4."""
-    act = ((s < lam) & row_mask).reshape(4, ROWS_PER_FOOT)
+def _normalise(act, row_mask):
+    """Apex rule on an active set [24]: two opposite friction faces or Fz ≥ 0 => rows 0, 2, 4."""
+    act = act.reshape(4, ROWS_PER_FOOT)
     apex = (act[:, 0] & act[:, 1]) | (act[:, 2] & act[:, 3]) | act[:, 4]
     act = jnp.where(apex[:, None], _APEX_ROWS[None, :], act)
     return (act & row_mask.reshape(4, ROWS_PER_FOOT)).ravel(), apex
 
 
-def _certify(P, q, G, h, row_mask, mu, x, lam, active, apex, tol):
-    """True if (x, λ) is primal feasible and dual feasible on the active set (``tol`` scaled)."""
-    viol = jnp.max(jnp.where(row_mask, G @ x - h, -jnp.inf), initial=0.0)
-    primal_ok = viol <= tol * (1.0 + jnp.max(jnp.abs(h)))
-    grad = (P @ x + q).reshape(4, 3)
+def _offences(P, q, G, h, row_mask, mu, x, lam, active, apex, pmv):
+    """Scaled KKT offences of (x, λ) on an active set: per row [24] (violation of an inactive
+    row, or −λ of an active face) and per foot [4] (apex dual-cone defect)."""
+    pscale = 1.0 + jnp.max(jnp.abs(h))
     dscale = 1.0 + jnp.max(jnp.abs(q))
-    lam_f = lam.reshape(4, ROWS_PER_FOOT)
-    face_ok = jnp.all(jnp.where(apex[:, None], True, lam_f >= -tol * dscale))
+    viol = jnp.where(row_mask & ~active, (G @ x - h) / pscale, -jnp.inf)
+    apex_rows = jnp.repeat(apex, ROWS_PER_FOOT)
+    neg = jnp.where(active & ~apex_rows, -lam / dscale, -jnp.inf)
+    grad = (pmv(x) + q).reshape(4, 3)
     cone = grad[:, 2] - mu * (jnp.abs(grad[:, 0]) + jnp.abs(grad[:, 1]))
     on = row_mask.reshape(4, ROWS_PER_FOOT)[:, 0]
-    apex_ok = jnp.all(jnp.where(apex & on, cone >= -tol * dscale, True))
-    return primal_ok & face_ok & apex_ok & jnp.all(jnp.isfinite(x))
+    cone_off = jnp.where(apex & on, -cone / dscale, -jnp.inf)
+    return jnp.maximum(viol, neg), cone_off
+
+
+class _PolishState(NamedTuple):
+    active: jax.Array
+    nxt: jax.Array
+    x: jax.Array
+    lam: jax.Array
+    fac: "_EqKKT"
+    ok: jax.Array
+    k: jax.Array
+
+
+def _polish(P, q, G, h, row_mask, mu, L, pmv, active0, n_refine, n_repair, tol):
+    """Equality-KKT solves on a repaired active set. Each pass solves on the current set and,
+    if the worst scaled offence exceeds ``tol``, fixes it (add the most violated row, drop
+    the most negative multiplier, or release an apex foot); at most ``n_repair`` repairs."""
+
+    def solve(active):
+        active, apex = _normalise(active, row_mask)
+        fac = _eq_factor(L, G, active)
+        x, lam = _eq_qp_refined(fac, pmv, q, h, n_refine)
+        rows, feet = _offences(P, q, G, h, row_mask, mu, x, lam, active, apex, pmv)
+        worst = jnp.maximum(jnp.max(rows), jnp.max(feet))
+        ok = (worst <= tol) & jnp.all(jnp.isfinite(x))
+        # the repair, applied on the next pass if not ok
+        fix_row = jnp.argmax(rows)
+        flip = active.at[fix_row].set(~active[fix_row])
+        foot = jnp.argmax(feet)
+        release = active.reshape(4, ROWS_PER_FOOT).at[foot].set(False).ravel()
+        nxt = jnp.where(jnp.max(feet) > jnp.max(rows), release, flip)
+        return active, nxt, x, lam, fac, ok
+
+    def body(st):
+        return _PolishState(*solve(st.nxt), st.k + 1)
+
+    st = _PolishState(*solve(active0), jnp.zeros((), jnp.int32))
+    st = lax.while_loop(lambda st: (~st.ok) & (st.k < n_repair), body, st)
+    return st
 
 
 def _clip_to_pyramid(x, row_mask, mu, fz_max):
@@ -279,25 +318,24 @@ def _clip_to_pyramid(x, row_mask, mu, fz_max):
 def _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol):
     fz_max = h[5]
     st = interior_point(P, q, G, h, row_mask, max_iter, tol)
-    active, apex = _active_set(st.s, st.lam, row_mask)
     L = jnp.linalg.cholesky(P)
-    fac = _eq_factor(L, G, active)
+    f32 = P.dtype == jnp.float32
     if factors is None:
-        x_pol, lam_pol = _eq_solve(fac, q, h)
+        pmv, n_refine = (lambda x: P @ x), 0
     else:
         b_f, hp, d = factors
-        pmv = lambda x: b_f.T @ (hp @ (b_f @ x)) + d * x
-        x_pol, lam_pol = _eq_qp_refined(fac, pmv, q, h, 3 if P.dtype == jnp.float32 else 1)
-    cert_tol = 1e3 * jnp.finfo(P.dtype).eps ** 0.5 if P.dtype == jnp.float32 else 1e-7
-    ok = _certify(P, q, G, h, row_mask, mu, x_pol, lam_pol, active, apex, cert_tol)
-    x = jnp.where(ok, x_pol, st.x)
-    lam = jnp.where(ok, lam_pol, st.lam)
+        pmv, n_refine = (lambda x: b_f.T @ (hp @ (b_f @ x)) + d * x), (2 if f32 else 1)
+    active0 = (st.s < st.lam) & row_mask
+    cert_tol = 1e-5 if f32 else 1e-10
+    pol = _polish(P, q, G, h, row_mask, mu, L, pmv, active0, n_refine, 4, cert_tol)
+    x = jnp.where(pol.ok, pol.x, st.x)
+    lam = jnp.where(pol.ok, pol.lam, st.lam)
     x = _clip_to_pyramid(x, row_mask, mu, fz_max)
     # A certified polish is exact whatever the IPM's own stopping test said.
     failed = int(QPStatus.POLISH_FAILED) | jnp.where(st.done, 0, int(QPStatus.MAX_ITER))
-    status = jnp.where(ok, 0, failed)
-    sol = QPSolution(x, lam, active, status.astype(jnp.int32), st.it)
-    return sol, fac
+    status = jnp.where(pol.ok, 0, failed)
+    sol = QPSolution(x, lam, pol.active, status.astype(jnp.int32), st.it + pol.k)
+    return sol, pol.fac
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(7, 8))
