@@ -1,0 +1,3 @@
+name: pace
+cycle: 0.4
+stance_fraction: 0.5

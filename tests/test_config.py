@@ -1,0 +1,72 @@
+"""Hydra configs: every group composes, schemas reject bad keys/types, values are validated,
+and the main job runs at a tiny scale through the real entry point."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.errors import ConfigCompositionException
+from omegaconf.errors import ValidationError
+
+from vnqp.cli import CONF_DIR, to_config
+from vnqp.config import Config
+
+GROUPS = {"gait": ["trot", "bound", "pace", "pronk"], "ocp": ["default"],
+          "experiment": ["full_hessian_x64"]}
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=overrides)
+
+
+@pytest.mark.parametrize("group,option", [(g, o) for g, opts in GROUPS.items() for o in opts])
+def test_every_config_option_composes_and_validates(group, option):
+    cfg = to_config(_compose([f"{group}={option}"]))
+    assert isinstance(cfg, Config)
+    if group == "gait":
+        assert cfg.gait.name == option
+    if group == "experiment":
+        assert cfg.x64 and cfg.ocp.hessian == "full"
+
+
+def test_defaults_match_design():
+    cfg = to_config(_compose([]))
+    assert cfg.gait.name == "trot" and cfg.gait.cycle == 0.4
+    assert cfg.horizon() == 250 and cfg.ocp.dt == 0.004
+    assert cfg.ocp.q[2] == 1e4 and cfg.ocp.r == 1e-3 and cfg.ocp.fz_max == 30.0
+
+
+def test_unknown_key_and_wrong_type_fail_at_compose():
+    with pytest.raises(ConfigCompositionException, match="ocp.horizon_cylces"):
+        _compose(["ocp.horizon_cylces=3"])
+    with pytest.raises((ValidationError, ConfigCompositionException), match="max_iterations"):
+        _compose(["ocp.max_iterations=lots"])
+
+
+@pytest.mark.parametrize("override,field", [
+    ("gait.name=gallop", "gait.name"), ("gait.cycle=-1", "gait.cycle"),
+    ("commands=[[0.9,0.0]]", "commands"), ("ocp.hessian=newton", "ocp.hessian"),
+    ("ocp.fz_max=0", "ocp.fz_max"),
+])
+def test_bad_values_fail_naming_the_field(override, field):
+    with pytest.raises(ValueError, match=field):
+        to_config(_compose([override]))
+
+
+def test_main_job_runs_tiny(tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    out = subprocess.run(
+        [sys.executable, "-m", "vnqp.cli", f"hydra.run.dir={tmp_path}", "ocp.horizon_cycles=0.5",
+         "commands=[[0.2,0.0],[0.0,-0.2]]"],
+        capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "BoxDDP solves" in out.stdout
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["horizon"] == 50 and len(metrics["solves"]) == 2
+    assert all(s["converged"] for s in metrics["solves"])
+    for s in metrics["solves"]:
+        assert (tmp_path / s["plot"]).stat().st_size > 10_000
