@@ -385,7 +385,7 @@ def solve_jaxopt(P, q, G, h, row_mask, mu, max_iter: int = 4000, tol: float = 1e
     x = out.params.primal[0]
     on = jnp.repeat(row_mask.reshape(4, ROWS_PER_FOOT)[:, 0], 3)
     x = jnp.where(on, x, 0.0)
-    lam = out.params.dual_ineq
+    lam = out.params.dual_eq  # multiplier of z = G x, i.e. of the bounds on z
     status = jnp.where(out.state.status == 1, 0, int(QPStatus.MAX_ITER)).astype(jnp.int32)
     active = (lam > 0) & row_mask
     return QPSolution(x.astype(dtype), lam, active, status, out.state.iter_num.astype(jnp.int32))

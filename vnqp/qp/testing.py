@@ -45,8 +45,8 @@ def velocity_matrix_np(com, foot_pos, mass=MASS, inertia=INERTIA, dt=DT):
     return dt * np.hstack(cols), dt * np.array([0, 0, -9.81, 0, 0, 0])
 
 
-def random_instances(n: int, seed: int = 0, dtype=np.float64) -> Instances:
-    """``n`` random instances: PD H (eigenvalues log-uniform in [1, 1e4], random basis),
+def random_instances(n: int, seed: int = 0, dtype=np.float64, h_decades: float = 4.0) -> Instances:
+    """``n`` random instances: PD H (eigenvalues log-uniform in [1, 10**h_decades], random basis),
     feet within ±4 cm of nominal, 2–4 feet in contact, and g = −H v* with a target v*
     reached by forces that often leave the pyramid or exceed fz_max."""
     rng = np.random.default_rng(seed)
@@ -59,7 +59,7 @@ def random_instances(n: int, seed: int = 0, dtype=np.float64) -> Instances:
         contact = np.zeros(4, bool)
         contact[rng.choice(4, k, replace=False)] = True
         q_, _ = np.linalg.qr(rng.normal(size=(6, 6)))
-        H = (q_ * 10.0 ** rng.uniform(0, 4, 6)) @ q_.T
+        H = (q_ * 10.0 ** rng.uniform(0, h_decades, 6)) @ q_.T
         v = np.concatenate([rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.5, 0.5, 3)])
         b_f, b_0 = velocity_matrix_np(com, feet)
         f_star = np.stack([rng.normal(0, 6, 4), rng.normal(0, 6, 4), rng.uniform(-8, 40, 4)], 1)
@@ -178,13 +178,22 @@ def proxqp_solver(P, q, G, h, row_mask, eps=1e-9):
     return qp
 
 
+def objective_np(inst: Instances, i: int, x, r=R):
+    """Paper objective gᵀv' + ½v'ᵀHv' + ½r|F|² of instance ``i`` at forces x [12] (float64)."""
+    g, H, v = (np.asarray(a[i], np.float64) for a in (inst.g, inst.H, inst.v))
+    b_f, b_0 = velocity_matrix_np(np.asarray(inst.com[i], np.float64),
+                                  np.asarray(inst.foot_pos[i], np.float64))
+    vn = v + b_f @ x + b_0
+    return g @ vn + 0.5 * vn @ (0.5 * (H + H.T)) @ vn + 0.5 * np.sum(r * x * x)
+
+
 def reference_batch(inst: Instances, r=R, mu=MU, fz_max=FZ_MAX):
     """Certified references for all instances: (x [N, 12], certified [N], osqp_x [N, 12])."""
     xs, oks, raw = [], [], []
     for i in range(inst.g.shape[0]):
         P, q, G, h, rm, _, _ = qp_data_np(inst, i, r, mu, fz_max)
         s = osqp_solver(P, q, G, h, rm)
-        xo = s.solve().x
+        xo = s.solve(raise_error=False).x
         x, ok, _ = kkt_reference(P, q, G, h, rm, mu, x_guess=xo)
         xs.append(x)
         oks.append(ok)
