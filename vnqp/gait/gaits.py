@@ -54,6 +54,8 @@ def pronk(cycle: float = 0.4, stance_fraction: float = 0.5) -> Gait:
 
 
 GAITS = {"trot": trot, "bound": bound, "pace": pace, "pronk": pronk}
+# Largest commanded speed [m/s] each gait is generated and evaluated at (paper: 0.6).
+MAX_SPEED = {"trot": 0.6, "bound": 0.6, "pace": 0.6, "pronk": 0.6}
 
 
 def get_gait(name: str, **kwargs) -> Gait:

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vnqp.dynamics import GRAVITY, NU, NX, CentroidalParams, centroidal_dynamics
-from vnqp.gait import Gait, plan_footholds
+from vnqp.gait import FootPlan, Gait, plan_footholds
 from vnqp.ocp import ddp as _ddp
 from vnqp.ocp.ddp import BoxDDPOptions, BoxDDPSolution, boxddp
 from vnqp.robot import solo12_constants
@@ -102,8 +102,7 @@ def reference_state(v_cmd, horizon: int, com_height=COM_HEIGHT, dtype=None):
 
 
 def make_problem(gait: Gait, x0, v_cmd, horizon: int, *, mass=None, inertia=None,
-                 shoulders=None,
-                 phase=0.0, dt=0.004, q=DEFAULT_Q, q_final=None, r=DEFAULT_R,
+                 shoulders=None, phase=0.0, dt=0.004, q=DEFAULT_Q, q_final=None, r=DEFAULT_R,
                  fz_max=FZ_MAX, f_xy_max=F_XY_MAX, com_height=COM_HEIGHT) -> CentroidalOCP:
     """A locomotion OCP from state ``x0`` [12] under command ``v_cmd`` [2] (jit/vmap-able).
 
@@ -112,22 +111,33 @@ def make_problem(gait: Gait, x0, v_cmd, horizon: int, *, mass=None, inertia=None
     ``inertia`` [3, 3] and ``shoulders`` [4, 3] (the neutral footholds relative to the CoM)
     default to Solo12's (:func:`vnqp.robot.solo12_constants`: ``nominal_feet``).
     """
-    if mass is None or inertia is None or shoulders is None:
+    if shoulders is None:
+        shoulders = solo12_constants().nominal_feet
+    x0 = jnp.asarray(x0)
+    plan = plan_footholds(gait, phase, x0[0:3], x0[6:9], jnp.asarray(v_cmd, x0.dtype),
+                          shoulders, horizon, dt)
+    return problem_from_plan(plan, v_cmd, mass=mass, inertia=inertia, dt=dt, q=q,
+                             q_final=q_final, r=r, fz_max=fz_max, f_xy_max=f_xy_max,
+                             com_height=com_height, dtype=x0.dtype)
+
+
+def problem_from_plan(plan: FootPlan, v_cmd, *, mass=None, inertia=None, dt=0.004, q=DEFAULT_Q,
+                      q_final=None, r=DEFAULT_R, fz_max=FZ_MAX, f_xy_max=F_XY_MAX,
+                      com_height=COM_HEIGHT, dtype=None) -> CentroidalOCP:
+    """The OCP over a foothold plan (horizon = the plan's), reference ``x̂`` from ``v_cmd``."""
+    if mass is None or inertia is None:
         robot = solo12_constants()
         mass = robot.mass if mass is None else mass
         inertia = robot.inertia if inertia is None else inertia
-        shoulders = robot.nominal_feet if shoulders is None else shoulders
-    x0 = jnp.asarray(x0)
-    dtype = x0.dtype
-    plan = plan_footholds(gait, phase, x0[0:3], x0[6:9], jnp.asarray(v_cmd, dtype), shoulders,
-                          horizon, dt)
+    dtype = dtype or plan.foot_pos.dtype
+    horizon = plan.foot_pos.shape[0]
     q = jnp.broadcast_to(jnp.asarray(q, dtype), (NX,))
     q_final = 10.0 * q if q_final is None else jnp.broadcast_to(jnp.asarray(q_final, dtype), (NX,))
     u_lb, u_ub = force_bounds(plan.contact, fz_max, f_xy_max)
     return CentroidalOCP(
         mass=jnp.asarray(mass, dtype), inertia=jnp.asarray(inertia, dtype),
         dt=jnp.asarray(dt, dtype), foot_pos=plan.foot_pos.astype(dtype), contact=plan.contact,
-        x_ref=reference_state(v_cmd, horizon, com_height, dtype),
+        x_ref=reference_state(jnp.asarray(v_cmd, dtype), horizon, com_height, dtype),
         q=q, q_final=q_final, r=jnp.broadcast_to(jnp.asarray(r, dtype), (NU,)),
         u_lb=u_lb.astype(dtype), u_ub=u_ub.astype(dtype))
 

@@ -1,0 +1,190 @@
+"""Dataset generation: counts, targets against direct solves, warm start, resume, corruption,
+determinism, 1 vs 2 devices, config errors."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vnqp.data import (
+    CorruptDatasetError,
+    DataConfig,
+    Problem,
+    features,
+    generate,
+    load_dataset,
+    save_dataset,
+)
+from vnqp.gait import contact_schedule, trot
+from vnqp.ocp import force_bounds, make_problem, solve
+
+# Tiny: long 1 cycle (100 knots), short 0.5 cycle (50 knots) from each of 10 knots.
+TINY = DataConfig(num_long=3, seed=7, long_cycles=1.0, short_cycles=0.5, sample_cycles=0.1,
+                  shard_long=1, tolerance=1e-12, cold_start_probe=8, batch_short=16)
+PROBLEM = Problem()
+
+
+def _quiet(*_):
+    pass
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    return generate(TINY, PROBLEM, log=_quiet)
+
+
+def test_counts_and_finiteness(tiny):
+    m = tiny.manifest
+    knots = PROBLEM.knots(TINY.sample_cycles)
+    assert m["counts"]["attempted"] == TINY.num_long * knots
+    assert len(tiny) == m["counts"]["attempted"] - m["counts"]["failed"]
+    assert m["counts"]["failed"] <= 0.1 * m["counts"]["attempted"]
+    for name, a in tiny.arrays().items():
+        assert a.shape[0] == len(tiny), name
+        assert np.all(np.isfinite(a.astype(float))), name
+    assert tiny.features.shape == (len(tiny), 32) and tiny.Vvv.shape == (len(tiny), 6, 6)
+    np.testing.assert_allclose(tiny.Vvv, np.swapaxes(tiny.Vvv, 1, 2), rtol=0, atol=0)
+    assert tiny.g.dtype == np.float64  # float64 by default
+    # Every sample's (traj_id, knot) is unique and within the sampled range.
+    pairs = set(zip(tiny.traj_id.tolist(), tiny.knot.tolist(), strict=True))
+    assert len(pairs) == len(tiny) and tiny.knot.max() < knots
+
+
+def test_warm_start_reduces_iterations(tiny):
+    w = tiny.manifest["warm_start"]
+    assert w["n"] >= 4
+    assert w["warm_mean_iterations"] < w["cold_mean_iterations"]
+
+
+def test_targets_match_direct_solve(tiny):
+    """Rebuild sampled short problems from the public API, solve cold, recompute targets."""
+    rng = np.random.default_rng(0)
+    Tl, Ts = PROBLEM.knots(TINY.long_cycles), PROBLEM.knots(TINY.short_cycles)
+    from vnqp.data import sample_long
+
+    x0_long, v_long = sample_long(TINY, PROBLEM)
+    with jax.enable_x64(True):
+        for i in rng.choice(len(tiny), 4, replace=False):
+            j, t = int(tiny.traj_id[i]), int(tiny.knot[i])
+            long = make_problem(trot(), jnp.asarray(x0_long[j]), jnp.asarray(v_long[j]), Tl)
+            sched = contact_schedule(trot(), 0.0, Tl, 0.004)
+            np.testing.assert_array_equal(sched.contact, long.contact)
+            lb, ub = force_bounds(long.contact[t:t + Ts])
+            short = long._replace(foot_pos=long.foot_pos[t:t + Ts],
+                                  contact=long.contact[t:t + Ts],
+                                  x_ref=long.x_ref[t:t + Ts + 1], u_lb=lb, u_ub=ub)
+            x0 = jnp.asarray(tiny.x0[i])
+            sol = solve(short, x0, tolerance=1e-12, max_iterations=300, hessian="full")
+            assert bool(sol.converged)
+            Vx1, Vxx1, xs1 = np.asarray(sol.Vx[1]), np.asarray(sol.Vxx[1]), np.asarray(sol.xs[1])
+            g_ref = Vx1[6:] - Vxx1[6:, 6:] @ xs1[6:]
+            np.testing.assert_allclose(tiny.g[i], g_ref, rtol=1e-5,
+                                       atol=1e-6 * np.abs(g_ref).max())
+            np.testing.assert_allclose(tiny.Vvv[i], Vxx1[6:, 6:], rtol=1e-5,
+                                       atol=1e-6 * np.abs(Vxx1).max())
+            phi = features(x0, short.foot_pos[0], short.contact[0], jnp.asarray(v_long[j]),
+                           sched.time_to_switch[t])
+            np.testing.assert_allclose(tiny.features[i], phi, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(tiny.cost[i], float(sol.cost), rtol=1e-9)
+
+
+def test_deterministic_for_fixed_seed(tiny):
+    again = generate(TINY, PROBLEM, log=_quiet)
+    for name, a in tiny.arrays().items():
+        np.testing.assert_array_equal(a, getattr(again, name), err_msg=name)
+    other = generate(dataclasses.replace(TINY, seed=8), PROBLEM, log=_quiet)
+    assert not np.allclose(other.x0[:5], tiny.x0[:5])
+
+
+class _Kill(Exception):
+    pass
+
+
+def test_kill_resume_and_corrupt_shard(tiny, tmp_path):
+    out = str(tmp_path / "ds")
+
+    def kill_after_first_shard(msg):
+        if msg.startswith("[datagen] shard 1/"):
+            raise _Kill
+
+    with pytest.raises(_Kill):
+        generate(TINY, PROBLEM, out_dir=out, log=kill_after_first_shard)
+    assert os.path.exists(os.path.join(out, "shard_00000.npz"))
+    assert not os.path.exists(os.path.join(out, "shard_00001.npz"))
+    with pytest.raises(CorruptDatasetError, match="did not finish"):
+        load_dataset(out)
+    first = os.stat(os.path.join(out, "shard_00000.npz")).st_mtime_ns
+    logs = []
+    resumed = generate(TINY, PROBLEM, out_dir=out, log=logs.append)
+    assert any("resuming" in m for m in logs)
+    assert not any(m.startswith("[datagen] shard 1/") for m in logs), "shard 0 was redone"
+    assert os.stat(os.path.join(out, "shard_00000.npz")).st_mtime_ns == first
+    for name, a in tiny.arrays().items():
+        np.testing.assert_array_equal(a, getattr(resumed, name), err_msg=name)
+    loaded = load_dataset(out)
+    for name, a in tiny.arrays().items():
+        np.testing.assert_array_equal(a, getattr(loaded, name), err_msg=name)
+    assert loaded.manifest_hash == resumed.manifest_hash
+    # Readable without vnqp: plain numpy.
+    with np.load(os.path.join(out, "shard_00001.npz")) as z:
+        assert z["g"].shape[1] == 6
+    # Truncate a shard: detected on load, regenerated on resume.
+    path = os.path.join(out, "shard_00001.npz")
+    with open(path, "r+b") as f:
+        f.truncate(os.path.getsize(path) // 2)
+    with pytest.raises(CorruptDatasetError, match="shard_00001.npz"):
+        load_dataset(out)
+    logs = []
+    fixed = generate(TINY, PROBLEM, out_dir=out, log=logs.append)
+    assert any("shard_00001.npz" in m and "regenerating" in m for m in logs)
+    np.testing.assert_array_equal(fixed.g, tiny.g)
+    # Another config into the same directory is refused.
+    with pytest.raises(ValueError, match="another config"):
+        generate(dataclasses.replace(TINY, seed=1), PROBLEM, out_dir=out, log=_quiet)
+    # save_dataset / load_dataset round trip of an in-memory dataset.
+    save_dataset(tiny, str(tmp_path / "saved"), shard_size=7)
+    back = load_dataset(str(tmp_path / "saved"))
+    np.testing.assert_array_equal(back.Vvv, tiny.Vvv)
+    with open(tmp_path / "saved" / "manifest.json") as f:
+        assert json.load(f)["num_shards"] == -(-len(tiny) // 7)
+
+
+def test_two_devices_give_the_same_dataset(tiny, tmp_path):
+    script = textwrap.dedent(f"""
+        import dataclasses, jax, numpy as np
+        assert jax.local_device_count() == 2, jax.devices()
+        from vnqp.data import DataConfig, Problem, generate
+        cfg = DataConfig(**{dataclasses.asdict(TINY)!r})
+        ds = generate(cfg, Problem(), log=lambda *a: None)
+        np.savez({str(tmp_path / 'two.npz')!r}, **ds.arrays())
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         env=env, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    with np.load(tmp_path / "two.npz") as z:
+        for name, a in tiny.arrays().items():
+            np.testing.assert_allclose(z[name], a, rtol=1e-9, atol=1e-9, err_msg=name)
+
+
+@pytest.mark.parametrize("change,field", [
+    ({"num_long": -1}, "data.num_long"), ({"shard_long": 0}, "data.shard_long"),
+    ({"sample_cycles": 2.0}, "data.sample_cycles"), ({"hessian": "exact"}, "data.hessian"),
+    ({"v_max": 0.9}, "data.v_max"),
+])
+def test_bad_config_fails_at_start(change, field):
+    with pytest.raises(ValueError, match=field):
+        generate(dataclasses.replace(TINY, **change), PROBLEM, log=_quiet)
+
+
+def test_unknown_gait_fails_at_start():
+    with pytest.raises(ValueError, match="gallop"):
+        generate(TINY, Problem(gait_name="gallop"), log=_quiet)

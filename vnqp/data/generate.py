@@ -1,0 +1,367 @@
+"""Batch dataset generation: warm-started short-horizon BoxDDP (DESIGN §4).
+
+1. Sample ``num_long`` initial states (uniform within ±init ranges of standing) and
+   commands (uniform direction, |v_cmd| uniform in [0, v_max]); build the gait's schedule
+   and Raibert footholds and solve the long problems (``long_cycles``) as vmapped batches.
+2. From every knot ``t`` of a long solution's first ``sample_cycles``, solve the short
+   problem (``short_cycles``) from ``x_long[t]`` over the same footholds, warm-started
+   from the long controls ``u_long[t:]``.
+3. Keep per converged short solve the features φ(x0), the targets (g, Vvv) at knot 1, and
+   what re-poses its QP (x0, foot_pos, contact at knot 0, v_cmd), plus traj_id, knot,
+   iterations and cost. Unconverged or non-finite solves are counted, never stored.
+
+Work is split into shards of ``shard_long`` long trajectories; each shard depends only on
+the config (not on the order it runs in), so an interrupted run resumes shard by shard.
+Every batch axis is split over all local devices (``jax.shard_map`` over a 1-D mesh).
+"""
+
+import dataclasses
+import functools
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from vnqp.data.features import features, value_targets
+from vnqp.gait import GAITS, Gait, get_gait, plan_footholds
+from vnqp.gait.gaits import MAX_SPEED
+from vnqp.ocp import CentroidalOCP, force_bounds, gravity_compensation, problem_from_plan, solve
+from vnqp.ocp.centroidal import reference_state
+from vnqp.robot import solo12_constants
+
+SAMPLE_FIELDS = ("features", "g", "Vvv", "x0", "foot_pos", "contact", "v_cmd", "traj_id",
+                 "knot", "iterations", "cost")
+
+
+@dataclass
+class DataConfig:
+    """Dataset generation settings (the gait and OCP weights come from their own configs)."""
+
+    num_long: int = 16  # long trajectories (paper: 2048)
+    seed: int = 0
+    long_cycles: float = 4.0
+    short_cycles: float = 2.5
+    sample_cycles: float = 1.5  # knots of the long solution that start short problems
+    v_max: float = 0.6  # [m/s] largest commanded speed
+    init_pos: float = 0.02  # [m] initial CoM offset range (±)
+    init_angle: float = 0.1  # [rad]
+    init_vel: float = 0.3  # [m/s]
+    init_omega: float = 0.5  # [rad/s]
+    hessian: str = "full"  # value Hessian of the targets: "full" | "gauss_newton"
+    x64: bool = True  # float64 solves (the targets are differences of large numbers)
+    max_iterations_long: int = 200
+    max_iterations_short: int = 100
+    tolerance: float | None = None  # None: the dtype's default (1e-9 in float64)
+    shard_long: int = 8  # long trajectories per shard
+    batch_long: int = 0  # long problems per solve call; 0: sized to the device memory
+    batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
+    cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
+
+    def validate(self) -> "DataConfig":
+        for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("batch_long", "batch_short", "cold_start_probe"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("long_cycles", "short_cycles", "sample_cycles"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"data.{name} must be > 0, got {getattr(self, name)}")
+        if self.sample_cycles + self.short_cycles > self.long_cycles + 1e-9:
+            raise ValueError(
+                f"data.sample_cycles + data.short_cycles ({self.sample_cycles} + "
+                f"{self.short_cycles}) must not exceed data.long_cycles ({self.long_cycles}): "
+                "short problems reuse the long problem's footholds")
+        for name in ("v_max", "init_pos", "init_angle", "init_vel", "init_omega"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
+        if self.hessian not in ("full", "gauss_newton"):
+            raise ValueError(f"data.hessian must be 'full' or 'gauss_newton', got {self.hessian!r}")
+        return self
+
+
+@dataclass(frozen=True)
+class Problem:
+    """Everything generation needs besides DataConfig: gait and OCP settings (hashable)."""
+
+    gait_name: str = "trot"
+    cycle: float = 0.4
+    stance_fraction: float = 0.5
+    dt: float = 0.004
+    q: tuple = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
+    q_final_factor: float = 10.0
+    r: float = 1e-3
+    fz_max: float = 30.0
+    f_xy_max: float = 18.0
+    com_height: float = 0.21
+
+    def gait(self) -> Gait:
+        return get_gait(self.gait_name, cycle=self.cycle, stance_fraction=self.stance_fraction)
+
+    def knots(self, cycles: float) -> int:
+        return int(round(cycles * self.cycle / self.dt))
+
+
+def check_speed(data: DataConfig, problem: Problem) -> None:
+    """|v_cmd| must stay within what the gait supports."""
+    if problem.gait_name not in GAITS:
+        raise ValueError(f"gait.name={problem.gait_name!r} is not a known gait ({sorted(GAITS)})")
+    vmax = MAX_SPEED[problem.gait_name]
+    if data.v_max > vmax + 1e-12:
+        raise ValueError(f"data.v_max={data.v_max} m/s exceeds what gait "
+                         f"{problem.gait_name!r} supports ({vmax} m/s)")
+
+
+def config_hash(data: DataConfig, problem: Problem) -> str:
+    """Hash of every setting that changes the generated samples (not batch sizes)."""
+    d = dataclasses.asdict(data)
+    for k in ("batch_long", "batch_short", "cold_start_probe"):
+        d.pop(k)
+    blob = json.dumps({"data": d, "problem": dataclasses.asdict(problem)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+# --- sampling -----------------------------------------------------------------------------
+
+
+def sample_long(data: DataConfig, problem: Problem):
+    """Initial states [N, 12] and commands [N, 2] of all long problems (NumPy, float64)."""
+    rng = np.random.default_rng(data.seed)
+    n = data.num_long
+    lim = np.array([data.init_pos] * 3 + [data.init_angle] * 3 + [data.init_vel] * 3
+                   + [data.init_omega] * 3)
+    x0 = rng.uniform(-1.0, 1.0, (n, 12)) * lim
+    x0[:, 2] += problem.com_height
+    ang = rng.uniform(0.0, 2 * np.pi, n)
+    speed = rng.uniform(0.0, data.v_max, n)
+    v_cmd = np.stack([speed * np.cos(ang), speed * np.sin(ang)], axis=-1)
+    return x0, v_cmd
+
+
+# --- device-parallel batched map ----------------------------------------------------------
+
+
+def device_map(fn: Callable, batched, replicated=()):
+    """``jax.vmap(fn)`` over the leading axis of the pytree ``batched``, split across all
+    local devices; ``fn(batched_item, replicated)``. Returns NumPy arrays (on the host).
+
+    ``replicated`` are passed to every call unbatched. The batch is padded to a multiple of
+    the device count (repeating the last element) and the padding cut off afterwards.
+    """
+    n = jax.tree.leaves(batched)[0].shape[0]
+    ndev = jax.local_device_count()
+    pad = (-n) % ndev
+    if pad:
+        batched = jax.tree.map(
+            lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), batched)
+    call, mesh = _device_map_jit(fn, ndev)
+    if mesh is not None:
+        batched = jax.device_put(batched, NamedSharding(mesh, P("batch")))
+        replicated = jax.device_put(replicated, NamedSharding(mesh, P()))
+    out = call(batched, replicated)
+    return jax.tree.map(lambda a: np.asarray(a)[:n], out)
+
+
+@functools.cache
+def _device_map_jit(fn, ndev):
+    inner = jax.vmap(fn, in_axes=(0, None))
+
+    def call(batched, replicated):
+        return inner(batched, replicated)
+
+    if ndev == 1:
+        return jax.jit(call), None
+    mesh = Mesh(np.array(jax.local_devices()), ("batch",))
+    return jax.jit(jax.shard_map(call, mesh=mesh, in_specs=(P("batch"), P()),
+                                 out_specs=P("batch"), check_vma=False)), mesh
+
+
+def auto_batch(bytes_per_problem: float, fallback: int) -> int:
+    """Problems per call that fit in ~40% of the first device's memory (GPU), else fallback."""
+    stats = jax.devices()[0].memory_stats() or {}
+    limit = stats.get("bytes_limit")
+    if not limit:
+        return fallback
+    per_dev = max(1, int(0.4 * limit / bytes_per_problem))
+    return per_dev * jax.local_device_count()
+
+
+def _bytes_per_problem(T: int, itemsize: int) -> float:
+    # Quadratization, gains, value expansion and scan buffers: ~12 [T, 12, 12] arrays.
+    return 12 * T * 144 * itemsize * 1.5
+
+
+# --- the solves ---------------------------------------------------------------------------
+
+
+class _Statics:
+    """Hashable static settings closed over by the jitted per-problem functions."""
+
+    def __init__(self, data: DataConfig, problem: Problem):
+        self.data, self.problem = data, problem
+        self.key = (config_hash(data, problem), data.batch_long, data.batch_short)
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Statics) and self.key == other.key
+
+
+@functools.cache
+def _long_fn(st: _Statics):
+    d, p = st.data, st.problem
+    T = p.knots(d.long_cycles)
+    shoulders = jnp.asarray(solo12_constants().nominal_feet)
+    gait = p.gait()
+
+    def one(args, _):
+        x0, v_cmd = args
+        plan = plan_footholds(gait, 0.0, x0[0:3], x0[6:9], v_cmd, shoulders.astype(x0.dtype),
+                              T, p.dt)
+        qv = jnp.asarray(p.q, x0.dtype)
+        ocp = problem_from_plan(plan, v_cmd, dt=p.dt, q=qv, q_final=p.q_final_factor * qv,
+                                r=p.r, fz_max=p.fz_max, f_xy_max=p.f_xy_max,
+                                com_height=p.com_height, dtype=x0.dtype)
+        sol = solve(ocp, x0, max_iterations=d.max_iterations_long, tolerance=d.tolerance)
+        return {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
+                "iterations": sol.iterations, "foot_pos": plan.foot_pos,
+                "contact": plan.contact, "time_to_switch": plan.time_to_switch}
+
+    return one
+
+
+def _short_problem(p: Problem, long, j, t, Ts):
+    """The short OCP from knot t of long trajectory j (footholds sliced from the long plan)."""
+    dtype = long["xs"].dtype
+    fp = jax.lax.dynamic_slice_in_dim(long["foot_pos"][j], t, Ts)
+    contact = jax.lax.dynamic_slice_in_dim(long["contact"][j], t, Ts)
+    us_warm = jax.lax.dynamic_slice_in_dim(long["us"][j], t, Ts)
+    v_cmd = long["v_cmd"][j]
+    robot = solo12_constants()
+    qv = jnp.asarray(p.q, dtype)
+    u_lb, u_ub = force_bounds(contact, p.fz_max, p.f_xy_max)
+    ocp = CentroidalOCP(
+        mass=jnp.asarray(robot.mass, dtype), inertia=jnp.asarray(robot.inertia, dtype),
+        dt=jnp.asarray(p.dt, dtype), foot_pos=fp, contact=contact,
+        x_ref=reference_state(v_cmd, Ts, p.com_height, dtype), q=qv,
+        q_final=p.q_final_factor * qv, r=jnp.full(12, p.r, dtype),
+        u_lb=u_lb.astype(dtype), u_ub=u_ub.astype(dtype))
+    return ocp, long["xs"][j, t], us_warm
+
+
+@functools.cache
+def _short_fn(st: _Statics, warm: bool):
+    d, p = st.data, st.problem
+    Ts = p.knots(d.short_cycles)
+
+    def one(idx, long):
+        j, t = idx
+        ocp, x0, us_warm = _short_problem(p, long, j, t, Ts)
+        us_init = us_warm if warm else gravity_compensation(ocp.contact, ocp.mass).astype(
+            x0.dtype)
+        sol = solve(ocp, x0, us_init, max_iterations=d.max_iterations_short,
+                    tolerance=d.tolerance, hessian=d.hessian)
+        g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
+        v_cmd = long["v_cmd"][j]
+        phi = features(x0, ocp.foot_pos[0], ocp.contact[0], v_cmd, long["time_to_switch"][j, t])
+        sample = {"features": phi, "g": g, "Vvv": Vvv, "x0": x0, "foot_pos": ocp.foot_pos[0],
+                  "contact": ocp.contact[0], "v_cmd": v_cmd, "iterations": sol.iterations,
+                  "cost": sol.cost}
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for k, v in sample.items()
+                                    if k not in ("contact", "iterations")]))
+        return sample, sol.converged & finite
+
+    return one
+
+
+def solve_long(data: DataConfig, problem: Problem, log=print) -> dict:
+    """All long problems, in batches: dict of NumPy arrays [N, ...]."""
+    dtype = jnp.float64 if data.x64 else jnp.float32
+    x0, v_cmd = sample_long(data, problem)
+    st = _Statics(data, problem)
+    T = problem.knots(data.long_cycles)
+    batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
+    fn = _long_fn(st)
+    parts = []
+    t0 = time.perf_counter()
+    for a in range(0, data.num_long, batch):
+        b = min(a + batch, data.num_long)
+        out = device_map(fn, (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype)))
+        parts.append(jax.tree.map(np.asarray, out))
+        rate = b / (time.perf_counter() - t0)
+        log(f"[datagen] long problems {b}/{data.num_long} ({rate:.1f}/s), converged "
+            f"{np.mean(np.concatenate([p['converged'] for p in parts])):.1%}")
+    long = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    long["x0"], long["v_cmd"] = x0.astype(long["xs"].dtype), v_cmd.astype(long["xs"].dtype)
+    return long
+
+
+def solve_shard(data: DataConfig, problem: Problem, long: dict, lo: int, hi: int,
+                warm: bool = True, limit: int | None = None):
+    """Short solves from long trajectories [lo, hi): (samples dict, counts dict).
+
+    Long trajectories that did not converge start no short problems; their knots count as
+    failures. ``limit``: solve only the first ``limit`` short problems (for probes).
+    """
+    st = _Statics(data, problem)
+    K = problem.knots(data.sample_cycles)
+    Ts = problem.knots(data.short_cycles)
+    ok_long = np.asarray(long["converged"][lo:hi])
+    js = np.repeat(np.arange(lo, hi)[ok_long], K)
+    ts = np.tile(np.arange(K), int(ok_long.sum()))
+    if limit is not None:
+        js, ts = js[:limit], ts[:limit]
+    batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
+    dev_long = {k: jnp.asarray(long[k]) for k in ("xs", "us", "foot_pos", "contact",
+                                                   "time_to_switch", "v_cmd")}
+    fn = _short_fn(st, warm)
+    samples, valid = [], []
+    for a in range(0, js.size, batch):
+        idx = (jnp.asarray(js[a:a + batch]), jnp.asarray(ts[a:a + batch]))
+        s, ok = device_map(fn, idx, replicated=dev_long)
+        samples.append(jax.tree.map(np.asarray, s))
+        valid.append(np.asarray(ok))
+    attempted = (hi - lo) * K
+    if not samples:
+        return {}, {"attempted": attempted, "failed": attempted, "samples": 0,
+                    "failed_long": int((~ok_long).sum())}
+    s = {k: np.concatenate([p[k] for p in samples]) for k in samples[0]}
+    ok = np.concatenate(valid)
+    s["traj_id"], s["knot"] = js.astype(np.int32), ts.astype(np.int32)
+    s = {k: v[ok] for k, v in s.items()}
+    s["contact"] = s["contact"].astype(bool)
+    s["iterations"] = s["iterations"].astype(np.int32)
+    n_ok = int(ok.sum())
+    return s, {"attempted": attempted, "failed": attempted - n_ok, "samples": n_ok,
+               "failed_long": int((~ok_long).sum()),
+               "mean_iterations": float(s["iterations"].mean()) if n_ok else float("nan")}
+
+
+def warm_start_probe(data: DataConfig, problem: Problem, long: dict) -> dict:
+    """Iterations of the first ``cold_start_probe`` short problems, warm vs cold start.
+
+    Compared over the problems that converged both ways.
+    """
+    n = data.cold_start_probe
+    if n == 0:
+        return {"n": 0}
+    probe = dataclasses.replace(data, batch_short=n)
+    warm, _ = solve_shard(probe, problem, long, 0, data.num_long, warm=True, limit=n)
+    cold, _ = solve_shard(probe, problem, long, 0, data.num_long, warm=False, limit=n)
+    if not warm or not cold:
+        return {"n": 0}
+    key = lambda s: {(int(a), int(b)): int(i) for a, b, i in  # noqa: E731
+                     zip(s["traj_id"], s["knot"], s["iterations"], strict=True)}
+    w, c = key(warm), key(cold)
+    both = sorted(set(w) & set(c))
+    return {"n": len(both),
+            "warm_mean_iterations": float(np.mean([w[k] for k in both])) if both else None,
+            "cold_mean_iterations": float(np.mean([c[k] for k in both])) if both else None}
