@@ -1,0 +1,87 @@
+"""Typed configuration of the value network and its training (plain dataclasses, no Hydra).
+
+Kept free of JAX imports so :mod:`vnqp.config` can nest these as Hydra structured-config
+schemas without pulling in Flax/optax/orbax.
+"""
+
+from dataclasses import asdict, dataclass, field
+
+ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "elu", "softplus")
+
+
+@dataclass(unsafe_hash=True)
+class ValueNetConfig:
+    """Architecture: ``depth`` hidden Dense layers of ``width`` units, then a linear head.
+
+    Paper defaults: 3 × 256, tanh. ``normalize_features``: standardise φ with statistics of
+    the training split (the paper is silent on input scaling; ``False`` feeds raw φ).
+    Hashable (``unsafe_hash``) because it is a static field of :class:`ValueNetParams`;
+    do not mutate an instance that is in use.
+    """
+
+    width: int = 256
+    depth: int = 3
+    activation: str = "tanh"
+    normalize_features: bool = True
+
+    def validate(self) -> "ValueNetConfig":
+        if self.width < 1 or self.depth < 0:
+            raise ValueError(f"model width must be >= 1 and depth >= 0, got {self}")
+        if self.activation not in ACTIVATION_NAMES:
+            raise ValueError(f"model.activation={self.activation!r} is not one of "
+                             f"{ACTIVATION_NAMES}")
+        return self
+
+
+@dataclass
+class TrainConfig:
+    """Training hyperparameters (paper: Adam 3e-4, batch 128, 256 epochs, L1 loss).
+
+    ``val_fraction`` of the long trajectories (not samples) form the validation split.
+    Each epoch drops its last partial batch (``N_train // batch_size`` steps; the per-epoch
+    shuffle makes every sample count across epochs). ``checkpoint_every``: save every that
+    many epochs (and always after the last one); ``ckpt_dir=None``: no checkpoints.
+    ``restart=True``: delete checkpoints in ``ckpt_dir`` that do not match this config and
+    data instead of raising. ``log_every``: progress line period in epochs (0: silent).
+    ``scan_unroll``: ``lax.scan`` unroll of the epoch's step loop (speed only).
+    """
+
+    model: ValueNetConfig = field(default_factory=ValueNetConfig)
+    learning_rate: float = 3e-4
+    batch_size: int = 128
+    epochs: int = 256
+    val_fraction: float = 0.1
+    seed: int = 0
+    checkpoint_every: int = 16
+    max_to_keep: int = 3
+    ckpt_dir: str | None = None
+    log_dir: str | None = None
+    restart: bool = False
+    log_every: int = 1
+    scan_unroll: int = 1
+
+    def validate(self) -> "TrainConfig":
+        self.model.validate()
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate}")
+        for name in ("batch_size", "checkpoint_every", "max_to_keep", "scan_unroll"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.epochs < 0 or self.log_every < 0:
+            raise ValueError(f"epochs and log_every must be >= 0, got {self.epochs}, "
+                             f"{self.log_every}")
+        if not 0 <= self.val_fraction < 1:
+            raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        return self
+
+    def fingerprint(self) -> dict:
+        """The fields that determine the trained result up to a given epoch (for resume).
+
+        ``epochs`` is left out so a run can be extended; paths, logging, checkpoint cadence
+        and ``scan_unroll`` do not change the numbers either.
+        """
+        d = asdict(self)
+        for k in ("epochs", "checkpoint_every", "max_to_keep", "ckpt_dir", "log_dir",
+                  "restart", "log_every", "scan_unroll"):
+            d.pop(k)
+        return d
