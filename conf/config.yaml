@@ -5,6 +5,7 @@ defaults:
   - _self_
   - gait: trot
   - ocp: default
+  - data: default
   - experiment: null
 
 seed: 0
@@ -14,8 +15,9 @@ x64: false
 hydra:
   job:
     chdir: false
+  # Run directories derive from the overrides, so rerunning the same command resumes.
   run:
-    dir: outputs/${hydra.job.override_dirname}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/${hydra.job.name}/${hydra.job.override_dirname}
   sweep:
     dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.override_dirname}

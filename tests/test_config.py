@@ -15,7 +15,8 @@ from vnqp.cli import CONF_DIR, to_config
 from vnqp.config import Config
 
 GROUPS = {"gait": ["trot", "bound", "pace", "pronk"], "ocp": ["default"],
-          "experiment": ["full_hessian_x64"]}
+          "data": ["default", "paper"],
+          "experiment": ["full_hessian_x64", "paper"]}
 
 
 def _compose(overrides):
@@ -30,7 +31,8 @@ def test_every_config_option_composes_and_validates(group, option):
     if group == "gait":
         assert cfg.gait.name == option
     if group == "experiment":
-        assert cfg.x64 and cfg.ocp.hessian == "full"
+        assert (cfg.x64 and cfg.ocp.hessian == "full") if option != "paper" else \
+            cfg.data.num_long == 2048
 
 
 def test_defaults_match_design():

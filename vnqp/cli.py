@@ -1,8 +1,10 @@
 """Hydra entry points. The only module that imports Hydra/OmegaConf.
 
 ``vnqp``: the main job (so far: batched BoxDDP solves of the configured gait, with plots and
-``metrics.json`` in the run directory). The config schema is :class:`vnqp.config.Config`,
-registered in Hydra's ConfigStore, so an unknown key or a wrong type fails at start.
+``metrics.json`` in the run directory). ``vnqp-datagen``: dataset generation into
+``<run dir>/dataset``; rerun with the same overrides to resume. The config schema is
+:class:`vnqp.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
+type fails at start.
 """
 
 import os
@@ -13,6 +15,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from vnqp.config import Config, GaitConfig, OCPConfig
+from vnqp.data import DataConfig
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
 
@@ -20,6 +23,7 @@ cs = ConfigStore.instance()
 cs.store(name="config_schema", node=Config)
 cs.store(group="gait", name="gait_schema", node=GaitConfig)
 cs.store(group="ocp", name="ocp_schema", node=OCPConfig)
+cs.store(group="data", name="data_schema", node=DataConfig)
 
 
 def to_config(cfg: DictConfig) -> Config:
@@ -44,6 +48,21 @@ def _main(cfg: DictConfig) -> None:
 
 def main() -> None:
     _main()
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def _datagen(cfg: DictConfig) -> None:
+    from vnqp.data import generate
+
+    c = to_config(cfg)
+    out = os.path.join(c.out_dir, "dataset")
+    ds = generate(c.data, c.problem(), out_dir=out)
+    print(f"{len(ds)} samples in {os.path.abspath(out)}")
+
+
+def datagen() -> None:
+    """``vnqp-datagen``: generate a dataset into ``<run dir>/dataset`` (resumable)."""
+    _datagen()
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@ these dataclasses before calling library code. :meth:`Config.validate` checks va
 
 from dataclasses import dataclass, field
 
+from vnqp.data import DataConfig, Problem
 from vnqp.gait import GAITS
 
 
@@ -37,6 +38,7 @@ class OCPConfig:
 class Config:
     gait: GaitConfig = field(default_factory=GaitConfig)
     ocp: OCPConfig = field(default_factory=OCPConfig)
+    data: DataConfig = field(default_factory=DataConfig)
     seed: int = 0
     # Commanded velocities [m/s] of the demo solves, one [vx, vy] each.
     commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0], [0.6, 0.0],
@@ -69,7 +71,15 @@ class Config:
                 raise ValueError(f"commands[{i}] must be [vx, vy], got {c}")
             if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
                 raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
+        self.data.validate()
         return self
+
+    def problem(self) -> Problem:
+        """The gait and OCP settings dataset generation needs."""
+        g, o = self.gait, self.ocp
+        return Problem(gait_name=g.name, cycle=g.cycle, stance_fraction=g.stance_fraction,
+                       dt=o.dt, q=tuple(o.q), q_final_factor=o.q_final_factor, r=o.r,
+                       fz_max=o.fz_max, f_xy_max=o.f_xy_max, com_height=o.com_height)
 
     def horizon(self) -> int:
         """Horizon in knots."""
