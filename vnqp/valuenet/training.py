@@ -201,7 +201,11 @@ def _init_opt_state(net, learning_rate):
 
 def _manager(ckpt_dir: str, max_to_keep: int | None = 3, create: bool = True):
     opts = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create)
-    return ocp.CheckpointManager(os.path.abspath(ckpt_dir), options=opts)
+    handlers = {"params": ocp.StandardCheckpointHandler(),
+                "opt_state": ocp.StandardCheckpointHandler(),
+                "meta": ocp.JsonCheckpointHandler()}
+    return ocp.CheckpointManager(os.path.abspath(ckpt_dir), options=opts,
+                                 item_handlers=handlers)
 
 
 def _read_meta(mngr, step: int) -> dict:
@@ -275,22 +279,24 @@ def _abstract_net(config: ValueNetConfig, feature_dim: int, dtype):
                           jax.random.PRNGKey(0))
 
 
+def _shapes(tree) -> dict:
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {jax.tree_util.keystr(k): tuple(a.shape) for k, a in flat}
+
+
 def _restore_arrays(mngr, step: int, path: str, items: dict):
-    try:
-        out = mngr.restore(step, args=ocp.args.Composite(
-            **{k: ocp.args.StandardRestore(v) for k, v in items.items()}))
-    except (ValueError, KeyError, TypeError) as e:
+    """Restore ``items`` ({name: target tree}) after checking the stored parameter shapes."""
+    stored = mngr.item_metadata(step)["params"]
+    stored = _shapes(getattr(stored, "tree", stored))
+    want = _shapes(items["params"])
+    if stored != want:
+        diff = [f"{k}: stored {stored.get(k)}, architecture {want.get(k)}"
+                for k in sorted(set(stored) | set(want)) if stored.get(k) != want.get(k)]
         raise CheckpointMismatchError(
-            f"checkpoint {path} (epoch {step}): stored arrays do not have the shapes of the "
-            f"architecture in its metadata: {e}") from e
-    for k, abstract in items.items():
-        got = jax.tree_util.tree_map(lambda a: tuple(a.shape), out[k])
-        want = jax.tree_util.tree_map(lambda a: tuple(a.shape), abstract)
-        if got != want:
-            raise CheckpointMismatchError(
-                f"checkpoint {path} (epoch {step}): stored {k} shapes {got} differ from the "
-                f"architecture's {want}")
-    return out
+            f"checkpoint {path} (epoch {step}): stored parameter shapes differ from the "
+            f"architecture in its metadata: " + "; ".join(diff))
+    return mngr.restore(step, args=ocp.args.Composite(
+        **{k: ocp.args.StandardRestore(v) for k, v in items.items()}))
 
 
 def _param_dtype(name: str):
