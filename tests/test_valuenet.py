@@ -258,3 +258,19 @@ def test_epochs_do_not_retrace(tiny_data):
     train(TrainConfig(model=ValueNetConfig(width=12, depth=1), epochs=4, batch_size=32,
                       log_every=0), tiny_data)
     assert train_mod._train_epoch._cache_size() == before + 1
+
+
+@pytest.mark.slow
+def test_paper_architecture_learns_paper_shaped_data():
+    """3 × 256 tanh, Adam 3e-4, batch 128 on 61k samples with F = 32, 16 epochs (~20 s).
+
+    Measured (CPU, seed 0): relative L1 0.099 (g), 0.012 (V^vv) on fresh trajectories.
+    """
+    ds = synthetic_dataset(2048, 30, feature_dim=32, seed=0)
+    res = train(TrainConfig(epochs=16, log_every=0), ds)
+    fresh = synthetic_dataset(200, 30, feature_dim=32, seed=9)
+    g_true, v_true = target_function(32)(fresh.features)
+    g, v = (np.asarray(a, np.float64) for a in predict(res.params, fresh.features))
+    assert np.abs(g - g_true).sum() / np.abs(g_true).sum() < 0.13
+    assert np.abs(v - v_true).sum() / np.abs(v_true).sum() < 0.02
+    assert res.metrics[-1]["val_r2_g"] > 0.97 and res.metrics[-1]["val_r2_vvv"] > 0.9

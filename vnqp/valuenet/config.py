@@ -43,7 +43,8 @@ class TrainConfig:
     many epochs (and always after the last one); ``ckpt_dir=None``: no checkpoints.
     ``restart=True``: delete checkpoints in ``ckpt_dir`` that do not match this config and
     data instead of raising. ``log_every``: progress line period in epochs (0: silent).
-    ``scan_unroll``: ``lax.scan`` unroll of the epoch's step loop (speed only).
+    ``scan_unroll``: ``lax.scan`` unroll of the epoch's step loop (a speed knob; it may
+    change float rounding, so keep it fixed across a resume for a bit-identical result).
     """
 
     model: ValueNetConfig = field(default_factory=ValueNetConfig)

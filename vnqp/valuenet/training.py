@@ -25,7 +25,6 @@ import functools
 import hashlib
 import json
 import os
-import shutil
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -475,9 +474,8 @@ def train(cfg: TrainConfig, dataset, *,
                         raise CheckpointMismatchError(
                             f"{e}. Use another ckpt_dir, or restart=True to discard these "
                             f"checkpoints and train from scratch") from None
-                    mngr.close()
-                    shutil.rmtree(ckpt_path)
-                    mngr = _manager(ckpt_path, cfg.max_to_keep)
+                    for step in mngr.all_steps():  # only orbax's step dirs, nothing else
+                        mngr.delete(step)
                     latest = None
             if latest is not None:
                 resume = latest
