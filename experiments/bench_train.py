@@ -172,6 +172,8 @@ def main():
         "projected_full_schedule_paper_samples_s": overhead + per_epoch * scale
         * (PAPER_EPOCHS - 1),
         "actual_full_schedule_s": wall if args.full else None,
+        "note": "wall_s includes normalising, hashing, validation, metrics and checkpoints, "
+                "not compilation (the scan benchmark compiled the same epoch function)",
     }
     print(f"train(): {record['train']['steps_per_s']:,.0f} steps/s, epoch {per_epoch:.2f} s; "
           f"256 epochs: projected {projected:.0f} s"
