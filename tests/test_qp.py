@@ -90,7 +90,8 @@ def test_project_psd():
             assert np.isfinite(np.asarray(jac)).all() and np.isfinite(np.asarray(jrev)).all()
         # at distinct eigenvalues straddling the floor: finite differences
         h = jnp.asarray((q_ * np.array([-2.0, -0.5, 0.3, 1.0, 2.0, 4.0])) @ q_.T)
-        jax.test_util.check_grads(lambda m: project_psd(m, 0.1), (h,), order=1, modes=["fwd", "rev"])
+        jax.test_util.check_grads(lambda m: project_psd(m, 0.1), (h,), order=1,
+                                  modes=["fwd", "rev"])
 
 
 def _instance(seed=3, dtype=np.float64):

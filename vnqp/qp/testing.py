@@ -151,6 +151,20 @@ def kkt_reference(P, q, G, h, row_mask, mu=MU, x_guess=None, tol=1e-9, max_repai
     return x, False, active
 
 
+def triu_csc(P):
+    """Upper triangle of P [n, n] as CSC with the full dense pattern (explicit zeros kept), so
+    that OSQP's ``update(Px=...)`` works for every instance."""
+    import scipy.sparse as sp
+
+    n = P.shape[0]
+    i, j = np.triu_indices(n)
+    m = sp.coo_matrix((P[i, j] + 0.0, (i, j)), shape=(n, n)).tocsc()
+    if m.nnz != i.size:  # scipy dropped zeros: rebuild with the pattern forced
+        m = sp.csc_matrix((np.ones(i.size), (i, j)), shape=(n, n))
+        m.data[:] = P[i[np.lexsort((i, j))], j[np.lexsort((i, j))]]
+    return m
+
+
 def osqp_solver(P, q, G, h, row_mask, eps=1e-9, polishing=True):
     """An OSQP object for one instance (swing rows unbounded): returns the solver."""
     import osqp
@@ -158,7 +172,7 @@ def osqp_solver(P, q, G, h, row_mask, eps=1e-9, polishing=True):
 
     u = np.where(row_mask, h, np.inf)
     s = osqp.OSQP()
-    s.setup(P=sp.csc_matrix(np.triu(P)), q=q, A=sp.csc_matrix(G), l=np.full(24, -np.inf), u=u,
+    s.setup(P=triu_csc(P), q=q, A=sp.csc_matrix(G), l=np.full(24, -np.inf), u=u,
             eps_abs=eps, eps_rel=eps, polishing=polishing, verbose=False, max_iter=100000)
     return s
 

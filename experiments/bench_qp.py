@@ -1,0 +1,162 @@
+"""Benchmark of the one-step force QP (DESIGN §6): accuracy against a KKT-certified float64
+reference, single-solve CPU latency (with and without a stand-in ValueNet forward pass in the
+same jitted call) beside OSQP and ProxQP on the same instances, and batched throughput.
+
+    python experiments/bench_qp.py --n 300 --batch 4096 65536 --out experiments/results/x.json
+"""
+
+import argparse
+import datetime
+import importlib.metadata as md
+import json
+import platform
+import time
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vnqp.qp import ForceQPParams, solve_force_qp
+from vnqp.qp import testing as T
+
+FIELDS = T.Instances._fields
+
+
+class StandInValueNet(nn.Module):
+    """3×256 tanh MLP, φ [35] -> [g (6), vec(V^vv) (36)] (random weights)."""
+
+    @nn.compact
+    def __call__(self, x):
+        for _ in range(3):
+            x = jnp.tanh(nn.Dense(256)(x))
+        return nn.Dense(42)(x)
+
+
+def _median_us(fn, reps):
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e6 * float(np.median(times))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=300, help="instances for latency/accuracy")
+    ap.add_argument("--reps", type=int, default=5, help="passes over the instances")
+    ap.add_argument("--batch", type=int, nargs="*", default=[4096], help="batched sizes")
+    ap.add_argument("--jaxopt-batch-max", type=int, default=4096,
+                    help="skip jaxopt in batches larger than this")
+    ap.add_argument("--x64", action="store_true", help="float64 instead of float32")
+    ap.add_argument("--out", default="experiments/results/bench_qp_cpu.json")
+    a = ap.parse_args()
+    jax.config.update("jax_enable_x64", a.x64)
+    dtype = np.float64 if a.x64 else np.float32
+    inst = T.random_instances(a.n, seed=123, dtype=dtype)
+    x_ref, certified, _ = T.reference_batch(inst)
+    params = ForceQPParams()
+    out = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "device": str(jax.devices()[0]), "platform": jax.devices()[0].platform,
+        "cpu": platform.processor() or platform.machine(),
+        "versions": {p: md.version(p) for p in ("jax", "jaxlib", "jaxopt", "osqp", "proxsuite",
+                                                "flax", "numpy")},
+        "dtype": np.dtype(dtype).name, "n_instances": a.n, "reference_certified":
+            int(certified.sum()),
+        "instances": "testing.random_instances(seed=123): cond(H) ≤ 1e4, 2–4 feet in contact",
+    }
+
+    # ---- accuracy + single-solve latency, our solvers
+    net = StandInValueNet()
+    net_params = net.init(jax.random.PRNGKey(0), jnp.zeros(35, dtype))
+    phi = jnp.asarray(np.random.default_rng(0).normal(size=(a.n, 35)), dtype)
+    for solver in ("ipm", "jaxopt"):
+        f = jax.jit(lambda *x, s=solver: solve_force_qp(*x, params, solver=s))
+
+        def with_net(phi, g, H, v, com, feet, contact, s=solver):
+            y = net.apply(net_params, phi)  # same call: ValueNet forward + QP
+            g = g + 0.0 * y[:6]
+            H = H + 0.0 * y[6:].reshape(6, 6)
+            return solve_force_qp(g, H, v, com, feet, contact, params, solver=s)
+
+        fn = jax.jit(with_net)
+        args = [[jnp.asarray(getattr(inst, k)[i]) for k in FIELDS] for i in range(a.n)]
+        forces, iters = [], []
+        for i in range(a.n):
+            r = f(*args[i])
+            forces.append(np.asarray(r.forces, np.float64))
+            iters.append(int(r.iterations))
+        jax.block_until_ready(fn(phi[0], *args[0]))
+        lat = [_median_us(lambda i=i, f=f, x=args: jax.block_until_ready(f(*x[i])), a.reps)
+               for i in range(a.n)]
+        lat_net = [_median_us(lambda i=i, f=fn, x=args: jax.block_until_ready(f(phi[i], *x[i])),
+                              a.reps)
+                   for i in range(a.n)]
+        err = np.abs(np.stack(forces) - x_ref).max(axis=1)
+        out[solver] = {"latency_us_median": float(np.median(lat)),
+                       "latency_with_valuenet_us_median": float(np.median(lat_net)),
+                       "max_force_err_N": float(err.max()), "p99_force_err_N":
+                           float(np.quantile(err, 0.99)),
+                       "iterations_median": float(np.median(iters)),
+                       "iterations_max": int(np.max(iters))}
+    jnet = jax.jit(lambda p: net.apply(net_params, p))
+    jax.block_until_ready(jnet(phi[0]))
+    out["valuenet_alone_us_median"] = _median_us(lambda: jax.block_until_ready(jnet(phi[0])),
+                                                 200)
+
+    # ---- OSQP / ProxQP, re-used objects (update q and the bounds per instance)
+    data = [T.qp_data_np(inst, i) for i in range(a.n)]
+    for name in ("osqp", "proxqp"):
+        P, q, G, h, rm, _, _ = data[0]
+        errs, lat = [], []
+        if name == "osqp":
+            s = T.osqp_solver(P, q, G, h, rm, eps=1e-9)
+        else:
+            s = T.proxqp_solver(P, q, G, h, rm, eps=1e-9)
+        for i, (P, q, _, h, rm, _, _) in enumerate(data):
+            u = np.where(rm, h, np.inf if name == "osqp" else 1e20)
+            best = np.inf
+            for _ in range(a.reps):
+                t = time.perf_counter()
+                if name == "osqp":
+                    s.update(Px=T.triu_csc(P).data, q=q, u=u)
+                    x = s.solve(raise_error=False).x
+                else:
+                    s.update(H=P, g=q, u=u)
+                    s.solve()
+                    x = s.results.x
+                best = min(best, time.perf_counter() - t)
+            lat.append(1e6 * best)
+            errs.append(np.abs(x - x_ref[i]).max())
+        out[name] = {"latency_us_median": float(np.median(lat)),
+                     "max_force_err_N": float(np.max(errs)),
+                     "p99_force_err_N": float(np.quantile(errs, 0.99)),
+                     "settings": "eps_abs=1e-9 (OSQP: eps_rel=1e-9, polishing), re-used "
+                                 "object, P/q/u updated per solve, best of reps"}
+    px = out["proxqp"]["latency_us_median"]
+    out["ratio_vs_proxqp"] = {k: out[k]["latency_us_median"] / px
+                              for k in ("ipm", "jaxopt", "osqp")}
+
+    # ---- batched throughput (device 0)
+    out["batched"] = {}
+    for n in a.batch:
+        big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
+        bargs = [jnp.asarray(getattr(big, k)) for k in FIELDS]
+        for solver in ("ipm", "jaxopt") if n <= a.jaxopt_batch_max else ("ipm",):
+            fb = jax.jit(jax.vmap(lambda *x, s=solver: solve_force_qp(*x, params, solver=s)))
+            jax.block_until_ready(fb(*bargs))
+            t = time.perf_counter()
+            reps = 3 if solver == "ipm" else 1
+            for _ in range(reps):
+                jax.block_until_ready(fb(*bargs))
+            dt = (time.perf_counter() - t) / reps
+            out["batched"][f"{solver}_{n}"] = {"seconds": dt, "solves_per_s": n / dt}
+    with open(a.out, "w") as fh:
+        json.dump(out, fh, indent=1)
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
