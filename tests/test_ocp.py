@@ -348,3 +348,18 @@ def test_force_bounds_from_contacts():
     lb, ub = force_bounds(contact, fz_max=30.0, f_xy_max=18.0)
     np.testing.assert_array_equal(ub[0], [18, 18, 30, 0, 0, 0, 0, 0, 0, 18, 18, 30])
     np.testing.assert_array_equal(lb[0], [-18, -18, 0, 0, 0, 0, 0, 0, 0, -18, -18, 0])
+
+
+def test_gpu_loop_structure_matches_cpu_loops(x64):
+    """Parallel line search + unrolled box QP (the GPU defaults) reach the same optimum."""
+    x0 = _x0(jnp.float64, 8)
+    ocp = make_problem(bound(), x0, jnp.array([0.4, 0.2]), 100, fz_max=20.0)
+    ref = solve(ocp, x0, tolerance=1e-12, max_iterations=200, hessian="full",
+                options=BoxDDPOptions(line_search="sequential", box_qp_unroll=False))
+    gpu = solve(ocp, x0, tolerance=1e-12, max_iterations=200, hessian="full",
+                options=BoxDDPOptions(line_search="parallel", box_qp_unroll=True))
+    assert bool(ref.converged) and bool(gpu.converged)
+    np.testing.assert_allclose(gpu.cost, ref.cost, rtol=1e-10)
+    np.testing.assert_allclose(gpu.us, ref.us, atol=1e-5)
+    np.testing.assert_allclose(gpu.Vxx[1], ref.Vxx[1], rtol=1e-6,
+                               atol=1e-6 * np.abs(ref.Vxx[1]).max())

@@ -66,8 +66,23 @@ class BoxDDPOptions(NamedTuple):
     mu_factor: float = 10.0
     line_search_steps: int = 12  # α = 1, 1/2, ..., 2^-(steps-1)
     accept_ratio: float = 1e-4  # actual ≥ accept_ratio × expected reduction
-    box_qp_iterations: int = 20
+    box_qp_iterations: int | None = None  # None: 20 (while loop) / 6 (unrolled)
     hessian: str = "gauss_newton"  # expansion at the solution: "gauss_newton" | "full"
+    # Loop structure: None picks per backend. "parallel" tries every α in one vmapped
+    # rollout, "sequential" backtracks in a while loop; unrolled box-QP iterations avoid
+    # an inner while loop. GPUs prefer parallel + unrolled (no host round trips inside the
+    # time scan), CPUs sequential + while (no wasted work).
+    line_search: str | None = None
+    box_qp_unroll: bool | None = None
+
+    def resolved(self) -> "BoxDDPOptions":
+        """Fill the per-backend defaults (call at trace time)."""
+        gpu = jax.default_backend() != "cpu"
+        unroll = gpu if self.box_qp_unroll is None else self.box_qp_unroll
+        return self._replace(
+            line_search=self.line_search or ("parallel" if gpu else "sequential"),
+            box_qp_unroll=unroll,
+            box_qp_iterations=self.box_qp_iterations or (6 if unroll else 20))
 
 
 class BoxDDPSolution(NamedTuple):
@@ -121,12 +136,15 @@ class BoxQPResult(NamedTuple):
     ok: jax.Array  # [] bool, the free block was positive definite
 
 
-def box_qp(H, q, lower, upper, x0, iterations: int = 20) -> BoxQPResult:
+def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False) -> BoxQPResult:
     """``min ½ xᵀHx + qᵀx`` s.t. ``lower ≤ x ≤ upper`` by projected Newton (Tassa 2014).
 
     H [n, n] (positive definite on the free subspace), q, lower, upper, x0 [n].
     Each iteration fixes the clamped set (at a bound with the gradient pointing out),
     takes the Newton step on the free set and an Armijo projected line search.
+    ``unroll``: a fixed number of unrolled iterations (no data-dependent loop: on a GPU a
+    ``while_loop`` inside the time scan costs a device-host round trip per iteration)
+    instead of a ``while_loop`` that stops at convergence.
     """
     dtype = H.dtype
     alphas = 0.5 ** jnp.arange(10, dtype=dtype)
@@ -149,11 +167,12 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20) -> BoxQPResult:
         armijo = f0 - f >= 0.1 * jnp.sum(grad * (x[None] - cands), axis=-1)
         i = jnp.argmax(armijo)
         found = jnp.any(armijo)
-        x_new = jnp.where(found, cands[i], x)
+        x_new = jnp.where(found & ~done, cands[i], x)
         small = jnp.max(jnp.abs(x_new - x)) <= 1e3 * jnp.finfo(dtype).eps * (
             1.0 + jnp.max(jnp.abs(x)))
-        done = ~found | small | ~ok_i
-        return x_new, free, it + 1, done, ok & ok_i
+        ok = ok & (ok_i | done)
+        done = done | ~found | small | ~ok_i
+        return x_new, free, it + 1, done, ok
 
     def cond(state):
         _, _, it, done, _ = state
@@ -161,7 +180,13 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20) -> BoxQPResult:
 
     x0 = jnp.clip(x0, lower, upper)
     init = (x0, jnp.ones_like(x0, dtype=bool), jnp.array(0), jnp.array(False), jnp.array(True))
-    x, _, _, _, ok = jax.lax.while_loop(cond, body, init)
+    if unroll:
+        state = init
+        for _ in range(iterations):
+            state = body(state)
+        x, _, _, _, ok = state
+    else:
+        x, _, _, _, ok = jax.lax.while_loop(cond, body, init)
     grad = q + H @ x
     free = ~clamped_set(x, grad)
     _, ok_f, chol = _masked_solve(H, grad, free)
@@ -233,7 +258,8 @@ class BackwardPass(NamedTuple):
 
 
 def backward_pass(dynamics, quad: Quadratization, xs, us, u_lb, u_ub, k_warm, mu, params,
-                  *, second_order: bool, box_qp_iterations: int) -> BackwardPass:
+                  *, second_order: bool, box_qp_iterations: int,
+                  box_qp_unroll: bool = False) -> BackwardPass:
     """Riccati recursion with the box-QP control step; see the module docstring."""
     nu = us.shape[-1]
     eye_u = jnp.eye(nu, dtype=us.dtype)
@@ -257,7 +283,7 @@ def backward_pass(dynamics, quad: Quadratization, xs, us, u_lb, u_ub, k_warm, mu
             hxx, hux, huu = contract(Vx, x, u, t)
             Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
         Quu = 0.5 * (Quu + Quu.T)
-        qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, box_qp_iterations)
+        qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, box_qp_iterations, box_qp_unroll)
         k = qp.x
         K = -jax.scipy.linalg.cho_solve((qp.chol, True), jnp.where(qp.free[:, None], Qux, 0.0))
         K = jnp.where(qp.free[:, None], K, 0.0)
@@ -327,7 +353,10 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
       A :class:`BoxDDPSolution`. Never raises on numerical trouble: a NaN input or a failed
       solve is reported through ``converged``/``status``.
     """
-    options = options or BoxDDPOptions()
+    options = (options or BoxDDPOptions()).resolved()
+    if options.line_search not in ("parallel", "sequential"):
+        raise ValueError(f"line_search must be 'parallel' or 'sequential', got "
+                         f"{options.line_search!r}")
     if options.hessian not in ("gauss_newton", "full"):
         raise ValueError(f"hessian must be 'gauss_newton' or 'full', got {options.hessian!r}")
     dtype = jnp.result_type(x0)
@@ -344,28 +373,37 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     def iterate(s: _LoopState) -> _LoopState:
         quad = quadratize(dynamics, cost, terminal_cost, s.xs, s.us, params)
         bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, s.k, s.mu, params,
-                           second_order=False, box_qp_iterations=options.box_qp_iterations)
+                           second_order=False, box_qp_iterations=options.box_qp_iterations,
+                           box_qp_unroll=options.box_qp_unroll)
         expected = -(bp.dV[0] + bp.dV[1])  # predicted reduction of a full step
         converged = bp.ok & (jnp.abs(bp.dV[0] + bp.dV[1]) < tol)
 
-        def ls_cond(c):
-            i, accepted, _, _, _ = c
-            return (i < options.line_search_steps) & ~accepted
+        run_ls = bp.ok & ~converged
 
-        def ls_body(c):
-            i, _, _, _, _ = c
-            a = alphas[i]
+        def try_step(a):
             xs_n, us_n = forward_pass(dynamics, s.xs, s.us, bp.k, bp.K, u_lb, u_ub, a, params)
             cost_n = trajectory_cost(cost, terminal_cost, xs_n, us_n, params)
             exp_a = -(a * bp.dV[0] + a * a * bp.dV[1])
             ok = jnp.isfinite(cost_n) & (s.cost - cost_n >= options.accept_ratio * exp_a) \
                 & (cost_n <= s.cost)
-            return i + 1, ok, xs_n, us_n, cost_n
+            return ok, xs_n, us_n, cost_n
 
-        run_ls = bp.ok & ~converged
-        ls0 = (jnp.where(run_ls, 0, options.line_search_steps), jnp.array(False), s.xs, s.us,
-               s.cost)
-        _, accepted, xs_n, us_n, cost_n = jax.lax.while_loop(ls_cond, ls_body, ls0)
+        if options.line_search == "parallel":
+            oks, xs_all, us_all, costs = jax.vmap(try_step)(alphas[:8])  # α ≥ 1/128
+            best = jnp.argmax(oks)  # the largest acceptable step
+            accepted, xs_n, us_n, cost_n = oks[best], xs_all[best], us_all[best], costs[best]
+        else:
+            def ls_cond(c):
+                i, accepted, _, _, _ = c
+                return (i < options.line_search_steps) & ~accepted
+
+            def ls_body(c):
+                i = c[0]
+                return (i + 1, *try_step(alphas[i]))
+
+            ls0 = (jnp.where(run_ls, 0, options.line_search_steps), jnp.array(False), s.xs,
+                   s.us, s.cost)
+            _, accepted, xs_n, us_n, cost_n = jax.lax.while_loop(ls_cond, ls_body, ls0)
         accepted = accepted & run_ls
         mu_down = s.mu / options.mu_factor
         mu = jnp.where(accepted, jnp.where(mu_down < options.mu_min, 0.0, mu_down),
@@ -392,7 +430,8 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, jnp.zeros_like(s.us),
                        jnp.asarray(0.0, dtype), params,
                        second_order=options.hessian == "full",
-                       box_qp_iterations=options.box_qp_iterations)
+                       box_qp_iterations=options.box_qp_iterations,
+                       box_qp_unroll=options.box_qp_unroll)
     finite = (bp.ok & jnp.all(jnp.isfinite(s.xs)) & jnp.all(jnp.isfinite(s.us))
               & jnp.isfinite(s.cost))
     status = jnp.where((s.status == Status.CONVERGED) & ~finite, Status.NONFINITE, s.status)
