@@ -188,3 +188,14 @@ def test_bad_config_fails_at_start(change, field):
 def test_unknown_gait_fails_at_start():
     with pytest.raises(ValueError, match="gallop"):
         generate(TINY, Problem(gait_name="gallop"), log=_quiet)
+
+
+def test_straggler_compaction_gives_the_same_targets(tiny):
+    """Two-pass solves (2 iterations, then the rest) reach the one-pass optimum."""
+    two = generate(dataclasses.replace(TINY, compaction_iterations=2, cold_start_probe=0),
+                   PROBLEM, log=_quiet)
+    assert len(two) == len(tiny)
+    assert np.all(two.iterations >= 2) and np.any(tiny.iterations > 2)
+    np.testing.assert_allclose(two.cost, tiny.cost, rtol=1e-9)
+    np.testing.assert_allclose(two.g, tiny.g, rtol=1e-5, atol=1e-6 * np.abs(tiny.g).max())
+    np.testing.assert_allclose(two.Vvv, tiny.Vvv, rtol=1e-5, atol=1e-6 * np.abs(tiny.Vvv).max())

@@ -18,3 +18,4 @@ shard_long: 8
 batch_long: 0
 batch_short: 0
 cold_start_probe: 32
+compaction_iterations: 15

@@ -32,7 +32,14 @@ from jax.sharding import PartitionSpec as P
 from vnqp.data.features import features, value_targets
 from vnqp.gait import GAITS, Gait, get_gait, plan_footholds
 from vnqp.gait.gaits import MAX_SPEED
-from vnqp.ocp import CentroidalOCP, force_bounds, gravity_compensation, problem_from_plan, solve
+from vnqp.ocp import (
+    CentroidalOCP,
+    Status,
+    force_bounds,
+    gravity_compensation,
+    problem_from_plan,
+    solve,
+)
 from vnqp.ocp.centroidal import reference_state
 from vnqp.robot import solo12_constants
 
@@ -63,12 +70,15 @@ class DataConfig:
     batch_long: int = 0  # long problems per solve call; 0: sized to the device memory
     batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
     cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
+    # Straggler compaction: short solves first get this many iterations (long ones 4x);
+    # those still unconverged continue in a smaller batch. 0: one pass.
+    compaction_iterations: int = 15
 
     def validate(self) -> "DataConfig":
         for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short"):
             if getattr(self, name) < 1:
                 raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("batch_long", "batch_short", "cold_start_probe"):
+        for name in ("batch_long", "batch_short", "cold_start_probe", "compaction_iterations"):
             if getattr(self, name) < 0:
                 raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("long_cycles", "short_cycles", "sample_cycles"):
@@ -120,7 +130,10 @@ def check_speed(data: DataConfig, problem: Problem) -> None:
 
 
 def config_hash(data: DataConfig, problem: Problem) -> str:
-    """Hash of every setting that changes the generated samples (not batch sizes)."""
+    """Hash of every setting that changes the generated samples (not batch sizes).
+
+    Compaction is included: a continued solve restarts its regularisation, so its result
+    differs from a one-pass solve within the solve tolerance."""
     d = dataclasses.asdict(data)
     for k in ("batch_long", "batch_short", "cold_start_probe"):
         d.pop(k)
@@ -216,23 +229,25 @@ class _Statics:
 
 
 @functools.cache
-def _long_fn(st: _Statics):
+def _long_fn(st: _Statics, max_iterations: int):
     d, p = st.data, st.problem
     T = p.knots(d.long_cycles)
     shoulders = jnp.asarray(solo12_constants().nominal_feet)
     gait = p.gait()
 
     def one(args, _):
-        x0, v_cmd = args
+        x0, v_cmd, us_init, given = args
         plan = plan_footholds(gait, 0.0, x0[0:3], x0[6:9], v_cmd, shoulders.astype(x0.dtype),
                               T, p.dt)
         qv = jnp.asarray(p.q, x0.dtype)
         ocp = problem_from_plan(plan, v_cmd, dt=p.dt, q=qv, q_final=p.q_final_factor * qv,
                                 r=p.r, fz_max=p.fz_max, f_xy_max=p.f_xy_max,
                                 com_height=p.com_height, dtype=x0.dtype)
-        sol = solve(ocp, x0, max_iterations=d.max_iterations_long, tolerance=d.tolerance)
+        us0 = jnp.where(given, us_init,
+                        gravity_compensation(ocp.contact, ocp.mass).astype(x0.dtype))
+        sol = solve(ocp, x0, us0, max_iterations=max_iterations, tolerance=d.tolerance)
         return {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
-                "iterations": sol.iterations, "foot_pos": plan.foot_pos,
+                "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
                 "contact": plan.contact, "time_to_switch": plan.time_to_switch}
 
     return one
@@ -258,16 +273,21 @@ def _short_problem(p: Problem, long, j, t, Ts):
 
 
 @functools.cache
-def _short_fn(st: _Statics, warm: bool):
+def _short_fn(st: _Statics, max_iterations: int):
+    """Per short problem: ((j, t, us_init, mode), long) -> (sample, ok, status, us).
+
+    mode 0: warm start from the long controls; 1: cold (gravity compensation); 2: ``us_init``
+    (a continuation of an earlier pass).
+    """
     d, p = st.data, st.problem
     Ts = p.knots(d.short_cycles)
 
-    def one(idx, long):
-        j, t = idx
+    def one(inp, long):
+        j, t, us_given, mode = inp
         ocp, x0, us_warm = _short_problem(p, long, j, t, Ts)
-        us_init = us_warm if warm else gravity_compensation(ocp.contact, ocp.mass).astype(
-            x0.dtype)
-        sol = solve(ocp, x0, us_init, max_iterations=d.max_iterations_short,
+        cold = gravity_compensation(ocp.contact, ocp.mass).astype(x0.dtype)
+        us_init = jnp.where(mode == 0, us_warm, jnp.where(mode == 1, cold, us_given))
+        sol = solve(ocp, x0, us_init, max_iterations=max_iterations,
                     tolerance=d.tolerance, hessian=d.hessian)
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         v_cmd = long["v_cmd"][j]
@@ -277,29 +297,68 @@ def _short_fn(st: _Statics, warm: bool):
                   "cost": sol.cost}
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for k, v in sample.items()
                                     if k not in ("contact", "iterations")]))
-        return sample, sol.converged & finite
+        return {"sample": sample, "ok": sol.converged & finite, "status": sol.status,
+                "us": sol.us}
 
     return one
 
 
+def _first_pass(max_iterations: int, compaction: int) -> int:
+    return max_iterations if compaction <= 0 else min(compaction, max_iterations)
+
+
+def _merge(first: dict, second: dict, redo: np.ndarray) -> dict:
+    """Write the second pass's results into the first's at ``redo``; iterations add up."""
+    def put(a, b, path):
+        a = a.copy()
+        if path and path[-1] == "iterations":
+            a[redo] = a[redo] + b
+        else:
+            a[redo] = b
+        return a
+
+    flat_a = jax.tree_util.tree_flatten_with_path(first)
+    flat_b = jax.tree.leaves(second)
+    leaves = [put(a, b, tuple(getattr(k, "key", k) for k in path))
+              for (path, a), b in zip(flat_a[0], flat_b, strict=True)]
+    return jax.tree.unflatten(flat_a[1], leaves)
+
+
 def solve_long(data: DataConfig, problem: Problem, log=print) -> dict:
-    """All long problems, in batches: dict of NumPy arrays [N, ...]."""
+    """All long problems, in batches: dict of NumPy arrays [N, ...].
+
+    Straggler compaction: a first pass of ``compaction_iterations``; problems still at
+    their iteration limit continue (warm-started from where they stopped) in a second,
+    smaller batch, so one slow problem does not hold up a whole batch.
+    """
     dtype = jnp.float64 if data.x64 else jnp.float32
     x0, v_cmd = sample_long(data, problem)
     st = _Statics(data, problem)
     T = problem.knots(data.long_cycles)
     batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
-    fn = _long_fn(st)
+    first = _first_pass(data.max_iterations_long, 4 * data.compaction_iterations)
+    fn = _long_fn(st, first)
     parts = []
     t0 = time.perf_counter()
+    zeros_u = np.zeros((1, T, 12))
     for a in range(0, data.num_long, batch):
         b = min(a + batch, data.num_long)
-        out = device_map(fn, (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype)))
-        parts.append(jax.tree.map(np.asarray, out))
+        n = b - a
+        inp = (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
+               jnp.asarray(np.broadcast_to(zeros_u, (n, T, 12)), dtype), jnp.zeros(n, bool))
+        out = device_map(fn, inp)
+        redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
+        if redo.size and first < data.max_iterations_long:
+            rest = _long_fn(st, data.max_iterations_long - first)
+            inp2 = (inp[0][redo], inp[1][redo], jnp.asarray(out["us"][redo]),
+                    jnp.ones(redo.size, bool))
+            out = _merge(out, device_map(rest, inp2), redo)
+        parts.append(out)
         rate = b / (time.perf_counter() - t0)
         log(f"[datagen] long problems {b}/{data.num_long} ({rate:.1f}/s), converged "
-            f"{np.mean(np.concatenate([p['converged'] for p in parts])):.1%}")
-    long = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+            f"{np.mean(np.concatenate([p['converged'] for p in parts])):.1%}, "
+            f"{redo.size} continued past {first} iterations")
+    long = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "status"}
     long["x0"], long["v_cmd"] = x0.astype(long["xs"].dtype), v_cmd.astype(long["xs"].dtype)
     return long
 
@@ -310,6 +369,7 @@ def solve_shard(data: DataConfig, problem: Problem, long: dict, lo: int, hi: int
 
     Long trajectories that did not converge start no short problems; their knots count as
     failures. ``limit``: solve only the first ``limit`` short problems (for probes).
+    Stragglers are compacted as in :func:`solve_long`.
     """
     st = _Statics(data, problem)
     K = problem.knots(data.sample_cycles)
@@ -322,19 +382,29 @@ def solve_shard(data: DataConfig, problem: Problem, long: dict, lo: int, hi: int
     batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
     dev_long = {k: jnp.asarray(long[k]) for k in ("xs", "us", "foot_pos", "contact",
                                                    "time_to_switch", "v_cmd")}
-    fn = _short_fn(st, warm)
-    samples, valid = [], []
+    first = _first_pass(data.max_iterations_short, data.compaction_iterations)
+    fn = _short_fn(st, first)
+    dtype = dev_long["xs"].dtype
+    results = []
     for a in range(0, js.size, batch):
-        idx = (jnp.asarray(js[a:a + batch]), jnp.asarray(ts[a:a + batch]))
-        s, ok = device_map(fn, idx, replicated=dev_long)
-        samples.append(jax.tree.map(np.asarray, s))
-        valid.append(np.asarray(ok))
-    attempted = (hi - lo) * K
-    if not samples:
+        n = min(batch, js.size - a)
+        placeholder = jnp.zeros((n, Ts, 12), dtype)
+        inp = (jnp.asarray(js[a:a + n]), jnp.asarray(ts[a:a + n]), placeholder,
+               jnp.full(n, 0 if warm else 1))
+        out = device_map(fn, inp, replicated=dev_long)
+        redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
+        if redo.size and first < data.max_iterations_short:
+            rest = _short_fn(st, data.max_iterations_short - first)
+            inp2 = (inp[0][redo], inp[1][redo], jnp.asarray(out["us"][redo]),
+                    jnp.full(redo.size, 2))
+            out = _merge(out, device_map(rest, inp2, replicated=dev_long), redo)
+        results.append(out)
+    attempted = (hi - lo) * K if limit is None else js.size
+    if not results:
         return {}, {"attempted": attempted, "failed": attempted, "samples": 0,
                     "failed_long": int((~ok_long).sum())}
-    s = {k: np.concatenate([p[k] for p in samples]) for k in samples[0]}
-    ok = np.concatenate(valid)
+    s = {k: np.concatenate([r["sample"][k] for r in results]) for k in results[0]["sample"]}
+    ok = np.concatenate([r["ok"] for r in results])
     s["traj_id"], s["knot"] = js.astype(np.int32), ts.astype(np.int32)
     s = {k: v[ok] for k, v in s.items()}
     s["contact"] = s["contact"].astype(bool)
