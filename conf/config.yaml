@@ -6,11 +6,13 @@ defaults:
   - gait: trot
   - ocp: default
   - data: default
+  - valuenet: default
   - experiment: null
 
 seed: 0
 commands: [[0.3, 0.0], [0.6, 0.0], [-0.3, 0.0], [0.0, 0.3]]
 x64: false
+train_data: null
 
 hydra:
   job:

@@ -97,6 +97,7 @@ def main():
                 record["results"].append(r)
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()},
                       flush=True)
+            write_json(args.out, record)  # keep what is measured if a later size fails
     warm250 = [r for r in record["results"]
                if r.get("mode") == "warm" and r["horizon"] == 250]
     if warm250:

@@ -2,11 +2,13 @@
 
 ``vnqp``: the main job (so far: batched BoxDDP solves of the configured gait, with plots and
 ``metrics.json`` in the run directory). ``vnqp-datagen``: dataset generation into
-``<run dir>/dataset``; rerun with the same overrides to resume. The config schema is
+``<run dir>/dataset``; rerun with the same overrides to resume. ``vnqp-train
+train_data=DIR``: ValueNet training from a dataset on disk. The config schema is
 :class:`vnqp.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
 type fails at start.
 """
 
+import logging
 import os
 
 import hydra
@@ -16,14 +18,19 @@ from omegaconf import DictConfig, OmegaConf
 
 from vnqp.config import Config, GaitConfig, OCPConfig
 from vnqp.data import DataConfig
+from vnqp.valuenet.config import TrainConfig
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
+
+# Orbax logs every checkpoint step through absl at INFO; Hydra's logging shows INFO.
+logging.getLogger("absl").setLevel(logging.WARNING)
 
 cs = ConfigStore.instance()
 cs.store(name="config_schema", node=Config)
 cs.store(group="gait", name="gait_schema", node=GaitConfig)
 cs.store(group="ocp", name="ocp_schema", node=OCPConfig)
 cs.store(group="data", name="data_schema", node=DataConfig)
+cs.store(group="valuenet", name="valuenet_schema", node=TrainConfig)
 
 
 def to_config(cfg: DictConfig) -> Config:
@@ -67,3 +74,20 @@ def datagen() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def _train(cfg: DictConfig) -> None:
+    from vnqp import pipeline
+    from vnqp.data import load_dataset
+
+    c = to_config(cfg)
+    if not c.train_data:
+        raise ValueError("vnqp-train needs train_data=<dataset dir> (written by vnqp-datagen)")
+    metrics = pipeline.train_and_evaluate(c, load_dataset(c.train_data))
+    print(pipeline.summary_train(metrics))
+
+
+def train() -> None:
+    """``vnqp-train train_data=DIR``: train the ValueNet; rerun the same command to resume."""
+    _train()

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from vnqp.data import DataConfig, Problem
 from vnqp.gait import GAITS
+from vnqp.valuenet.config import TrainConfig
 
 
 @dataclass
@@ -39,6 +40,8 @@ class Config:
     gait: GaitConfig = field(default_factory=GaitConfig)
     ocp: OCPConfig = field(default_factory=OCPConfig)
     data: DataConfig = field(default_factory=DataConfig)
+    valuenet: TrainConfig = field(default_factory=TrainConfig)
+    train_data: str | None = None  # dataset directory read by vnqp-train
     seed: int = 0
     # Commanded velocities [m/s] of the demo solves, one [vx, vy] each.
     commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0], [0.6, 0.0],
@@ -72,6 +75,10 @@ class Config:
             if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
                 raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
         self.data.validate()
+        try:
+            self.valuenet.validate()
+        except ValueError as e:
+            raise ValueError(f"valuenet: {e}") from e
         return self
 
     def problem(self) -> Problem:

@@ -1,8 +1,13 @@
-"""The main job, as far as the pipeline goes so far: batched BoxDDP solves and their plots.
+"""The main job, as far as the pipeline goes so far, in one process:
 
-:func:`run` solves one locomotion OCP per commanded velocity (one vmapped batch), writes a
-plot of each solution (CoM velocity against the command, CoM height, forces per foot) and
-``metrics.json`` into ``cfg.out_dir``, and returns the metrics.
+1. BoxDDP demo: one locomotion OCP per commanded velocity (one vmapped batch), with plots
+   (CoM velocity against the command, CoM height, forces per foot);
+2. dataset generation (resumable, into ``<out_dir>/dataset``);
+3. ValueNet training on it in memory (checkpoints in ``<out_dir>/checkpoints``, resumable);
+4. the controller-level check: on validation samples, the one-step QP's forces with the
+   predicted (g, Vvv) against the forces with the true ones.
+
+:func:`run` writes ``metrics.json`` into ``cfg.out_dir`` and returns the metrics.
 """
 
 import json
@@ -70,8 +75,82 @@ def plot_solution(ocp, sol, v_cmd, path: str, title: str) -> None:
 
 
 def run(cfg: Config) -> dict:
-    """Solve, plot and summarise; writes into ``cfg.out_dir``."""
+    """The whole main job (module docstring); writes into ``cfg.out_dir``."""
+    from vnqp.data import generate
+
     cfg.validate()
+    metrics = {"ocp": run_ocp_demo(cfg)}
+    dataset = generate(cfg.data, cfg.problem(), out_dir=os.path.join(cfg.out_dir, "dataset"))
+    metrics.update(train_and_evaluate(cfg, dataset))
+    with open(os.path.join(cfg.out_dir, "metrics.json"), "w") as f:
+        json.dump(metrics, f, indent=2)
+    return metrics
+
+
+def train_and_evaluate(cfg: Config, dataset) -> dict:
+    """Train the ValueNet on ``dataset`` and compare QP forces (predicted vs true targets)."""
+    import dataclasses
+
+    from vnqp import valuenet
+
+    tc = dataclasses.replace(
+        cfg.valuenet, ckpt_dir=cfg.valuenet.ckpt_dir or os.path.join(cfg.out_dir, "checkpoints"),
+        log_dir=cfg.valuenet.log_dir or os.path.join(cfg.out_dir, "valuenet"))
+    res = valuenet.train(tc, dataset)
+    last = res.metrics[-1] if res.metrics else {}
+    qp = qp_force_metric(cfg, res.params, dataset, res.val_index)
+    m = {"dataset": {"samples": len(dataset), **dataset.manifest.get("counts", {}),
+                     "warm_start": dataset.manifest.get("warm_start", {})},
+         "valuenet": {"epochs": res.epoch, "resumed_from": res.resumed_from,
+                      "train_l1": last.get("train_l1"), "val_l1": last.get("val_l1"),
+                      "val_rel_l1_g": last.get("val_rel_l1_g"),
+                      "val_rel_l1_Vvv": last.get("val_rel_l1_vvv"),
+                      "val_r2_g": last.get("val_r2_g"), "val_r2_Vvv": last.get("val_r2_vvv"),
+                      "wall_time_s": res.wall_time_s, "checkpoints": tc.ckpt_dir},
+         "qp_force": qp}
+    with open(os.path.join(tc.log_dir, "summary.json"), "w") as f:
+        json.dump(m, f, indent=2)
+    return m
+
+
+def qp_force_metric(cfg: Config, params, dataset, index) -> dict:
+    """One-step QP forces with predicted vs true (g, Vvv) on the samples ``index``.
+
+    The QP is the controller's: the sample's velocity, CoM, footholds and contacts at knot 0,
+    the OCP's force weight and the model's knot interval. Reported: the mean and 95th
+    percentile of |F_pred − F_true| (norm over the 12 forces, N) and the mean relative to
+    |F_true|.
+    """
+    from vnqp.qp import ForceQPParams, solve_force_qp
+    from vnqp.robot import solo12_constants
+    from vnqp.valuenet import predict
+
+    if len(index) == 0:
+        return {}
+    robot = solo12_constants()
+    qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia, jnp.float32),
+                       dt=cfg.ocp.dt, fz_max=cfg.ocp.fz_max, r=cfg.ocp.r)
+    f32 = lambda a: jnp.asarray(np.asarray(a)[index], jnp.float32)  # noqa: E731
+    x0, feet, contact = f32(dataset.x0), f32(dataset.foot_pos), jnp.asarray(
+        dataset.contact[index])
+    g_hat, H_hat = predict(params, f32(dataset.features))
+
+    @jax.jit
+    def forces(g, H):
+        return jax.vmap(lambda g_, H_, x, fp, c: solve_force_qp(
+            g_, H_, x[6:12], x[:3], fp, c, qp).forces)(g, H, x0, feet, contact)
+
+    f_true = np.asarray(forces(f32(dataset.g), f32(dataset.Vvv)))
+    f_pred = np.asarray(forces(g_hat, H_hat))
+    err = np.linalg.norm(f_pred - f_true, axis=-1)
+    ref = np.linalg.norm(f_true, axis=-1)
+    return {"samples": int(len(index)), "mean_abs_N": float(err.mean()),
+            "p95_abs_N": float(np.percentile(err, 95)),
+            "mean_relative": float(err.mean() / max(ref.mean(), 1e-9))}
+
+
+def run_ocp_demo(cfg: Config) -> dict:
+    """Solve, plot and summarise the demo OCPs; writes plots into ``cfg.out_dir``."""
     os.makedirs(cfg.out_dir, exist_ok=True)
     t0 = time.perf_counter()
     with jax.enable_x64(cfg.x64):
@@ -94,16 +173,31 @@ def run(cfg: Config) -> dict:
             "com_height_min": float(xs[:, 2].min()), "com_height_max": float(xs[:, 2].max()),
             "mean_velocity_middle_third": xs[mid, 6:8].mean(axis=0).tolist(),
             "plot": name})
-    metrics = {"stage": "ocp", "gait": cfg.gait.name, "horizon": T,
-               "dtype": "float64" if cfg.x64 else "float32", "hessian": cfg.ocp.hessian,
-               "solve_seconds_incl_compile": seconds, "solves": per_cmd}
-    with open(os.path.join(cfg.out_dir, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=2)
-    return metrics
+    return {"gait": cfg.gait.name, "horizon": T,
+            "dtype": "float64" if cfg.x64 else "float32", "hessian": cfg.ocp.hessian,
+            "solve_seconds_incl_compile": seconds, "solves": per_cmd}
+
+
+def summary_train(m: dict) -> str:
+    d, v, q = m["dataset"], m["valuenet"], m["qp_force"]
+    lines = [f"dataset: {d['samples']} samples"
+             + (f" ({d['failed']} failed solves not stored)" if "failed" in d else ""),
+             f"valuenet: {v['epochs']} epochs, train L1 {v['train_l1']:.4f}, val L1 "
+             f"{v['val_l1']:.4f} (normalised), val rel. L1 g {v['val_rel_l1_g']:.3f}, "
+             f"Vvv {v['val_rel_l1_Vvv']:.3f}"]
+    if q:
+        lines.append(f"QP forces, predicted vs true targets on {q['samples']} validation "
+                     f"samples: mean |dF| {q['mean_abs_N']:.3f} N (p95 {q['p95_abs_N']:.3f} N, "
+                     f"{q['mean_relative']:.1%} of |F|)")
+    return "\n".join(lines)
 
 
 def summary(metrics: dict) -> str:
     """A few printed lines for the end of the main job."""
+    return summary_ocp(metrics["ocp"]) + "\n" + summary_train(metrics)
+
+
+def summary_ocp(metrics: dict) -> str:
     lines = [f"gait {metrics['gait']}: {len(metrics['solves'])} BoxDDP solves, horizon "
              f"{metrics['horizon']} knots, {metrics['dtype']}, "
              f"{metrics['solve_seconds_incl_compile']:.1f} s incl. compile"]

@@ -67,8 +67,11 @@ class Dataset:
 
     @property
     def manifest_hash(self) -> str:
-        """Identifies the data (config hash and shard checksums) for checkpoints."""
+        """Identifies the data (config hash and shard checksums) for checkpoints; "" for a
+        dataset without a manifest (consumers then hash the arrays themselves)."""
         m = self.manifest
+        if not m.get("config_hash"):
+            return ""
         blob = json.dumps({"config_hash": m.get("config_hash", ""),
                            "shards": [s.get("sha256", "") for s in m.get("shards", [])],
                            "samples": len(self)}, sort_keys=True)
