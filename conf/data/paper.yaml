@@ -2,4 +2,4 @@
 defaults:
   - default
 num_long: 2048
-shard_long: 256
+shard_long: 512

@@ -161,16 +161,18 @@ def sample_long(data: DataConfig, problem: Problem):
 # --- device-parallel batched map ----------------------------------------------------------
 
 
-def device_map(fn: Callable, batched, replicated=()):
+def device_map(fn: Callable, batched, replicated=(), pad_to: int = 0):
     """``jax.vmap(fn)`` over the leading axis of the pytree ``batched``, split across all
     local devices; ``fn(batched_item, replicated)``. Returns NumPy arrays (on the host).
 
-    ``replicated`` are passed to every call unbatched. The batch is padded to a multiple of
-    the device count (repeating the last element) and the padding cut off afterwards.
+    ``replicated`` are passed to every call unbatched. The batch is padded (repeating the
+    last element) to at least ``pad_to`` and to a multiple of the device count, and the
+    padding cut off afterwards: fixed shapes mean one compilation for many calls.
     """
     n = jax.tree.leaves(batched)[0].shape[0]
     ndev = jax.local_device_count()
-    pad = (-n) % ndev
+    size = max(n, pad_to)
+    pad = size - n + (-size) % ndev
     if pad:
         batched = jax.tree.map(
             lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), batched)
@@ -194,6 +196,19 @@ def _device_map_jit(fn, ndev):
     mesh = Mesh(np.array(jax.local_devices()), ("batch",))
     return jax.jit(jax.shard_map(call, mesh=mesh, in_specs=(P("batch"), P()),
                                  out_specs=P("batch"), check_vma=False)), mesh
+
+
+def bucket(n: int, cap: int) -> int:
+    """A padded batch size for n problems: the next power of two (at least 16), at most cap."""
+    return int(min(cap, max(16, 1 << max(0, int(n - 1).bit_length()))))
+
+
+def _map_chunked(fn, inputs, replicated, chunk: int) -> dict:
+    """device_map over ``inputs`` in chunks of ``chunk`` (all padded to that size)."""
+    n = jax.tree.leaves(inputs)[0].shape[0]
+    outs = [device_map(fn, jax.tree.map(lambda x, a=a: x[a:a + chunk], inputs), replicated,
+                       pad_to=chunk) for a in range(0, n, chunk)]
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
 
 
 def auto_batch(bytes_per_problem: float, fallback: int) -> int:
@@ -337,22 +352,21 @@ def solve_long(data: DataConfig, problem: Problem, log=print) -> dict:
     T = problem.knots(data.long_cycles)
     batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
     first = _first_pass(data.max_iterations_long, 4 * data.compaction_iterations)
+    batch = min(batch, bucket(data.num_long, batch))
     fn = _long_fn(st, first)
     parts = []
     t0 = time.perf_counter()
-    zeros_u = np.zeros((1, T, 12))
     for a in range(0, data.num_long, batch):
         b = min(a + batch, data.num_long)
         n = b - a
         inp = (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
-               jnp.asarray(np.broadcast_to(zeros_u, (n, T, 12)), dtype), jnp.zeros(n, bool))
-        out = device_map(fn, inp)
+               jnp.zeros((n, 1, 12), dtype), jnp.zeros(n, bool))
+        out = device_map(fn, inp, pad_to=batch)
         redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
         if redo.size and first < data.max_iterations_long:
             rest = _long_fn(st, data.max_iterations_long - first)
-            inp2 = (inp[0][redo], inp[1][redo], jnp.asarray(out["us"][redo]),
-                    jnp.ones(redo.size, bool))
-            out = _merge(out, device_map(rest, inp2), redo)
+            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.ones(redo.size, bool))
+            out = _merge(out, _map_chunked(rest, inp2, (), bucket(redo.size, batch)), redo)
         parts.append(out)
         rate = b / (time.perf_counter() - t0)
         log(f"[datagen] long problems {b}/{data.num_long} ({rate:.1f}/s), converged "
@@ -383,22 +397,25 @@ def solve_shard(data: DataConfig, problem: Problem, long: dict, lo: int, hi: int
     dev_long = {k: jnp.asarray(long[k]) for k in ("xs", "us", "foot_pos", "contact",
                                                    "time_to_switch", "v_cmd")}
     first = _first_pass(data.max_iterations_short, data.compaction_iterations)
-    fn = _short_fn(st, first)
     dtype = dev_long["xs"].dtype
-    results = []
-    for a in range(0, js.size, batch):
-        n = min(batch, js.size - a)
-        placeholder = jnp.zeros((n, Ts, 12), dtype)
-        inp = (jnp.asarray(js[a:a + n]), jnp.asarray(ts[a:a + n]), placeholder,
-               jnp.full(n, 0 if warm else 1))
-        out = device_map(fn, inp, replicated=dev_long)
+    if js.size == 0:
+        results = []
+    else:
+        chunk = min(batch, bucket(js.size, batch))
+        n = js.size
+        # First pass: us_init comes from the long solution (mode 0) or gravity (mode 1); the
+        # [n, 1, 12] placeholder broadcasts.
+        inp = (np.asarray(js), np.asarray(ts), np.zeros((n, 1, 12), dtype),
+               np.full(n, 0 if warm else 1))
+        out = _map_chunked(_short_fn(st, first), inp, dev_long, chunk)
+        # Stragglers of the whole shard continue together, warm-started where they stopped.
         redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
         if redo.size and first < data.max_iterations_short:
-            rest = _short_fn(st, data.max_iterations_short - first)
-            inp2 = (inp[0][redo], inp[1][redo], jnp.asarray(out["us"][redo]),
-                    jnp.full(redo.size, 2))
-            out = _merge(out, device_map(rest, inp2, replicated=dev_long), redo)
-        results.append(out)
+            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.full(redo.size, 2))
+            more = _map_chunked(_short_fn(st, data.max_iterations_short - first), inp2,
+                                dev_long, bucket(redo.size, batch))
+            out = _merge(out, more, redo)
+        results = [out]
     attempted = (hi - lo) * K if limit is None else js.size
     if not results:
         return {}, {"attempted": attempted, "failed": attempted, "samples": 0,
