@@ -59,16 +59,31 @@ def test_bad_values_fail_naming_the_field(override, field):
         to_config(_compose([override]))
 
 
+TINY_JOB = ["ocp.horizon_cycles=0.5", "commands=[[0.2,0.0],[0.0,-0.2]]", "data.num_long=4",
+            "data.long_cycles=1", "data.short_cycles=0.5", "data.sample_cycles=0.5",
+            "data.cold_start_probe=8", "valuenet.epochs=3", "valuenet.model.width=16",
+            "valuenet.batch_size=32", "valuenet.val_fraction=0.25"]
+
+
 def test_main_job_runs_tiny(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    out = subprocess.run(
-        [sys.executable, "-m", "vnqp.cli", f"hydra.run.dir={tmp_path}", "ocp.horizon_cycles=0.5",
-         "commands=[[0.2,0.0],[0.0,-0.2]]"],
-        capture_output=True, text=True, env=env, timeout=600)
+    cmd = [sys.executable, "-m", "vnqp.cli", f"hydra.run.dir={tmp_path}", *TINY_JOB]
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "BoxDDP solves" in out.stdout
+    assert "BoxDDP solves" in out.stdout and "valuenet: 3 epochs" in out.stdout
+    assert "QP forces, predicted vs true" in out.stdout
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert metrics["horizon"] == 50 and len(metrics["solves"]) == 2
-    assert all(s["converged"] for s in metrics["solves"])
-    for s in metrics["solves"]:
+    assert metrics["ocp"]["horizon"] == 50 and len(metrics["ocp"]["solves"]) == 2
+    assert all(s["converged"] for s in metrics["ocp"]["solves"])
+    for s in metrics["ocp"]["solves"]:
         assert (tmp_path / s["plot"]).stat().st_size > 10_000
+    # 4 long trajectories x 50 knots, all converged on this easy problem.
+    assert metrics["dataset"]["samples"] == metrics["dataset"]["attempted"] == 200
+    assert metrics["valuenet"]["epochs"] == 3 and metrics["qp_force"]["samples"] == 50
+    assert (tmp_path / "valuenet" / "learning_curves.png").exists()
+    assert (tmp_path / "dataset" / "manifest.json").exists()
+    # Rerunning the same command resumes: nothing is regenerated or retrained.
+    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "resuming" in again.stdout and "[datagen] shard" not in again.stdout
+    assert json.loads((tmp_path / "metrics.json").read_text())["valuenet"]["resumed_from"] == 3
