@@ -277,7 +277,7 @@ def test_vmap_equals_single_solves_and_no_retrace():
     jax.block_until_ready(sol_again)
     assert len(traces) == 1, "second call retraced"
     assert sol.xs.dtype == jnp.float32 and sol.Vxx.dtype == jnp.float32
-    for i in range(0, n, 9):
+    for i in range(n):
         one = solve(jax.tree.map(lambda a, i=i: a[i], ocps), x0s[i], max_iterations=60)
         assert int(one.iterations) == int(sol.iterations[i])
         np.testing.assert_allclose(one.us, sol.us[i], rtol=1e-4, atol=1e-3)
