@@ -62,7 +62,8 @@ def test_bad_values_fail_naming_the_field(override, field):
 TINY_JOB = ["ocp.horizon_cycles=0.5", "commands=[[0.2,0.0],[0.0,-0.2]]", "data.num_long=4",
             "data.long_cycles=1", "data.short_cycles=0.5", "data.sample_cycles=0.5",
             "data.cold_start_probe=8", "valuenet.epochs=3", "valuenet.model.width=16",
-            "valuenet.batch_size=32", "valuenet.val_fraction=0.25"]
+            "valuenet.batch_size=32", "valuenet.val_fraction=0.25", "eval_seconds=0.4",
+            "eval_exact_seconds=0.2"]
 
 
 def test_main_job_runs_tiny(tmp_path):
@@ -81,6 +82,10 @@ def test_main_job_runs_tiny(tmp_path):
     assert metrics["dataset"]["samples"] == metrics["dataset"]["attempted"] == 200
     assert metrics["valuenet"]["epochs"] == 3 and metrics["qp_force"]["samples"] == 50
     assert (tmp_path / "valuenet" / "learning_curves.png").exists()
+    loop = metrics["closed_loop"]
+    assert len(loop["valuenet"]) == 2 and len(loop["boxddp"]) == 2
+    assert all(not r["fell"] for r in loop["boxddp"])  # the exact value keeps it up
+    assert "closed loop (centroidal, boxddp" in out.stdout
     assert (tmp_path / "dataset" / "manifest.json").exists()
     # Rerunning the same command resumes: nothing is regenerated or retrained.
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)

@@ -42,6 +42,9 @@ class Config:
     data: DataConfig = field(default_factory=DataConfig)
     valuenet: TrainConfig = field(default_factory=TrainConfig)
     train_data: str | None = None  # dataset directory read by vnqp-train
+    # Closed loop on the centroidal model after training, one robot per command:
+    eval_seconds: float = 2.0  # ValueNet-fed QP at 500 Hz
+    eval_exact_seconds: float = 1.0  # BoxDDP-fed QP (the reference) at 250 Hz; 0: skip
     seed: int = 0
     # Commanded velocities [m/s] of the demo solves, one [vx, vy] each.
     commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0], [0.6, 0.0],
@@ -75,6 +78,9 @@ class Config:
             if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
                 raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
         self.data.validate()
+        if self.eval_seconds < 0 or self.eval_exact_seconds < 0:
+            raise ValueError("eval_seconds and eval_exact_seconds must be >= 0, got "
+                             f"{self.eval_seconds}, {self.eval_exact_seconds}")
         try:
             self.valuenet.validate()
         except ValueError as e:

@@ -5,7 +5,9 @@
 2. dataset generation (resumable, into ``<out_dir>/dataset``);
 3. ValueNet training on it in memory (checkpoints in ``<out_dir>/checkpoints``, resumable);
 4. the controller-level check: on validation samples, the one-step QP's forces with the
-   predicted (g, Vvv) against the forces with the true ones.
+   predicted (g, Vvv) against the forces with the true ones;
+5. the closed loop on the centroidal model, one robot per command: the QP fed by the
+   ValueNet (500 Hz) and, as the reference, by receding-horizon BoxDDP (250 Hz).
 
 :func:`run` writes ``metrics.json`` into ``cfg.out_dir`` and returns the metrics.
 """
@@ -82,6 +84,8 @@ def run(cfg: Config) -> dict:
     metrics = {"ocp": run_ocp_demo(cfg)}
     dataset = generate(cfg.data, cfg.problem(), out_dir=os.path.join(cfg.out_dir, "dataset"))
     metrics.update(train_and_evaluate(cfg, dataset))
+    params = metrics.pop("_params")
+    metrics["closed_loop"] = closed_loop_eval(cfg, params)
     with open(os.path.join(cfg.out_dir, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=2)
     return metrics
@@ -110,7 +114,55 @@ def train_and_evaluate(cfg: Config, dataset) -> dict:
          "qp_force": qp}
     with open(os.path.join(tc.log_dir, "summary.json"), "w") as f:
         json.dump(m, f, indent=2)
+    m["_params"] = res.params
     return m
+
+
+def closed_loop_eval(cfg: Config, params) -> dict:
+    """Centroidal closed loop per command from standing: velocity RMSE (after 0.5 s),
+    height range and falls, with the ValueNet and (reference) with BoxDDP as value source."""
+    from vnqp.ocp import make_problem, solve
+    from vnqp.qp import ForceQPParams
+    from vnqp.robot import solo12_constants
+    from vnqp.sim import ddp_source, rollout, tracking_metrics, valuenet_source
+
+    robot = solo12_constants()
+    gait = get_gait(cfg.gait.name, cycle=cfg.gait.cycle, stance_fraction=cfg.gait.stance_fraction)
+    shoulders = jnp.asarray(robot.nominal_feet)
+    cmds = jnp.asarray(cfg.commands)
+    x0 = jnp.zeros(12).at[2].set(cfg.ocp.com_height)
+    qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia), dt=cfg.ocp.dt,
+                       fz_max=cfg.ocp.fz_max, r=cfg.ocp.r)
+    out = {}
+
+    def run(source, v, steps, control_dt, aux0=None):
+        log = rollout(gait, x0, v, source, qp, shoulders=shoulders, mass=robot.mass,
+                      inertia=robot.inertia, steps=steps, control_dt=control_dt, aux0=aux0)
+        return tracking_metrics(log, v, control_dt, settle=min(0.5, steps * control_dt / 2))
+
+    def table(m):
+        return [{"v_cmd": c, **{k: float(np.asarray(v)[i]) for k, v in m.items()}}
+                for i, c in enumerate(cfg.commands)]
+
+    t0 = time.perf_counter()
+    if cfg.eval_seconds > 0:
+        steps = int(round(cfg.eval_seconds / 0.002))
+        m = jax.jit(jax.vmap(lambda v: run(valuenet_source(params), v, steps, 0.002)))(cmds)
+        out["valuenet"] = table(m)
+    if cfg.eval_exact_seconds > 0:
+        T = cfg.horizon()
+        steps = int(round(cfg.eval_exact_seconds / 0.004))
+
+        def exact(v):
+            us0 = solve(make_problem(gait, x0, v, T), x0, max_iterations=cfg.ocp.max_iterations).us
+            src = ddp_source(gait, shoulders, T, max_iterations=30, q=jnp.asarray(cfg.ocp.q),
+                             r=cfg.ocp.r, fz_max=cfg.ocp.fz_max, f_xy_max=cfg.ocp.f_xy_max,
+                             com_height=cfg.ocp.com_height)
+            return run(src, v, steps, 0.004, us0)
+
+        out["boxddp"] = table(jax.jit(jax.vmap(exact))(cmds))
+    out["seconds"] = time.perf_counter() - t0
+    return out
 
 
 def qp_force_metric(cfg: Config, params, dataset, index) -> dict:
@@ -194,7 +246,15 @@ def summary_train(m: dict) -> str:
 
 def summary(metrics: dict) -> str:
     """A few printed lines for the end of the main job."""
-    return summary_ocp(metrics["ocp"]) + "\n" + summary_train(metrics)
+    lines = [summary_ocp(metrics["ocp"]), summary_train(metrics)]
+    loop = metrics.get("closed_loop", {})
+    for source in ("valuenet", "boxddp"):
+        for r in loop.get(source, []):
+            lines.append(f"closed loop (centroidal, {source:8s}) v_cmd ({r['v_cmd'][0]:+.2f}, "
+                         f"{r['v_cmd'][1]:+.2f}): velocity RMSE {r['velocity_rmse']:.3f} m/s, "
+                         f"CoM z [{r['height_min']:.3f}, {r['height_max']:.3f}], "
+                         f"{'FELL' if r['fell'] else 'no fall'}")
+    return "\n".join(lines)
 
 
 def summary_ocp(metrics: dict) -> str:
