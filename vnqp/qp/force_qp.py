@@ -33,7 +33,12 @@ from vnqp.qp.solvers import (
 )
 
 SOLVERS = ("ipm", "jaxopt")
-_TEST_INERTIA = (0.04, 0.10, 0.12)  # placeholder default [kg m²]; pass the robot's inertia
+
+
+def _robot_inertia():
+    from vnqp.robot import solo12_constants
+
+    return jnp.asarray(solo12_constants().inertia)
 
 
 @struct.dataclass
@@ -53,7 +58,7 @@ class ForceQPParams:
     """
 
     mass: float = 2.5
-    inertia: jax.Array = struct.field(default_factory=lambda: jnp.diag(jnp.array(_TEST_INERTIA)))
+    inertia: jax.Array = struct.field(default_factory=_robot_inertia)  # Solo12's
     dt: float = 0.004
     mu: float = 0.6
     fz_max: float = 30.0

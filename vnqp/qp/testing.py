@@ -11,8 +11,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from vnqp.robot import solo12_constants
+
 MASS = 2.5
-INERTIA = np.diag([0.04, 0.10, 0.12])
+INERTIA = np.asarray(solo12_constants().inertia)  # ForceQPParams' default
 NOMINAL_FEET = np.array([[0.19, 0.15, 0.0], [0.19, -0.15, 0.0], [-0.19, 0.15, 0.0],
                          [-0.19, -0.15, 0.0]])
 COM_HEIGHT = 0.21
