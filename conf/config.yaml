@@ -19,7 +19,7 @@ hydra:
     chdir: false
   # Run directories derive from the overrides, so rerunning the same command resumes.
   run:
-    dir: outputs/${hydra.job.name}/${hydra.job.override_dirname}
+    dir: outputs/${hydra.job.name}/${vnqp_run_name:${hydra.job.override_dirname}}
   sweep:
-    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.override_dirname}
+    dir: multirun/${hydra.job.name}
+    subdir: ${vnqp_run_name:${hydra.job.override_dirname}}

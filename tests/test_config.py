@@ -92,3 +92,14 @@ def test_main_job_runs_tiny(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     assert "resuming" in again.stdout and "[datagen] shard" not in again.stdout
     assert json.loads((tmp_path / "metrics.json").read_text())["valuenet"]["resumed_from"] == 3
+
+
+def test_run_directory_names_fit_the_filesystem():
+    from vnqp.cli import run_name
+
+    assert run_name("") == "default"
+    assert run_name("gait=bound") == "gait=bound"
+    long = ",".join(f"data.field_{i}={i}" for i in range(40))
+    name = run_name(long)
+    assert len(name) <= 120 and name.startswith(long[:100])
+    assert run_name(long) == name and run_name(long + "x") != name  # stable and distinct

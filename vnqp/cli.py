@@ -8,6 +8,7 @@ train_data=DIR``: ValueNet training from a dataset on disk. The config schema is
 type fails at start.
 """
 
+import hashlib
 import logging
 import os
 
@@ -21,6 +22,19 @@ from vnqp.data import DataConfig
 from vnqp.valuenet.config import TrainConfig
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
+
+def run_name(overrides: str) -> str:
+    """A directory name from the override string: itself when short, else a readable
+    prefix and a hash (file names are limited to 255 bytes); "default" when empty."""
+    if not overrides:
+        return "default"
+    if len(overrides) <= 120:
+        return overrides
+    digest = hashlib.sha1(overrides.encode()).hexdigest()[:12]
+    return f"{overrides[:100]}..{digest}"
+
+
+OmegaConf.register_new_resolver("vnqp_run_name", run_name, replace=True)
 
 # Orbax logs every checkpoint step through absl at INFO; Hydra's logging shows INFO.
 logging.getLogger("absl").setLevel(logging.WARNING)
