@@ -10,17 +10,13 @@ A second, timed run reuses the compiled functions, so compile time is reported a
 
 import argparse
 import dataclasses
-import os
-import sys
 import time
 
 import jax
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(__file__))
-from common import environment, write_json  # noqa: E402
-
-from vnqp.data import DataConfig, Problem, generate  # noqa: E402
+from vnqp.benchmarking import environment, write_json
+from vnqp.data import DataConfig, Problem, generate
 
 
 def peak_memory() -> int | None:

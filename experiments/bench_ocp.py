@@ -11,19 +11,15 @@ T = 250) from the largest batch's warm rate.
 """
 
 import argparse
-import os
-import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(__file__))
-from common import environment, time_call, write_json  # noqa: E402
-
-from vnqp.gait import trot  # noqa: E402
-from vnqp.ocp import gravity_compensation, make_problem, solve  # noqa: E402
+from vnqp.benchmarking import environment, time_call, write_json
+from vnqp.gait import trot
+from vnqp.ocp import gravity_compensation, make_problem, solve
 
 PAPER_SAMPLES = 313_000
 
@@ -40,6 +36,11 @@ def random_batch(n: int, horizon: int, seed: int):
     x0, v, phase = (jnp.asarray(a, jnp.float32) for a in (x0, v, phase))
     build = jax.jit(jax.vmap(lambda x, v_, p: make_problem(trot(), x, v_, horizon, phase=p)))
     return build(x0, v, phase), x0
+
+
+def _take(tree, i):
+    """Problem i of a batched pytree."""
+    return jax.tree.map(lambda a: a[i], tree)
 
 
 def main():
@@ -60,12 +61,11 @@ def main():
         # Baseline: the same solver, one problem per call.
         ocps, x0 = random_batch(args.baseline, T, seed=T)
         us0 = jax.vmap(gravity_compensation)(ocps.contact, ocps.mass)
-        take = lambda tree, i: jax.tree.map(lambda a: a[i], tree)  # noqa: E731
-        jax.block_until_ready(solve_one(take(ocps, 0), x0[0], us0[0]))
+        jax.block_until_ready(solve_one(_take(ocps, 0), x0[0], us0[0]))
         t0 = time.perf_counter()
         iters = 0
         for i in range(args.baseline):
-            s = jax.block_until_ready(solve_one(take(ocps, i), x0[i], us0[i]))
+            s = jax.block_until_ready(solve_one(_take(ocps, i), x0[i], us0[i]))
             iters += int(s.iterations)
         dt = time.perf_counter() - t0
         base = {"horizon": T, "mode": "one_at_a_time", "batch": 1, "problems": args.baseline,

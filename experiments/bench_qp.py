@@ -6,10 +6,7 @@ same jitted call) beside OSQP and ProxQP on the same instances, and batched thro
 """
 
 import argparse
-import datetime
-import importlib.metadata as md
 import json
-import platform
 import time
 
 import flax.linen as nn
@@ -17,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vnqp.benchmarking import environment
 from vnqp.qp import ForceQPParams, solve_force_qp
 from vnqp.qp import testing as T
 
@@ -58,11 +56,7 @@ def main():
     x_ref, certified, _ = T.reference_batch(inst)
     params = ForceQPParams()
     out = {
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "device": str(jax.devices()[0]), "platform": jax.devices()[0].platform,
-        "cpu": platform.processor() or platform.machine(),
-        "versions": {p: md.version(p) for p in ("jax", "jaxlib", "jaxopt", "osqp", "proxsuite",
-                                                "flax", "numpy")},
+        **environment(),
         "dtype": np.dtype(dtype).name, "n_instances": a.n, "reference_certified":
             int(certified.sum()),
         "instances": "testing.random_instances(seed=123): cond(H) ≤ 1e4, 2–4 feet in contact",

@@ -18,7 +18,6 @@ targets, 2048 trajectories), measures
 import argparse
 import functools
 import os
-import sys
 import tempfile
 import time
 
@@ -27,12 +26,10 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-sys.path.insert(0, os.path.dirname(__file__))
-from common import environment, write_json  # noqa: E402
-
-from vnqp.valuenet import TrainConfig, ValueNetConfig, train  # noqa: E402
-from vnqp.valuenet import training as T  # noqa: E402
-from vnqp.valuenet.testing import synthetic_dataset  # noqa: E402
+from vnqp.benchmarking import environment, write_json
+from vnqp.valuenet import TrainConfig, ValueNetConfig, train
+from vnqp.valuenet import training as T
+from vnqp.valuenet.testing import synthetic_dataset
 
 PAPER_SAMPLES = 313_000
 PAPER_EPOCHS = 256

@@ -445,9 +445,11 @@ def warm_start_probe(data: DataConfig, problem: Problem, long: dict) -> dict:
     cold, _ = solve_shard(probe, problem, long, 0, data.num_long, warm=False, limit=n)
     if not warm or not cold:
         return {"n": 0}
-    key = lambda s: {(int(a), int(b)): int(i) for a, b, i in  # noqa: E731
-                     zip(s["traj_id"], s["knot"], s["iterations"], strict=True)}
-    w, c = key(warm), key(cold)
+    def by_problem(s):
+        return {(int(a), int(b)): int(i)
+                for a, b, i in zip(s["traj_id"], s["knot"], s["iterations"], strict=True)}
+
+    w, c = by_problem(warm), by_problem(cold)
     both = sorted(set(w) & set(c))
     return {"n": len(both),
             "warm_mean_iterations": float(np.mean([w[k] for k in both])) if both else None,

@@ -1,4 +1,4 @@
-"""Shared helpers for benchmark scripts: environment record, timing, JSON output."""
+"""Helpers for the benchmark scripts in experiments/: environment record, timing, JSON."""
 
 import datetime
 import importlib.metadata
