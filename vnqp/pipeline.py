@@ -80,12 +80,24 @@ def run(cfg: Config) -> dict:
     """The whole main job (module docstring); writes into ``cfg.out_dir``."""
     from vnqp.data import generate
 
+    from vnqp.benchmarking import environment
+
     cfg.validate()
-    metrics = {"ocp": run_ocp_demo(cfg)}
+    timings = {}
+    t0 = time.perf_counter()
+    metrics = {"environment": environment(), "ocp": run_ocp_demo(cfg)}
+    timings["ocp_demo_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     dataset = generate(cfg.data, cfg.problem(), out_dir=os.path.join(cfg.out_dir, "dataset"))
+    timings["datagen_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     metrics.update(train_and_evaluate(cfg, dataset))
+    timings["train_and_qp_metric_s"] = time.perf_counter() - t0
     params = metrics.pop("_params")
+    t0 = time.perf_counter()
     metrics["closed_loop"] = closed_loop_eval(cfg, params)
+    timings["closed_loop_s"] = time.perf_counter() - t0
+    metrics["timings"] = timings
     with open(os.path.join(cfg.out_dir, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=2)
     return metrics
