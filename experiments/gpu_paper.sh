@@ -16,7 +16,7 @@ for gait in trot bound; do
   ( timeout "$limit" python3 -m vnqp.cli experiment=paper gait=$gait hydra.run.dir=$dir \
       2>&1 | grep -v -i -E "warp|polishing" > "$out/log_$gait.txt"
     cp "$dir/metrics.json" "$out/metrics_$gait.json" 2>/dev/null
-    tar czf "$out/paper_$gait.tgz" --exclude=dataset -C "$dir" . ) &
+    tar czf "$out/paper_$gait.tgz" --exclude='dataset/*.npz' -C "$dir" . ) &
 done
 wait
 tail -n 25 "$out"/log_*.txt
