@@ -7,6 +7,7 @@ defaults:
   - ocp: default
   - data: default
   - valuenet: default
+  - eval: default
   - experiment: null
 
 seed: 0

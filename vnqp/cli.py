@@ -11,13 +11,14 @@ type fails at start.
 import hashlib
 import logging
 import os
+import sys
 
 import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from vnqp.config import Config, GaitConfig, OCPConfig
+from vnqp.config import Config, EvalConfig, GaitConfig, OCPConfig
 from vnqp.data import DataConfig
 from vnqp.valuenet.config import TrainConfig
 
@@ -45,6 +46,7 @@ cs.store(group="gait", name="gait_schema", node=GaitConfig)
 cs.store(group="ocp", name="ocp_schema", node=OCPConfig)
 cs.store(group="data", name="data_schema", node=DataConfig)
 cs.store(group="valuenet", name="valuenet_schema", node=TrainConfig)
+cs.store(group="eval", name="eval_schema", node=EvalConfig)
 
 
 def to_config(cfg: DictConfig) -> Config:
@@ -105,3 +107,21 @@ def _train(cfg: DictConfig) -> None:
 def train() -> None:
     """``vnqp-train train_data=DIR``: train the ValueNet; rerun the same command to resume."""
     _train()
+
+
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
+def _evaluate(cfg: DictConfig) -> None:
+    from vnqp import evaluate as ev
+
+    c = to_config(cfg)
+    metrics = ev.run(c)
+    print(ev.summary(metrics))
+    print(f"outputs in {os.path.abspath(c.out_dir)}")
+
+
+def evaluate() -> None:
+    """``vnqp-eval eval.checkpoint=DIR``: run the closed-loop scenario ``eval.*`` (metrics.json,
+    plots; run directories under outputs/vnqp-eval/, multirun/vnqp-eval/)."""
+    if not any(a.startswith("hydra.job.name=") for a in sys.argv[1:]):
+        sys.argv.append("hydra.job.name=vnqp-eval")
+    _evaluate()

@@ -5,6 +5,7 @@ wrong key or type fails at start naming the key, and turn the composed config ba
 these dataclasses before calling library code. :meth:`Config.validate` checks values.
 """
 
+import os
 from dataclasses import dataclass, field
 
 from vnqp.data import DataConfig, Problem
@@ -36,11 +37,152 @@ class OCPConfig:
 
 
 @dataclass
+class PushConfig:
+    """An external force [N] (world frame) on the base from ``time`` [s] for ``duration``
+    [s]; ``robots``: indices of the robots pushed (empty: all)."""
+
+    time: float = 1.0
+    duration: float = 0.1
+    force: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    robots: list[int] = field(default_factory=list)
+
+
+EVAL_SOURCES = ("valuenet", "boxddp")
+EVAL_SIMS = ("centroidal", "mjx")
+
+
+@dataclass
+class EvalConfig:
+    """A closed-loop scenario for ``vnqp-eval`` (:mod:`vnqp.evaluate`).
+
+    ``checkpoint``: a ValueNet checkpoint directory (``<run dir>/checkpoints``), needed for
+    ``source=valuenet``; ``checkpoint_step``: its epoch (None: latest). ``source``: the value
+    fed to the force QP, the ValueNet or receding-horizon BoxDDP (``ddp_iterations`` per
+    solve). ``sim``: ``centroidal`` model or Solo12 on ``mjx``. ``num_robots``: robots in
+    the batch (0: one per command); robot i follows ``commands[i % len]`` unless
+    ``command_schedule`` (rows ``[t, vx, vy]``: from time t on; the first t is 0) is given,
+    which all robots then follow. ``control_hz``: QP rate; the value source runs every
+    ``value_divisor``-th step (at 500 Hz: 1, 2, 4, 8, 16 give 500, 250, 125, 62.5,
+    31.25 Hz). ``noise_std``: Gaussian noise on the controller's state estimate,
+    [position m, angle rad, velocity m/s, angular velocity rad/s]; ``latency`` [s], rounded
+    to control steps; ``latency_buffer``: its ring-buffer length in steps (at least the
+    latency; set it to a sweep's largest latency so the sweep shares one compiled loop).
+    ``constrained``: the QP's friction/unilateral/fz bounds. ``settle`` [s]: the velocity
+    RMSE is measured after it. ``obstacle_height`` [m] (0: none): a box across the path at
+    ``obstacle_distance`` [m] ahead of the start (MJX only). ``require_gait``: refuse a
+    checkpoint that does not record its gait. ``log_every``: decimation of the logs kept for
+    plots and rendering (metrics use every step); ``plot_robots``: how many robots' logs.
+    ``render``: write ``rollout.gif`` of robot ``render_robot``.
+    """
+
+    checkpoint: str | None = None
+    checkpoint_step: int | None = None
+    source: str = "valuenet"
+    sim: str = "centroidal"
+    num_robots: int = 0
+    seconds: float = 2.0
+    control_hz: float = 500.0
+    value_divisor: int = 1
+    commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0]])
+    command_schedule: list[list[float]] = field(default_factory=list)
+    pushes: list[PushConfig] = field(default_factory=list)
+    obstacle_height: float = 0.0
+    obstacle_distance: float = 0.3
+    noise_std: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
+    latency: float = 0.0
+    latency_buffer: int = 0
+    constrained: bool = True
+    seed: int = 0
+    settle: float = 0.5
+    ddp_iterations: int = 30
+    require_gait: bool = True
+    log_every: int = 1
+    plot_robots: int = 4
+    render: bool = False
+    render_robot: int = 0
+    render_fps: int = 25
+
+    def robots(self) -> int:
+        """Robots in the batch."""
+        return self.num_robots or (1 if self.command_schedule else len(self.commands))
+
+    def steps(self) -> int:
+        """Control steps."""
+        return int(round(self.seconds * self.control_hz))
+
+    def latency_steps(self) -> int:
+        return int(round(self.latency * self.control_hz))
+
+    def validate(self, require_checkpoint: bool = False) -> "EvalConfig":
+        """Raise ValueError naming the first bad field (``eval.<name>``)."""
+        if self.source not in EVAL_SOURCES:
+            raise ValueError(f"eval.source={self.source!r} is not one of {EVAL_SOURCES}")
+        if self.sim not in EVAL_SIMS:
+            raise ValueError(f"eval.sim={self.sim!r} is not one of {EVAL_SIMS}")
+        if self.checkpoint and not os.path.isdir(self.checkpoint):
+            raise ValueError(f"eval.checkpoint={self.checkpoint!r}: no such directory")
+        if require_checkpoint and not self.checkpoint:
+            raise ValueError(f"eval.checkpoint is required with eval.source={self.source} "
+                             "(a ValueNet checkpoint directory, e.g. <run dir>/checkpoints)")
+        if self.num_robots < 0:
+            raise ValueError(f"eval.num_robots must be >= 0, got {self.num_robots}")
+        if not self.seconds > 0 or not self.control_hz > 0:
+            raise ValueError(f"eval.seconds and eval.control_hz must be > 0, got "
+                             f"{self.seconds}, {self.control_hz}")
+        if self.steps() < 1:
+            raise ValueError(f"eval.seconds={self.seconds} is shorter than one control step")
+        for name in ("value_divisor", "ddp_iterations", "log_every", "render_fps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"eval.{name} must be >= 1, got {getattr(self, name)}")
+        if not self.commands and not self.command_schedule:
+            raise ValueError("eval.commands is empty (and no eval.command_schedule)")
+        for i, c in enumerate(self.commands):
+            if len(c) != 2:
+                raise ValueError(f"eval.commands[{i}] must be [vx, vy], got {c}")
+            if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
+                raise ValueError(f"eval.commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
+        for i, row in enumerate(self.command_schedule):
+            if len(row) != 3:
+                raise ValueError(f"eval.command_schedule[{i}] must be [t, vx, vy], got {row}")
+            if (row[1] ** 2 + row[2] ** 2) ** 0.5 > 0.6 + 1e-9:
+                raise ValueError(f"eval.command_schedule[{i}]={row}: |v_cmd| must be <= "
+                                 "0.6 m/s")
+            prev = self.command_schedule[i - 1][0] if i else None
+            if (i == 0 and row[0] != 0) or (i and not row[0] > prev):
+                raise ValueError(f"eval.command_schedule[{i}]: times must start at 0 and "
+                                 f"increase, got {row[0]}")
+        for i, p in enumerate(self.pushes):
+            if p.time < 0 or not p.duration > 0 or len(p.force) != 3:
+                raise ValueError(f"eval.pushes[{i}] needs time >= 0, duration > 0 and force "
+                                 f"[fx, fy, fz], got {p}")
+            if any(not 0 <= r < self.robots() for r in p.robots):
+                raise ValueError(f"eval.pushes[{i}].robots={p.robots}: indices must be in "
+                                 f"[0, {self.robots()})")
+        if len(self.noise_std) != 4 or min(self.noise_std) < 0:
+            raise ValueError(f"eval.noise_std must be 4 non-negative numbers [position, "
+                             f"angle, velocity, angular velocity], got {self.noise_std}")
+        if self.latency < 0 or self.latency_buffer < 0:
+            raise ValueError(f"eval.latency and eval.latency_buffer must be >= 0, got "
+                             f"{self.latency}, {self.latency_buffer}")
+        if self.obstacle_height < 0 or self.obstacle_height > 0.1:
+            raise ValueError(f"eval.obstacle_height must be in [0, 0.1] m, got "
+                             f"{self.obstacle_height}")
+        if not 0 <= self.settle < self.seconds:
+            raise ValueError(f"eval.settle must be in [0, eval.seconds), got {self.settle}")
+        if self.plot_robots < 0 or not 0 <= self.render_robot < self.robots():
+            raise ValueError(f"eval.plot_robots must be >= 0 and eval.render_robot in "
+                             f"[0, {self.robots()}), got {self.plot_robots}, "
+                             f"{self.render_robot}")
+        return self
+
+
+@dataclass
 class Config:
     gait: GaitConfig = field(default_factory=GaitConfig)
     ocp: OCPConfig = field(default_factory=OCPConfig)
     data: DataConfig = field(default_factory=DataConfig)
     valuenet: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)  # vnqp-eval's scenario
     train_data: str | None = None  # dataset directory read by vnqp-train
     # Closed loop on the centroidal model after training, one robot per command:
     eval_seconds: float = 2.0  # ValueNet-fed QP at 500 Hz
@@ -81,6 +223,7 @@ class Config:
         if self.eval_seconds < 0 or self.eval_exact_seconds < 0:
             raise ValueError("eval_seconds and eval_exact_seconds must be >= 0, got "
                              f"{self.eval_seconds}, {self.eval_exact_seconds}")
+        self.eval.validate()
         try:
             self.valuenet.validate()
         except ValueError as e:

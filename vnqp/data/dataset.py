@@ -43,6 +43,20 @@ class CorruptDatasetError(ValueError):
     """A file of a dataset is missing, truncated or does not match its checksum."""
 
 
+def manifest_hash(manifest: dict, samples: int | None = None) -> str:
+    """:attr:`Dataset.manifest_hash` from a manifest alone (``samples``: default its
+    ``counts``), e.g. to find the dataset a ValueNet checkpoint was trained on."""
+    m = manifest
+    if not m.get("config_hash"):
+        return ""
+    if samples is None:
+        samples = m.get("counts", {}).get("samples", 0)
+    blob = json.dumps({"config_hash": m.get("config_hash", ""),
+                       "shards": [s.get("sha256", "") for s in m.get("shards", [])],
+                       "samples": samples}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
 @dataclass
 class Dataset:
     """Samples as arrays (N samples): features [N, F], g [N, 6], Vvv [N, 6, 6], x0 [N, 12],
@@ -69,13 +83,7 @@ class Dataset:
     def manifest_hash(self) -> str:
         """Identifies the data (config hash and shard checksums) for checkpoints; "" for a
         dataset without a manifest (consumers then hash the arrays themselves)."""
-        m = self.manifest
-        if not m.get("config_hash"):
-            return ""
-        blob = json.dumps({"config_hash": m.get("config_hash", ""),
-                           "shards": [s.get("sha256", "") for s in m.get("shards", [])],
-                           "samples": len(self)}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return manifest_hash(self.manifest, len(self))
 
     def arrays(self) -> dict:
         return {k: getattr(self, k) for k in SAMPLE_FIELDS}

@@ -74,6 +74,7 @@ class Checkpoint(NamedTuple):
     dataset_hash: str
     metrics: list[dict]
     path: str
+    problem: dict | None = None  # the dataset's gait/OCP settings (None: not recorded)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -343,7 +344,7 @@ def load_checkpoint(path: str, step: int | None = None, *, model: ValueNetConfig
         mngr.close()
     params = ValueNetParams(net=net, features=stored_f, targets=stored_t, config=cfg.model)
     return Checkpoint(params, cfg, int(meta["epoch"]), int(meta["step"]),
-                      meta["dataset_hash"], meta["metrics"], path)
+                      meta["dataset_hash"], meta["metrics"], path, meta.get("problem"))
 
 
 # ----------------------------------------------------------------------------- metrics
@@ -506,6 +507,9 @@ def train(cfg: TrainConfig, dataset, *,
                 "n_train": len(train_idx), "n_val": len(val_idx),
                 "val_traj": [int(t) for t in np.unique(data.traj_id[val_idx])],
                 "metrics": history,
+                # The dataset's gait/OCP settings (vnqp-eval checks the gait against them).
+                "problem": (getattr(dataset, "manifest", None) or {}).get(
+                    "config", {}).get("problem"),
             }
             mngr.save(epoch, args=ocp.args.Composite(
                 params=ocp.args.StandardSave(net), opt_state=ocp.args.StandardSave(opt_state),

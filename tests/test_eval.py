@@ -1,0 +1,316 @@
+"""vnqp-eval: the eval config, the app end to end against a direct closed-loop rollout,
+checkpoint checks, scenario features (pushes, schedules, value hold) and rendering."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from vnqp import evaluate
+from vnqp.cli import CONF_DIR, to_config
+from vnqp.config import Config, EvalConfig
+from vnqp.data import Problem
+from vnqp.gait import trot
+from vnqp.qp import ForceQPParams, QPStatus
+from vnqp.robot import solo12_constants
+from vnqp.sim import rollout, tracking_metrics, valuenet_source
+from vnqp.valuenet import CheckpointMismatchError, TrainConfig, ValueNetConfig, train
+from vnqp.valuenet.testing import synthetic_dataset
+
+ROBOT = solo12_constants()
+CMDS = [[0.3, 0.0], [0.0, -0.2]]
+TINY = ["eval.seconds=0.2", "eval.settle=0.1", f"eval.commands={json.dumps(CMDS)}".replace(
+    " ", "")]
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=overrides)
+
+
+def _checkpoint(path, gait="trot", cycle=0.4, feature_dim=32):
+    """A tiny ValueNet trained 2 epochs on synthetic data whose manifest names ``gait``."""
+    ds = synthetic_dataset(8, 20, feature_dim=feature_dim)
+    problem = dataclasses.asdict(Problem(gait_name=gait, cycle=cycle))
+    data = types.SimpleNamespace(**ds._asdict(), manifest={"config": {"problem": problem}})
+    cfg = TrainConfig(model=ValueNetConfig(width=16, depth=2), epochs=2, batch_size=32,
+                      val_fraction=0.25, log_every=0, ckpt_dir=str(path))
+    return train(cfg, data)
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ev_ckpt") / "checkpoints"
+    res = _checkpoint(path)
+    return str(path), res.params
+
+
+# ----------------------------------------------------------------------------- config
+
+
+def test_eval_config_composes_with_defaults():
+    cfg = to_config(_compose([]))
+    assert isinstance(cfg, Config) and isinstance(cfg.eval, EvalConfig)
+    ev = cfg.eval
+    assert (ev.source, ev.sim, ev.control_hz, ev.value_divisor) == ("valuenet", "centroidal",
+                                                                    500.0, 1)
+    assert ev.robots() == 1 and ev.steps() == 1000 and ev.constrained
+    cfg = to_config(_compose(["eval.source=boxddp", "eval.num_robots=6", "eval.value_divisor=8",
+                              "eval.pushes=[{time:0.5,duration:0.1,force:[5.0,0.0,0.0],robots:[1]}]",
+                              "eval.command_schedule=[[0.0,0.1,0.0],[1.0,0.3,0.0]]"]))
+    ev = cfg.eval
+    assert ev.robots() == 6 and ev.control_hz / ev.value_divisor == 62.5
+    assert ev.pushes[0].force == [5.0, 0.0, 0.0] and ev.pushes[0].robots == [1]
+
+
+@pytest.mark.parametrize("override,field", [
+    ("eval.source=mpc", "eval.source"), ("eval.sim=bullet", "eval.sim"),
+    ("eval.seconds=-1", "eval.seconds"), ("eval.value_divisor=0", "eval.value_divisor"),
+    ("eval.commands=[[0.9,0.0]]", r"eval.commands\[0\]"),
+    ("eval.commands=[[0.1,0.0,0.0]]", r"eval.commands\[0\]"),
+    ("eval.command_schedule=[[0.5,0.1,0.0]]", r"eval.command_schedule\[0\]"),
+    ("eval.pushes=[{time:-1.0}]", r"eval.pushes\[0\]"),
+    ("eval.pushes=[{robots:[3]}]", r"eval.pushes\[0\].robots"),
+    ("eval.noise_std=[0.1]", "eval.noise_std"), ("eval.latency=-0.01", "eval.latency"),
+    ("eval.obstacle_height=0.5", "eval.obstacle_height"), ("eval.settle=5", "eval.settle"),
+    ("eval.checkpoint=/nonexistent/ckpt", "eval.checkpoint='/nonexistent/ckpt'"),
+])
+def test_bad_eval_values_fail_naming_the_field(override, field):
+    with pytest.raises(ValueError, match=field):
+        to_config(_compose([override]))
+
+
+def test_valuenet_source_needs_a_checkpoint(tmp_path):
+    cfg = to_config(_compose(TINY))
+    cfg.out_dir = str(tmp_path)
+    with pytest.raises(ValueError, match="eval.checkpoint is required"):
+        evaluate.run(cfg)
+
+
+# ----------------------------------------------------------------------------- the app
+
+
+def _reference(params, steps):
+    """Direct vnqp.sim.rollout of each command with the ValueNet source (centroidal)."""
+    gait, shoulders = trot(), jnp.asarray(ROBOT.nominal_feet)
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004,
+                       fz_max=30.0, r=1e-3)
+    x0 = jnp.zeros(12).at[2].set(0.21)
+
+    def one(v):
+        log = rollout(gait, x0, v, valuenet_source(params), qp, shoulders=shoulders,
+                      mass=ROBOT.mass, inertia=ROBOT.inertia, steps=steps, control_dt=0.002)
+        return log, tracking_metrics(log, v, 0.002, settle=0.1)
+
+    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(jnp.asarray(CMDS)))
+
+
+def test_vnqp_eval_writes_metrics_equal_to_a_direct_rollout(ckpt, tmp_path):
+    path, params = ckpt
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-c", "from vnqp.cli import evaluate; evaluate()",
+           f"eval.checkpoint={path}", *TINY, f"hydra.run.dir={out}"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
+                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "velocity RMSE" in res.stdout and "trot / valuenet on centroidal" in res.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    for name in ("velocity.png", "forces.png"):
+        assert (out / name).stat().st_size > 10_000
+    assert m["config"]["eval"]["checkpoint"] == path and m["seed"] == 0
+    assert m["checkpoint"]["problem"]["gait_name"] == "trot"
+    assert m["steps"] == 100 and len(m["robots"]) == 2
+
+    log, ref = _reference(params, 100)
+    f = log.forces.reshape(2, 100, 4, 3)
+    for i, r in enumerate(m["robots"]):
+        assert r["v_cmd"] == CMDS[i]
+        # float32 rollouts of the same program: agreement to float32 rounding.
+        np.testing.assert_allclose(r["velocity_rmse"], ref["velocity_rmse"][i], rtol=1e-4)
+        np.testing.assert_allclose(r["height_min"], ref["height_min"][i], rtol=1e-5)
+        np.testing.assert_allclose(r["height_max"], ref["height_max"][i], rtol=1e-5)
+        assert r["fell"] == bool(ref["fell"][i])
+        min_fz = f[i][..., 2][log.contact[i]].min()
+        np.testing.assert_allclose(r["min_fz"], min_fz, rtol=1e-4, atol=1e-4)
+        assert r["qp_failures"] == int((~np.asarray(QPStatus.accurate(log.qp_status[i]))).sum())
+        dF = np.linalg.norm(np.diff(log.forces[i], axis=0), axis=-1).mean()
+        np.testing.assert_allclose(r["mean_force_change"], dF, rtol=1e-4)
+        assert r["slip"] is None and r["torque_saturation"] is None  # centroidal
+    a = m["aggregate"]
+    assert a["falls"] == int(ref["fell"].sum())
+    np.testing.assert_allclose(a["velocity_rmse_mean"], ref["velocity_rmse"].mean(), rtol=1e-4)
+
+
+def test_wrong_gait_or_feature_layout_is_rejected(tmp_path):
+    bound = tmp_path / "bound"
+    _checkpoint(bound, gait="bound", cycle=0.2)
+    cfg = to_config(_compose([f"eval.checkpoint={bound}", *TINY]))
+    with pytest.raises(evaluate.EvalSetupError, match=r"another gait.*gait_name: checkpoint "
+                       r"'bound', config 'trot'.*select gait=bound"):
+        evaluate.load_valuenet(cfg)
+    cfg = to_config(_compose([f"eval.checkpoint={bound}", "gait=bound", *TINY]))
+    ck, info = evaluate.load_valuenet(cfg)
+    assert info["problem"]["gait_name"] == "bound" and info["problem_from"] == "checkpoint"
+
+    other = tmp_path / "f20"
+    _checkpoint(other, feature_dim=20)
+    cfg = to_config(_compose([f"eval.checkpoint={other}", *TINY]))
+    with pytest.raises(CheckpointMismatchError, match="feature_dim: checkpoint 20, expected 32"):
+        evaluate.load_valuenet(cfg)
+
+    cfg.eval.checkpoint = str(tmp_path / "missing")  # vanished after validation
+    with pytest.raises(evaluate.EvalSetupError, match="missing"):
+        evaluate.load_valuenet(cfg)
+
+
+def test_checkpoint_without_gait_uses_the_dataset_beside_it(tmp_path, ckpt):
+    """Old checkpoints store no gait: it is read from <run>/dataset/manifest.json when that
+    dataset's hash is the checkpoint's, refused otherwise (unless require_gait=false)."""
+    from vnqp.data.dataset import manifest_hash
+
+    run = tmp_path / "run"
+    ds = synthetic_dataset(8, 20)
+    manifest = {"config_hash": "abc", "shards": [{"sha256": "x"}], "counts": {"samples": 160},
+                "config": {"problem": dataclasses.asdict(Problem(gait_name="pace"))}}
+    data = types.SimpleNamespace(**{**ds._asdict(), "manifest_hash": manifest_hash(manifest)})
+    train(TrainConfig(model=ValueNetConfig(width=8, depth=1), epochs=1, batch_size=32,
+                      log_every=0, ckpt_dir=str(run / "checkpoints")), data)
+    cfg = to_config(_compose([f"eval.checkpoint={run / 'checkpoints'}", *TINY]))
+    with pytest.raises(evaluate.EvalSetupError, match="records no gait"):
+        evaluate.load_valuenet(cfg)
+    cfg.eval.require_gait = False
+    _, info = evaluate.load_valuenet(cfg)
+    assert info["problem"] is None and "records no gait" in info["warnings"][0]
+    cfg.eval.require_gait = True
+    (run / "dataset").mkdir()
+    (run / "dataset" / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(evaluate.EvalSetupError, match="gait_name: checkpoint 'pace'"):
+        evaluate.load_valuenet(cfg)
+
+
+# ----------------------------------------------------------------------------- scenario
+
+
+def test_schedules_and_pushes_against_closed_forms():
+    t = jnp.asarray([0.0, 1.0, 2.5])
+    c = jnp.asarray([[0.1, 0.0], [0.3, 0.0], [0.0, 0.2]])
+    got = [evaluate.command_at(t, c, s).tolist() for s in (0.0, 0.999, 1.0, 2.0, 9.0)]
+    assert np.allclose(got, [[0.1, 0], [0.1, 0], [0.3, 0], [0.3, 0], [0, 0.2]])
+    start, end = jnp.asarray([0.5, 0.55]), jnp.asarray([0.6, 0.7])
+    force = jnp.asarray([[1.0, 0, 0], [0, 2.0, 0]])
+    assert np.allclose(evaluate.push_at(start, end, force, 0.4), 0)
+    assert np.allclose(evaluate.push_at(start, end, force, 0.58), [1, 2, 0])
+    assert np.allclose(evaluate.push_at(start, end, force, 0.65), [0, 2, 0])
+    ev = EvalConfig(num_robots=3, pushes=[dict_push(0.5, 0.1, [4.0, 0, 0], [2])])
+    sc = evaluate.build_scenario(ev, 0.21)
+    assert np.allclose(sc.push_force[:, 0, 0], [0, 0, 4.0]) and sc.x0.shape == (3, 12)
+
+
+def dict_push(time, duration, force, robots):
+    from vnqp.config import PushConfig
+
+    return PushConfig(time=time, duration=duration, force=force, robots=robots)
+
+
+def test_push_and_value_hold_in_the_centroidal_loop():
+    """A push of impulse J changes the CoM velocity by J/m in the step it acts (forces held
+    at zero by a value source that asks for none); a held source is called every k steps."""
+    calls = []
+
+    def zero_source(x, phi, cs):
+        jax.debug.callback(lambda: calls.append(1))
+        return jnp.zeros(6), jnp.eye(6) * 1e-3, cs.aux
+
+    ev = EvalConfig(seconds=0.02, control_hz=500, value_divisor=4,
+                    pushes=[dict_push(0.004, 0.004, [5.0, 0.0, 0.0], [])])
+    sc = evaluate.build_scenario(ev, 0.21)
+    spec = evaluate.LoopSpec(trot(), ev.steps(), 0.002, 4, 0)
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), r=1e3)
+    log = evaluate.simulate_centroidal(spec, sc, zero_source, qp, None,
+                                       shoulders=ROBOT.nominal_feet, mass=ROBOT.mass,
+                                       inertia=ROBOT.inertia)
+    log = jax.tree.map(np.asarray, log)
+    jax.effects_barrier()
+    assert len(calls) == 10 // 4 + 1  # steps 0, 4, 8
+    vx = log.x[0, :, 6]
+    dv = 0.002 * 5.0 / ROBOT.mass  # one step of the push
+    np.testing.assert_allclose(vx[:2], 0.0, atol=1e-7)
+    # Steps 2 and 3 (t = 0.004, 0.006) feel the push.
+    np.testing.assert_allclose(vx[2], dv, rtol=1e-4)
+    np.testing.assert_allclose(vx[3:], 2 * dv, rtol=1e-4)
+
+
+# ----------------------------------------------------------------------------- rendering
+
+
+def test_base_pose_from_centroidal_state_puts_the_com_at_c():
+    import mujoco
+
+    from vnqp.robot import load_model
+    from vnqp.sim.render import qpos_from_centroidal
+
+    x = np.zeros((3, 12))
+    x[:, :3] = [[0.0, 0.0, 0.21], [0.3, -0.1, 0.2], [0.1, 0.2, 0.25]]
+    x[:, 3:6] = [[0, 0, 0], [0.1, -0.05, 0.3], [-0.2, 0.1, -1.0]]
+    model = load_model()
+    data = mujoco.MjData(model)
+    for q, xi in zip(qpos_from_centroidal(x), x, strict=True):
+        data.qpos[:] = q
+        mujoco.mj_forward(model, data)
+        np.testing.assert_allclose(data.subtree_com[0], xi[:3], atol=1e-9)
+        rpy_R = data.xmat[1].reshape(3, 3)  # base body
+        r, p, y = xi[3:6]
+        Rz = np.array([[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]])
+        Ry = np.array([[np.cos(p), 0, np.sin(p)], [0, 1, 0], [-np.sin(p), 0, np.cos(p)]])
+        Rx = np.array([[1, 0, 0], [0, np.cos(r), -np.sin(r)], [0, np.sin(r), np.cos(r)]])
+        np.testing.assert_allclose(rpy_R, Rz @ Ry @ Rx, atol=1e-9)
+
+
+def test_render_gif(tmp_path):
+    from PIL import Image
+
+    from vnqp.sim import render
+
+    gl, why = render.gl_backend()
+    if gl is None:
+        pytest.skip(f"no OpenGL backend for MuJoCo: {why}")
+    x = np.zeros((8, 12))
+    x[:, 2] = 0.21
+    x[:, 0] = np.linspace(0, 0.3, 8)
+    x[:, 5] = np.linspace(0, 1.0, 8)
+    path = render.render_gif(render.qpos_from_centroidal(x), str(tmp_path / "r.gif"), dt=0.04,
+                             fps=25, width=64, height=48)
+    assert path is not None
+    im = Image.open(path)
+    assert im.n_frames == 8 and im.size == (64, 48)
+    frames = []
+    for k in (0, 7):
+        im.seek(k)
+        frames.append(np.asarray(im.convert("RGB"), np.float64))
+    assert np.abs(frames[0] - frames[1]).mean() > 1.0  # the robot turned
+
+
+@pytest.mark.slow
+def test_multirun_over_sources(ckpt, tmp_path):
+    path, _ = ckpt
+    cmd = [sys.executable, "-c", "from vnqp.cli import evaluate; evaluate()", "-m",
+           "eval.source=valuenet,boxddp", f"eval.checkpoint={path}", "eval.seconds=0.08",
+           "eval.settle=0.0", "eval.control_hz=250", "ocp.horizon_cycles=0.5",
+           "eval.commands=[[0.2,0.0]]", f"hydra.sweep.dir={tmp_path}",
+           "hydra.callbacks={}"]
+    res = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)
+    assert res.returncode == 0, res.stderr[-3000:]
+    runs = sorted(p.parent for p in tmp_path.rglob("metrics.json"))
+    assert len(runs) == 2
+    ms = [json.loads((r / "metrics.json").read_text()) for r in runs]
+    assert sorted(m["source"] for m in ms) == ["boxddp", "valuenet"]
+    boxddp = next(m for m in ms if m["source"] == "boxddp")
+    assert boxddp["aggregate"]["falls"] == 0 and boxddp["aggregate"]["qp_failures"] == 0
