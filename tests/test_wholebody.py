@@ -1,0 +1,292 @@
+"""Whole-body controller on MJX against independent references: closed-form polynomials,
+MuJoCo C kinematics, MuJoCo's contact forces, and a short closed loop."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from vnqp.gait import trot
+from vnqp.qp import ForceQPParams
+from vnqp.robot import FOOT_SITES, load_model, solo12_constants
+from vnqp.sim.mjx_loop import (
+    RolloutConfig,
+    make_rollout,
+    make_scenario,
+    measured_foot_forces,
+    metrics,
+)
+from vnqp.sim.wholebody import (
+    WholeBodyParams,
+    estimate,
+    leg_torques,
+    load_mjx_model,
+    refresh,
+    swing_trajectory,
+    tracking_source,
+)
+
+ROBOT = solo12_constants()
+GRAVITY = 9.81
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return load_mjx_model()
+
+
+# --- swing trajectory ----------------------------------------------------------------------
+
+def _poly_coeffs(n, conditions):
+    """Coefficients a_0..a_n of Σ a_k s^k from [(s, derivative order, value)] (linear solve)."""
+    A, b = [], []
+    for s, order, value in conditions:
+        row = [0.0] * (n + 1)
+        for k in range(order, n + 1):
+            row[k] = np.prod(np.arange(k, k - order, -1)) * s ** (k - order)
+        A.append(row)
+        b.append(value)
+    return np.linalg.solve(np.array(A), np.array(b))
+
+
+def test_swing_trajectory_matches_boundary_value_polynomials():
+    """x/y: the quintic with p, ṗ, p̈ given at both ends; z: two cubics with z, ż given at
+    liftoff, apex and touchdown; both solved here as linear systems. Velocities are d/dt."""
+    with jax.enable_x64(True):
+        p0, pf = np.array([0.10, -0.05, 0.016]), np.array([0.16, -0.02, 0.030])
+        T, h = 0.2, 0.05
+        apex = max(p0[2], pf[2]) + h
+        s = np.linspace(0.0, 1.0, 41)
+        pos, vel = jax.vmap(lambda si: swing_trajectory(jnp.asarray(p0), jnp.asarray(pf), si,
+                                                        T, h))(jnp.asarray(s))
+        pos, vel = np.asarray(pos), np.asarray(vel)
+        for ax in (0, 1):
+            a = _poly_coeffs(5, [(0, 0, p0[ax]), (0, 1, 0), (0, 2, 0),
+                                 (1, 0, pf[ax]), (1, 1, 0), (1, 2, 0)])
+            np.testing.assert_allclose(pos[:, ax], np.polyval(a[::-1], s), atol=1e-12)
+            np.testing.assert_allclose(vel[:, ax], np.polyval(np.polyder(a[::-1]), s) / T,
+                                       atol=1e-12)
+        up = _poly_coeffs(3, [(0, 0, p0[2]), (0, 1, 0), (0.5, 0, apex), (0.5, 1, 0)])
+        down = _poly_coeffs(3, [(0.5, 0, apex), (0.5, 1, 0), (1, 0, pf[2]), (1, 1, 0)])
+        first = s < 0.5
+        z_ref = np.where(first, np.polyval(up[::-1], s), np.polyval(down[::-1], s))
+        vz_ref = np.where(first, np.polyval(np.polyder(up[::-1]), s),
+                          np.polyval(np.polyder(down[::-1]), s)) / T
+        np.testing.assert_allclose(pos[:, 2], z_ref, atol=1e-12)
+        np.testing.assert_allclose(vel[:, 2], vz_ref, atol=1e-12)
+        # End points and apex, stated directly.
+        np.testing.assert_allclose(pos[0], p0, atol=1e-15)
+        np.testing.assert_allclose(pos[-1], pf, atol=1e-15)
+        np.testing.assert_allclose(pos[20, 2], apex, atol=1e-15)
+        np.testing.assert_allclose(vel[[0, -1]], 0.0, atol=1e-12)
+        assert abs(vel[20, 2]) < 1e-12
+        # s outside [0, 1] holds the end points.
+        np.testing.assert_allclose(swing_trajectory(jnp.asarray(p0), jnp.asarray(pf), 1.3, T,
+                                                    h)[0], pf, atol=1e-15)
+
+
+# --- state estimate vs MuJoCo C --------------------------------------------------------------
+
+def _rpy_matrix(r, p, y):
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+    ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+    return rz @ ry @ rx
+
+
+def test_state_estimate_matches_mujoco_c():
+    """Whole-body CoM (subtree_com), its velocity (mj_subtreeVel), base rpy (rebuilt
+    rotation = xmat), world angular velocity and foot velocities (mj_objectVelocity), foot
+    positions (site_xpos) and leg Jacobians (mj_jacSite), float64, to 1e-6."""
+    mj = load_model()
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(True):
+        sim64 = load_mjx_model(mj)
+        fn = jax.jit(lambda q, v: estimate(sim64, refresh(sim64, mjx_data(sim64, q, v))))
+        data = mujoco.MjData(mj)
+        base = mj.body("base_link").id
+        for _ in range(3):
+            qpos = np.array(mj.key("standing").qpos)
+            qpos[:3] += rng.normal(0, 0.05, 3)
+            quat = rng.normal(size=4)
+            qpos[3:7] = quat / np.linalg.norm(quat)
+            qpos[7:] += rng.normal(0, 0.3, 12)
+            qvel = rng.normal(0, 1.0, 18)
+            kin = jax.tree.map(np.asarray, fn(jnp.asarray(qpos), jnp.asarray(qvel)))
+            data.qpos[:], data.qvel[:] = qpos, qvel
+            mujoco.mj_forward(mj, data)
+            mujoco.mj_subtreeVel(mj, data)
+            np.testing.assert_allclose(kin.x[0:3], data.subtree_com[base], atol=1e-6)
+            np.testing.assert_allclose(kin.x[6:9], data.subtree_linvel[base], atol=1e-6)
+            np.testing.assert_allclose(_rpy_matrix(*kin.x[3:6]), data.xmat[base].reshape(3, 3),
+                                       atol=1e-6)
+            assert abs(kin.x[4]) <= np.pi / 2 and abs(kin.x[5]) <= np.pi
+            vel6 = np.zeros(6)
+            mujoco.mj_objectVelocity(mj, data, mujoco.mjtObj.mjOBJ_BODY, base, vel6, 0)
+            np.testing.assert_allclose(kin.x[9:12], vel6[:3], atol=1e-6)
+            np.testing.assert_allclose(kin.base_vel, qvel[:3], atol=1e-12)
+            for i, name in enumerate(FOOT_SITES):
+                sid = mj.site(name).id
+                np.testing.assert_allclose(kin.foot_pos[i], data.site_xpos[sid], atol=1e-6)
+                mujoco.mj_objectVelocity(mj, data, mujoco.mjtObj.mjOBJ_SITE, sid, vel6, 0)
+                np.testing.assert_allclose(kin.foot_vel[i], vel6[3:], atol=1e-6)
+                jacp = np.zeros((3, mj.nv))
+                mujoco.mj_jacSite(mj, data, jacp, None, sid)
+                np.testing.assert_allclose(kin.leg_jac[i], jacp[:, 6 + 3 * i: 9 + 3 * i],
+                                           atol=1e-6)
+
+
+def mjx_data(sim, qpos, qvel):
+    from mujoco import mjx
+
+    return mjx.make_data(sim.mx).replace(qpos=qpos, qvel=qvel)
+
+
+# --- impedance law sign: commanded stance forces are MuJoCo's contact forces ----------------
+
+@pytest.fixture(scope="module")
+def standing(sim):
+    """0.4 s standing at the keyframe with F commanded on each foot (held 2 physics steps);
+    the mean MuJoCo contact force on each foot over the last 0.1 s, with and without the
+    bias (gravity) compensation."""
+    from mujoco import mjx
+
+    w = ROBOT.mass * GRAVITY / 4
+    # Weight shared equally, plus an inward ±1 N lateral pair (net force and moment zero).
+    cmd = jnp.array([[0, -1, w], [0, 1, w], [0, -1, w], [0, 1, w]], jnp.float32)
+    q0 = jnp.asarray(ROBOT.qpos_standing, jnp.float32)
+    steps, last = 200, 50
+
+    @jax.jit
+    def run(use_bias):
+        d = refresh(sim, mjx_data(sim, q0, jnp.zeros(18)))
+        anchor = estimate(sim, d).foot_pos
+
+        def step(d, _):
+            d = refresh(sim, d)
+            kin = estimate(sim, d)
+            lt = leg_torques(kin.leg_jac, kin.foot_pos, kin.foot_vel, anchor, 0.0, cmd, 50.0,
+                             2.0, ROBOT.torque_limit, use_bias * kin.leg_bias)
+            d = d.replace(ctrl=lt.tau)
+            d = mjx.step(sim.mx, mjx.step(sim.mx, d))
+            return d, measured_foot_forces(sim, d)
+
+        _, f = jax.lax.scan(step, d, None, length=steps)
+        return jnp.mean(f[-last:], axis=0)
+
+    return np.asarray(cmd), {b: np.asarray(run(jnp.float32(b))) for b in (1.0, 0.0)}
+
+
+@pytest.mark.parametrize("use_bias", [1.0, 0.0], ids=["bias_comp", "paper_law"])
+def test_standing_contact_forces_equal_commanded(standing, use_bias):
+    cmd, meas = standing
+    f = meas[use_bias]
+    err = np.linalg.norm(f - cmd, axis=-1) / np.linalg.norm(cmd, axis=-1)
+    assert np.all(err < 0.10), (f, cmd)
+    if use_bias:  # settled (without it the leg weight lifts the base, lightly damped)
+        # Independent of the controller: the floor carries the weight.
+        np.testing.assert_allclose(f[:, 2].sum(), ROBOT.mass * GRAVITY, rtol=0.02)
+
+
+def test_bias_compensation_tightens_the_force_match(standing):
+    cmd, meas = standing
+    err = {b: np.abs(meas[b] - cmd).max() for b in meas}
+    assert err[1.0] < 0.05 * cmd[:, 2].max() and err[1.0] < err[0.0]
+
+
+# --- closed loop --------------------------------------------------------------------------
+
+PUSH = (0.5, 0.05, (0.0, 30.0, 0.0))  # start [s], duration [s], world force on the base [N]
+NAN_AT = 0.3
+
+
+def _nan_guard(src):
+    """The tracking source, but NaN when the command exceeds 5 m/s (a broken source)."""
+    def source(x, phi, cs):
+        g, Vvv, aux = src(x, phi, cs)
+        bad = cs.v_cmd[0] > 5.0
+        return jnp.where(bad, jnp.nan, g), Vvv, aux
+    return source
+
+
+@pytest.fixture(scope="module")
+def closed_loop(sim):
+    """1 s of trot at 500 Hz, 5 robots: standing command, 0.3 m/s forward, a NaN initial
+    state, a source that turns NaN at 0.3 s, a lateral push at 0.5 s."""
+    params = WholeBodyParams(qp=ForceQPParams(mass=ROBOT.mass,
+                                              inertia=jnp.asarray(ROBOT.inertia)))
+    cfg = RolloutConfig(duration=1.0, log_every=5, settle=0.5, log_value=True)
+    fn = make_rollout(sim, trot(), _nan_guard(tracking_source()), params, cfg)
+    n = 5
+    cmd_t = np.zeros((n, 2))
+    cmd_t[:, 1] = 10.0
+    cmd_v = np.zeros((n, 2, 2))
+    cmd_v[1, :, 0] = 0.3
+    cmd_t[3, 1], cmd_v[3, 1, 0] = NAN_AT, 9.0
+    qpos0 = np.tile(ROBOT.qpos_standing, (n, 1))
+    qpos0[2, 7] = np.nan
+    push = np.zeros((n, 1)), np.zeros((n, 1)), np.zeros((n, 1, 3))
+    push[0][4], push[1][4], push[2][4] = PUSH[0], PUSH[1], PUSH[2]
+    sc = make_scenario(n, cmd_times=cmd_t, cmd_vel=cmd_v, qpos0=qpos0, push_arrays=push)
+    res = fn(sc)
+    return jax.tree.map(np.asarray, res.log), metrics(res), sc
+
+
+def test_closed_loop_trots_without_falling(closed_loop):
+    log, m, _ = closed_loop
+    ok = [0, 1, 4]
+    assert not m["fell"][ok].any() and not m["failed"][ok].any()
+    assert np.all(np.abs(log.x[ok, :, 2] - 0.21) < 0.02)  # CoM height
+    assert np.all(np.abs(log.x[:2, :, 3:5]) < 0.1)  # roll, pitch
+    assert np.all(np.abs(log.x[4, :, 3:5]) < 0.3)  # pushed sideways by 30 N for 50 ms
+    assert m["velocity_rmse"][0] < 0.05 and m["velocity_rmse"][1] < 0.15
+    assert m["qp_failures"][ok].sum() == 0
+    assert np.all(m["min_fz_stance"][ok] >= 0.0)
+    # The gait clock's contacts are followed: swing feet off the ground (after the first
+    # touchdowns; measured 8 % of swing samples touch, at liftoff or an early touchdown),
+    # stance feet carry the weight.
+    late = log.t > 0.2
+    c, cm = log.contact[ok][:, late], log.contact_meas[ok][:, late]
+    assert np.mean(cm[~c]) < 0.15 and np.mean(cm[c]) > 0.9
+    # Commanded forces are zero in swing and met by the floor in stance (±20 %, mean).
+    fc, fm = log.forces_cmd[ok][:, late], log.forces_meas[ok][:, late]
+    assert np.all(fc[~c] == 0.0)
+    np.testing.assert_allclose(fm[c][:, 2].mean(), fc[c][:, 2].mean(), rtol=0.2)
+
+
+def test_push_changes_velocity_by_the_impulse(closed_loop):
+    """Over the first 18 ms of a 30 N push the CoM y-velocity grows by ≈ F Δt / m (the
+    controller's reaction is slow by comparison)."""
+    log, _, _ = closed_loop
+    t0 = np.argmin(np.abs(log.t - 0.498))
+    t1 = np.argmin(np.abs(log.t - 0.518))
+    dv = log.x[4, t1, 7] - log.x[4, t0, 7]
+    expected = PUSH[2][1] * (log.t[t1] - PUSH[0]) / ROBOT.mass
+    assert dv == pytest.approx(expected, rel=0.25)
+    assert abs(log.x[0, t1, 7] - log.x[0, t0, 7]) < 0.1 * expected
+
+
+def test_nan_robots_are_flagged_and_logs_stay_finite(closed_loop):
+    log, m, _ = closed_loop
+    for field in log._fields:
+        v = getattr(log, field)
+        if v is not None and v.dtype.kind == "f":
+            assert np.all(np.isfinite(v)), field
+    assert m["failed"][2] and log.failed[2].all()  # NaN initial state: failed from the start
+    assert m["failed"][3]
+    assert not log.failed[3, log.t < NAN_AT].any() and log.failed[3, log.t > NAN_AT].all()
+    assert np.all(log.tau[3, log.t > NAN_AT] == 0.0)  # frozen with zero torque
+    np.testing.assert_array_equal(log.qpos[3, -1], log.qpos[3, -2])
+    assert not m["failed"][[0, 1, 4]].any()
+
+
+def test_accumulated_metrics_match_the_log(closed_loop):
+    """With a fine log (every 5 control steps), the log-based RMSE after settling agrees with
+    the full-rate accumulator."""
+    log, m, _ = closed_loop
+    after = log.t >= 0.5
+    err = log.x[1, after, 6:8] - log.v_cmd[1, after]
+    rmse_log = np.sqrt(np.mean(np.sum(err**2, axis=-1)))
+    assert m["velocity_rmse"][1] == pytest.approx(rmse_log, rel=0.15)
