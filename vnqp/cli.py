@@ -60,10 +60,24 @@ def to_config(cfg: DictConfig) -> Config:
     return obj.validate()
 
 
+def _processes(job: str, split_ok: bool = False):
+    """``jax.distributed.initialize`` when the environment says so (:mod:`vnqp.distributed`,
+    README "Scaling"); independent processes (no coordinator) only for ``split_ok`` jobs."""
+    from vnqp.distributed import initialize_from_env
+
+    info = initialize_from_env()
+    if info.mode == "independent" and not split_ok:
+        raise ValueError(f"{job}: VNQP_NUM_PROCESSES/VNQP_PROCESS_ID without VNQP_COORDINATOR "
+                         "split only vnqp-datagen; set VNQP_COORDINATOR=host:port for a "
+                         "jax.distributed run")
+    return info
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _main(cfg: DictConfig) -> None:
     from vnqp import pipeline
 
+    _processes("vnqp")
     metrics = pipeline.run(to_config(cfg))
     print(pipeline.summary(metrics))
     print(f"outputs in {os.path.abspath(to_config(cfg).out_dir)}")
@@ -77,9 +91,11 @@ def main() -> None:
 def _datagen(cfg: DictConfig) -> None:
     from vnqp.data import generate
 
+    info = _processes("vnqp-datagen", split_ok=True)
     c = to_config(cfg)
     out = os.path.join(c.out_dir, "dataset")
-    ds = generate(c.data, c.problem(), out_dir=out)
+    ds = generate(c.data, c.problem(), out_dir=out, process_index=info.index,
+                  process_count=info.count)
     print(f"{len(ds)} samples in {os.path.abspath(out)}")
 
 
@@ -97,6 +113,7 @@ def _train(cfg: DictConfig) -> None:
     from vnqp import pipeline
     from vnqp.data import load_dataset
 
+    _processes("vnqp-train")
     c = to_config(cfg)
     if not c.train_data:
         raise ValueError("vnqp-train needs train_data=<dataset dir> (written by vnqp-datagen)")
@@ -113,6 +130,7 @@ def train() -> None:
 def _evaluate(cfg: DictConfig) -> None:
     from vnqp import evaluate as ev
 
+    _processes("vnqp-eval")
     c = to_config(cfg)
     metrics = ev.run(c)
     print(ev.summary(metrics))

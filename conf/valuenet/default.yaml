@@ -17,3 +17,4 @@ log_dir: null
 restart: false
 log_every: 16
 scan_unroll: 1
+devices: 0  # data-parallel over this many devices (0: all); the result changes only by rounding

@@ -178,16 +178,33 @@ def _summarise(manifest: dict) -> None:
 
 
 def generate(data: DataConfig, problem: Problem, out_dir: str | None = None,
-             log=print) -> Dataset:
+             log=print, *, process_index: int | None = None,
+             process_count: int | None = None) -> Dataset:
     """Generate the dataset; with ``out_dir``, write it there shard by shard and resume.
 
     An existing ``out_dir`` made with the same config continues: finished shards whose
     checksums verify are kept, missing or corrupt ones are (re)generated. A directory made
     with another config is refused. Returns the whole dataset in memory.
+
+    Several processes (``process_count`` > 1; default ``jax.process_count()``): each
+    generates its own range of shards into ``out_dir`` with its own manifest part, merged
+    into ``manifest.json`` once all are complete (:mod:`vnqp.data.parts`); a process
+    returns the whole dataset once it is merged, else its own part.
     """
     data.validate()
     check_speed(data, problem)
+    index = jax.process_index() if process_index is None else process_index
+    count = jax.process_count() if process_count is None else process_count
+    if not 0 <= index < count:
+        raise ValueError(f"process_index={index} must be in [0, process_count={count})")
+    if count > 1 and out_dir is None:
+        raise ValueError("generation over several processes needs out_dir (one directory "
+                         "all of them write into)")
     with jax.enable_x64(data.x64):
+        if count > 1:
+            from vnqp.data.parts import generate_part
+
+            return generate_part(data, problem, out_dir, log, index, count)
         return _generate(data, problem, out_dir, log)
 
 
@@ -208,7 +225,7 @@ def _generate(data: DataConfig, problem: Problem, out_dir, log) -> Dataset:
     t_start = time.perf_counter()
     # Stage 1: long problems (or their saved solutions).
     long = None
-    if old is not None and "long" in old:
+    if old is not None and "sha256" in old.get("long", {}):  # (merged parts: per part)
         try:
             long = _load_npz_checked(os.path.join(out_dir, "long.npz"), old["long"]["sha256"])
             manifest["long"] = old["long"]

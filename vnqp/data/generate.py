@@ -339,15 +339,17 @@ def _merge(first: dict, second: dict, redo: np.ndarray) -> dict:
     return jax.tree.unflatten(flat_a[1], leaves)
 
 
-def solve_long(data: DataConfig, problem: Problem, log=print) -> dict:
-    """All long problems, in batches: dict of NumPy arrays [N, ...].
+def solve_long(data: DataConfig, problem: Problem, log=print, lo: int = 0,
+               hi: int | None = None) -> dict:
+    """Long problems [lo, hi) (default all), in batches: dict of NumPy arrays [hi - lo, ...].
 
     Straggler compaction: a first pass of ``compaction_iterations``; problems still at
     their iteration limit continue (warm-started from where they stopped) in a second,
     smaller batch, so one slow problem does not hold up a whole batch.
     """
     dtype = jnp.float64 if data.x64 else jnp.float32
-    x0, v_cmd = sample_long(data, problem)
+    hi = data.num_long if hi is None else hi
+    x0, v_cmd = (a[lo:hi] for a in sample_long(data, problem))
     st = _Statics(data, problem)
     T = problem.knots(data.long_cycles)
     batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
@@ -356,8 +358,8 @@ def solve_long(data: DataConfig, problem: Problem, log=print) -> dict:
     fn = _long_fn(st, first)
     parts = []
     t0 = time.perf_counter()
-    for a in range(0, data.num_long, batch):
-        b = min(a + batch, data.num_long)
+    for a in range(0, hi - lo, batch):  # batch shapes as for all N: one compilation
+        b = min(a + batch, hi - lo)
         n = b - a
         inp = (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
                jnp.zeros((n, 1, 12), dtype), jnp.zeros(n, bool))
@@ -369,7 +371,7 @@ def solve_long(data: DataConfig, problem: Problem, log=print) -> dict:
             out = _merge(out, _map_chunked(rest, inp2, (), bucket(redo.size, batch)), redo)
         parts.append(out)
         rate = b / (time.perf_counter() - t0)
-        log(f"[datagen] long problems {b}/{data.num_long} ({rate:.1f}/s), converged "
+        log(f"[datagen] long problems {b}/{hi - lo} ({rate:.1f}/s), converged "
             f"{np.mean(np.concatenate([p['converged'] for p in parts])):.1%}, "
             f"{redo.size} continued past {first} iterations")
     long = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "status"}

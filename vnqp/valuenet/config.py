@@ -45,6 +45,9 @@ class TrainConfig:
     data instead of raising. ``log_every``: progress line period in epochs (0: silent).
     ``scan_unroll``: ``lax.scan`` unroll of the epoch's step loop (a speed knob; it may
     change float rounding, so keep it fixed across a resume for a bit-identical result).
+    ``devices``: data-parallel training over the first that many of ``jax.devices()`` (0:
+    all; several processes: all of theirs); like ``scan_unroll`` it changes only the float
+    rounding (the order of the gradient sums).
     """
 
     model: ValueNetConfig = field(default_factory=ValueNetConfig)
@@ -60,6 +63,7 @@ class TrainConfig:
     restart: bool = False
     log_every: int = 1
     scan_unroll: int = 1
+    devices: int = 0
 
     def validate(self) -> "TrainConfig":
         self.model.validate()
@@ -68,6 +72,8 @@ class TrainConfig:
         for name in ("batch_size", "checkpoint_every", "max_to_keep", "scan_unroll"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.devices < 0:
+            raise ValueError(f"devices must be >= 0 (0: all), got {self.devices}")
         if self.epochs < 0 or self.log_every < 0:
             raise ValueError(f"epochs and log_every must be >= 0, got {self.epochs}, "
                              f"{self.log_every}")
@@ -78,11 +84,11 @@ class TrainConfig:
     def fingerprint(self) -> dict:
         """The fields that determine the trained result up to a given epoch (for resume).
 
-        ``epochs`` is left out so a run can be extended; paths, logging, checkpoint cadence
-        and ``scan_unroll`` do not change the numbers either.
+        ``epochs`` is left out so a run can be extended; paths, logging, checkpoint cadence,
+        ``scan_unroll`` and ``devices`` do not change the numbers either (up to rounding).
         """
         d = asdict(self)
         for k in ("epochs", "checkpoint_every", "max_to_keep", "ckpt_dir", "log_dir",
-                  "restart", "log_every", "scan_unroll"):
+                  "restart", "log_every", "scan_unroll", "devices"):
             d.pop(k)
         return d

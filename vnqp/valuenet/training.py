@@ -11,6 +11,14 @@ the last partial batch dropped, and a ``lax.scan`` of Adam steps over the ``N //
 minibatches gathered on device; the host sees one scalar (mean train loss) per epoch.
 Validation is one more jitted call per epoch.
 
+Data parallel (``TrainConfig.devices``; default all devices, across processes after
+``jax.distributed.initialize``): a 1-D mesh ``("batch",)``; the data, parameters and
+optimiser state are replicated on every device, and inside the scan each minibatch's
+indices and rows are sharded over the mesh, so every device gathers and differentiates
+``B / n`` rows and XLA all-reduces the gradient. The result equals one device's up to the
+order of the sums (tested: ``tests/test_scaling.py``); choose ``batch_size`` divisible by
+the device count.
+
 Checkpoints (``orbax.checkpoint.CheckpointManager``, one step per saved epoch) hold the
 network parameters and optimiser state (arrays) and a JSON item with the format, config,
 dataset hash, both normalisers (exact float64 values), epoch, optimiser step and the metrics
@@ -34,6 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import orbax.checkpoint as ocp
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from vnqp.valuenet.config import TrainConfig, ValueNetConfig
 from vnqp.valuenet.model import (
@@ -161,10 +171,18 @@ def _l1(model, net, x, y):
     return jnp.mean(jnp.abs(model.apply(net, x) - y))
 
 
-@functools.partial(jax.jit, static_argnames=("config", "batch_size", "unroll"))
+def _shard_rows(a, mesh: Mesh | None):
+    """``a`` [B, ...] split over the mesh's batch axis (inside jit); unchanged without one."""
+    if mesh is None:
+        return a
+    return jax.lax.with_sharding_constraint(a, NamedSharding(mesh, P("batch")))
+
+
+@functools.partial(jax.jit, static_argnames=("config", "batch_size", "unroll", "mesh"))
 def _train_epoch(net, opt_state, x, y, key, learning_rate, *, config: ValueNetConfig,
-                 batch_size: int, unroll: int):
-    """One epoch of Adam steps. x [N, F], y [N, 42] normalised, on device.
+                 batch_size: int, unroll: int, mesh: Mesh | None = None):
+    """One epoch of Adam steps. x [N, F], y [N, 42] normalised, on device (replicated
+    over ``mesh``, whose batch axis then splits every minibatch).
 
     Returns (net, opt_state, mean minibatch loss over the epoch).
     """
@@ -177,7 +195,9 @@ def _train_epoch(net, opt_state, x, y, key, learning_rate, *, config: ValueNetCo
 
     def step(carry, idx):
         net, opt_state = carry
-        loss, grads = jax.value_and_grad(functools.partial(_l1, model))(net, x[idx], y[idx])
+        idx = _shard_rows(idx, mesh)
+        xb, yb = _shard_rows(x[idx], mesh), _shard_rows(y[idx], mesh)
+        loss, grads = jax.value_and_grad(functools.partial(_l1, model))(net, xb, yb)
         updates, opt_state = tx.update(grads, opt_state, net)
         return (optax.apply_updates(net, updates), opt_state), loss
 
@@ -185,15 +205,50 @@ def _train_epoch(net, opt_state, x, y, key, learning_rate, *, config: ValueNetCo
     return net, opt_state, jnp.mean(losses)
 
 
-@functools.partial(jax.jit, static_argnames=("config",))
-def _evaluate(net, x, y, *, config: ValueNetConfig):
+@functools.partial(jax.jit, static_argnames=("config", "mesh"))
+def _evaluate(net, x, y, *, config: ValueNetConfig, mesh: Mesh | None = None):
     """Per-component mean |error| and mean squared error [42] in normalised units."""
+    x, y = _shard_rows(x, mesh), _shard_rows(y, mesh)
     err = ValueNetModel(config, param_dtype=x.dtype).apply(net, x) - y
     return jnp.mean(jnp.abs(err), axis=0), jnp.mean(err**2, axis=0)
 
 
 def _init_opt_state(net, learning_rate):
     return optax.adam(learning_rate).init(net)
+
+
+def train_mesh(devices: int = 0) -> Mesh | None:
+    """The 1-D ``("batch",)`` mesh of data-parallel training over the first ``devices`` of
+    ``jax.devices()`` (0: all of them, every process's after ``jax.distributed.initialize``);
+    None for one device."""
+    devs = jax.devices()
+    n = len(devs) if devices == 0 else devices
+    if n > len(devs):
+        raise ValueError(f"devices={devices}, but JAX sees {len(devs)}: {devs}")
+    if jax.process_count() > 1 and n != len(devs):
+        raise ValueError(f"with {jax.process_count()} processes training uses every device: "
+                         f"devices must be 0 or {len(devs)}, got {devices}")
+    return None if n == 1 else Mesh(np.array(devs[:n]), ("batch",))
+
+
+def _replicated(tree, mesh: Mesh | None):
+    """Every leaf as a global array replicated over ``mesh`` (works across processes)."""
+    if mesh is None:
+        return tree
+    sharding = NamedSharding(mesh, P())
+
+    def put(a):
+        a = np.asarray(a)
+        return jax.make_array_from_callback(a.shape, sharding, lambda idx: a[idx])
+
+    return jax.tree.map(put, tree)
+
+
+def _unreplicated(tree, mesh: Mesh | None):
+    """Replicated global arrays back to ordinary (uncommitted) single-device ones."""
+    if mesh is None:
+        return tree
+    return jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), tree)
 
 
 # ----------------------------------------------------------------------------- checkpoints
@@ -448,6 +503,11 @@ def train(cfg: TrainConfig, dataset, *,
         val_abs_mean = np.abs(data.targets[val_idx]).mean(axis=0)
     steps_per_epoch = len(train_idx) // cfg.batch_size
     lr = jnp.asarray(cfg.learning_rate, dtype)
+    mesh = train_mesh(cfg.devices)
+    x_tr, y_tr = _replicated((x_tr, y_tr), mesh)
+    if len(val_idx):
+        x_va, y_va = _replicated((x_va, y_va), mesh)
+    is_main = jax.process_index() == 0  # writes logs and metrics files
 
     init_key, shuffle_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
     net = init_net(cfg.model, F, init_key, dtype)
@@ -492,7 +552,7 @@ def train(cfg: TrainConfig, dataset, *,
                 net, opt_state = out["params"], out["opt_state"]
                 history = list(meta["metrics"])
                 start_epoch = resume
-                if cfg.log_every:
+                if cfg.log_every and is_main:
                     print(f"[valuenet] resuming from {ckpt_path} at epoch {resume}",
                           flush=True)
 
@@ -515,15 +575,16 @@ def train(cfg: TrainConfig, dataset, *,
                 params=ocp.args.StandardSave(net), opt_state=ocp.args.StandardSave(opt_state),
                 meta=ocp.args.JsonSave(meta)), force=True)
 
+        net, opt_state = _replicated((net, opt_state), mesh)
         run_times = []
         for epoch in range(start_epoch + 1, cfg.epochs + 1):
             t0 = time.perf_counter()
             net, opt_state, loss = _train_epoch(
                 net, opt_state, x_tr, y_tr, jax.random.fold_in(shuffle_key, epoch), lr,
-                config=cfg.model, batch_size=cfg.batch_size, unroll=cfg.scan_unroll)
+                config=cfg.model, batch_size=cfg.batch_size, unroll=cfg.scan_unroll, mesh=mesh)
             mae = mse = None
             if len(val_idx):
-                mae, mse = _evaluate(net, x_va, y_va, config=cfg.model)
+                mae, mse = _evaluate(net, x_va, y_va, config=cfg.model, mesh=mesh)
                 mae, mse = np.asarray(mae), np.asarray(mse)
             loss = float(loss)
             dt = time.perf_counter() - t0
@@ -535,9 +596,10 @@ def train(cfg: TrainConfig, dataset, *,
             history.append(m)
             if mngr is not None and (epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs):
                 save(epoch)
-            if cfg.log_dir:
+            if cfg.log_dir and is_main:
                 write_metrics(cfg.log_dir, history)
-            if cfg.log_every and (epoch % cfg.log_every == 0 or epoch == cfg.epochs):
+            if cfg.log_every and is_main and (epoch % cfg.log_every == 0
+                                              or epoch == cfg.epochs):
                 rate = steps_per_epoch / dt
                 typical = float(np.median(run_times[1:] if len(run_times) > 1 else run_times))
                 print(f"[valuenet] epoch {epoch}/{cfg.epochs} train_l1 {m['train_l1']:.4f} "
@@ -551,7 +613,8 @@ def train(cfg: TrainConfig, dataset, *,
         if mngr is not None:
             mngr.wait_until_finished()
             mngr.close()
-    if cfg.log_dir:
+    net, opt_state = _unreplicated((net, opt_state), mesh)
+    if cfg.log_dir and is_main:
         write_metrics(cfg.log_dir, history)
         if history:
             plot_learning_curves(history, os.path.join(cfg.log_dir, "learning_curves.png"))
