@@ -314,3 +314,48 @@ def test_multirun_over_sources(ckpt, tmp_path):
     assert sorted(m["source"] for m in ms) == ["boxddp", "valuenet"]
     boxddp = next(m for m in ms if m["source"] == "boxddp")
     assert boxddp["aggregate"]["falls"] == 0 and boxddp["aggregate"]["qp_failures"] == 0
+
+
+@pytest.mark.slow
+def test_mjx_eval_equals_a_direct_mjx_rollout(ckpt):
+    """eval.sim=mjx against vnqp.sim.mjx_loop.rollout called directly with the same inputs."""
+    from vnqp.sim import mjx_loop
+    from vnqp.sim.wholebody import WholeBodyParams, load_mjx_model
+
+    path, params = ckpt
+    cfg = to_config(_compose([f"eval.checkpoint={path}", "eval.sim=mjx", "eval.seconds=0.06",
+                              "eval.settle=0.02", "eval.log_every=5", *TINY[2:]]))
+    res = evaluate.evaluate(cfg, params)
+    sim = load_mjx_model()
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004,
+                       fz_max=30.0, r=1e-3)
+    sc = mjx_loop.make_scenario(2, jnp.asarray(CMDS))
+    ref = mjx_loop.metrics(mjx_loop.rollout(
+        sim, trot(), valuenet_source(params), WholeBodyParams(qp=qp), sc,
+        mjx_loop.RolloutConfig(duration=0.06, log_every=5, settle=0.02, log_qpos=False)))
+    for k, r in (("velocity_rmse", "velocity_rmse"), ("min_fz", "min_fz_stance"),
+                 ("slip", "slip_distance"), ("torque_saturation", "torque_saturation"),
+                 ("height_min", "height_min")):
+        np.testing.assert_allclose(res.metrics[k], ref[r], rtol=1e-4, atol=1e-6, err_msg=k)
+    assert np.array_equal(res.metrics["fell"], ref["fell"] | ref["failed"])
+    assert res.log.x.shape == (2, 6, 12) and res.log.forces.shape == (2, 6, 12)
+
+
+def test_a_nan_robot_is_reported_and_the_batch_goes_on():
+    def source(x, phi, cs):
+        return jnp.zeros(6), jnp.eye(6) * 1e3, cs.aux
+
+    ev = EvalConfig(seconds=0.02, settle=0.0, commands=[[0.1, 0.0], [0.2, 0.0]])
+    sc = evaluate.build_scenario(ev, 0.21)
+    sc = sc._replace(x0=sc.x0.at[0, 7].set(jnp.nan))
+    spec = evaluate.LoopSpec(trot(), ev.steps(), 0.002, 1, 0)
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
+    log = evaluate.simulate_centroidal(spec, sc, source, qp, None, shoulders=ROBOT.nominal_feet,
+                                       mass=ROBOT.mass, inertia=ROBOT.inertia)
+    m = evaluate.compute_metrics(log, 0.002, 0.0)
+    assert m["nonfinite"].tolist() == [True, False] and m["fell"].tolist()[0]
+    assert int(m["qp_failures"][0]) == ev.steps() and int(m["qp_failures"][1]) == 0
+    assert np.isfinite(np.asarray(log.x[1])).all()
+    rows, agg = evaluate.tabulate(m, ev, ev.steps())
+    assert agg["nonfinite"] == 1 and rows[0]["velocity_rmse"] is None
+    np.testing.assert_allclose(agg["velocity_rmse_mean"], float(m["velocity_rmse"][1]))

@@ -295,9 +295,16 @@ def _num(v):
     return v if np.isfinite(v) else None
 
 
+def _finite(fn, a):
+    """``fn`` over the finite entries of ``a`` (None when there are none)."""
+    a = np.asarray(a, np.float64)
+    return _num(fn(a[np.isfinite(a)])) if np.isfinite(a).any() else None
+
+
 def tabulate(per_robot: dict, ev: EvalConfig, steps: int) -> tuple[list[dict], dict]:
     """Per-robot rows (with the robot's command, or schedule as rows [t, vx, vy]) and the
-    aggregate (means, worst values and counts over robots)."""
+    aggregate: counts, and means / worst values over the robots whose state stayed finite
+    (``_standing``: and did not fall)."""
     m = {k: np.asarray(v) for k, v in per_robot.items()}
     cmd_time, cmd = robot_commands(ev)
     B = cmd.shape[0]
@@ -307,19 +314,20 @@ def tabulate(per_robot: dict, ev: EvalConfig, steps: int) -> tuple[list[dict], d
              [[float(t), *c] for t, c in zip(cmd_time[i], cmd[i].tolist(), strict=True)]}
         r.update({k: (_num(m[k][i]) if k in m else None) for k in PER_ROBOT_KEYS})
         rows.append(r)
+    rmse = np.where(m["nonfinite"], np.nan, m["velocity_rmse"])  # robots with NaN: counted
     up = ~m["fell"]
     agg = {"robots": B, "falls": int(m["fell"].sum()), "fall_rate": float(m["fell"].mean()),
            "nonfinite": int(m["nonfinite"].sum()),
-           "velocity_rmse_mean": _num(m["velocity_rmse"].mean()),
-           "velocity_rmse_max": _num(m["velocity_rmse"].max()),
-           "velocity_rmse_mean_standing": _num(m["velocity_rmse"][up].mean()) if up.any()
-           else None,
-           "min_fz": _num(m["min_fz"].min()),
-           "mean_force_change": _num(m["mean_force_change"].mean()),
+           "velocity_rmse_mean": _finite(np.mean, rmse),
+           "velocity_rmse_max": _finite(np.max, rmse),
+           "velocity_rmse_mean_standing": _finite(np.mean, rmse[up]),
+           "min_fz": _finite(np.min, m["min_fz"]),
+           "mean_force_change": _finite(np.mean, m["mean_force_change"])
+           if "mean_force_change" in m else None,
            "qp_failures": int(m["qp_failures"].sum()),
            "qp_failure_rate": float(m["qp_failures"].sum()) / (B * steps)}
-    agg["slip_mean"] = _num(m["slip"].mean()) if "slip" in m else None
-    agg["torque_saturation_mean"] = (_num(m["torque_saturation"].mean())
+    agg["slip_mean"] = _finite(np.mean, m["slip"]) if "slip" in m else None
+    agg["torque_saturation_mean"] = (_finite(np.mean, m["torque_saturation"])
                                      if "torque_saturation" in m else None)
     return rows, agg
 
@@ -471,13 +479,81 @@ def evaluate(cfg: Config, params=None) -> EvalResult:
                                           inertia=robot.inertia)
                 sub = jax.tree.map(lambda a: a[:n_plot, ::ev.log_every], log)
                 return compute_metrics(log, spec.control_dt, ev.settle), sub
+            metrics, log = jax.jit(run)(sc)
         else:
-            from vnqp.sim import mjx_adapter
-
-            run = mjx_adapter.make_run(cfg, spec, source, warm, qp, n_plot)
-        metrics, log = jax.jit(run)(sc)
+            metrics, log = run_mjx(cfg, spec, sc, source, warm, qp, n_plot)
         log = jax.tree.map(np.asarray, log)
     return EvalResult(metrics, log, sc)
+
+
+def mjx_model(ev: EvalConfig):
+    """The MuJoCo model for ``eval.sim=mjx``: the committed Solo12 with the scenario's
+    obstacles as floor-like boxes (``vnqp.robot.build`` conventions), None without."""
+    boxes = obstacles(ev)
+    if not boxes:
+        return None
+    import mujoco
+
+    from vnqp.robot import MJCF_PATH
+
+    spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    floor = spec.geom("floor")
+    for i, (x, y, sx, sy, h) in enumerate(boxes):
+        spec.worldbody.add_geom(name=f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                pos=[x, y, h / 2], size=[sx / 2, sy / 2, h / 2],
+                                rgba=[0.6, 0.4, 0.3, 1], contype=floor.contype,
+                                conaffinity=floor.conaffinity, condim=floor.condim,
+                                friction=floor.friction)
+    return spec.compile()
+
+
+def run_mjx(cfg: Config, spec: LoopSpec, sc: Scenario, source, warm, qp, n_plot: int):
+    """The scenario on MJX with the whole-body controller (:mod:`vnqp.sim.mjx_loop`):
+    per-robot metrics (numpy, as :func:`compute_metrics`' keys where defined) and the logs
+    of the first ``n_plot`` robots (decimated by ``eval.log_every``)."""
+    from vnqp.sim import mjx_loop
+    from vnqp.sim.wholebody import WholeBodyParams, load_mjx_model
+
+    ev = cfg.eval
+    if spec.steps % ev.log_every:
+        raise EvalSetupError(f"eval.sim=mjx needs whole log intervals: {spec.steps} control "
+                             f"steps is not a multiple of eval.log_every={ev.log_every}")
+    try:
+        sim = load_mjx_model(mjx_model(ev))
+    except ValueError as e:
+        raise EvalSetupError(f"eval.obstacle_height={ev.obstacle_height}: the MJX loop "
+                             f"cannot use this model ({e})") from e
+    noise = tuple(float(v) for v in np.asarray(sc.noise_std[0]))
+    params = WholeBodyParams(qp=qp, control_dt=spec.control_dt,
+                             value_every=spec.value_divisor,
+                             noise_std=noise if any(noise) else 0.0,
+                             latency=ev.latency_steps())
+    rc = mjx_loop.RolloutConfig(duration=spec.steps * spec.control_dt, log_every=ev.log_every,
+                                settle=ev.settle, fall_height=FALL_HEIGHT,
+                                fall_tilt=FALL_TILT, log_qpos=ev.render)
+    fn = mjx_loop.make_rollout(sim, spec.gait, source, params, rc)
+    dtype = sc.x0.dtype
+    B = sc.num_robots
+    q0 = jnp.broadcast_to(jnp.asarray(sim.mj.key("standing").qpos, dtype), (B, sim.mj.nq))
+    msc = mjx_loop.Scenario(q0, jnp.zeros((B, sim.mj.nv), dtype), sc.cmd_time, sc.cmd,
+                            sc.push_start, sc.push_end - sc.push_start, sc.push_force, sc.key)
+    aux0 = None if warm is None else jax.jit(jax.vmap(warm))(sc.x0, sc.cmd[:, 0])
+    res = fn(msc, aux0)
+    m = mjx_loop.metrics(res)
+    out = {"velocity_rmse": m["velocity_rmse"], "fell": m["fell"] | m["failed"],
+           "height_min": m["height_min"], "height_max": m["height_max"],
+           "min_fz": m["min_fz_stance"], "qp_failures": m["qp_failures"],
+           "nonfinite": m["failed"], "slip": m["slip_distance"],
+           "torque_saturation": m["torque_saturation"]}
+    for k in ("fall_time", "force_change"):
+        if k in m:
+            out["fall_time" if k == "fall_time" else "mean_force_change"] = m[k]
+    lg = res.log
+    cut = lambda a: None if a is None else a[:n_plot]  # noqa: E731
+    log = EvalLog(x=cut(lg.x), v_cmd=cut(lg.v_cmd),
+                  forces=cut(lg.forces_cmd).reshape(*lg.forces_cmd[:n_plot].shape[:2], 12),
+                  contact=cut(lg.contact), qp_status=cut(lg.qp_status), qpos=cut(lg.qpos))
+    return out, log
 
 
 def run(cfg: Config) -> dict:
