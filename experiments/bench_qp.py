@@ -7,6 +7,7 @@ same jitted call) beside OSQP and ProxQP on the same instances, and batched thro
 
 import argparse
 import json
+import os
 import time
 
 import flax.linen as nn
@@ -66,7 +67,8 @@ def main():
     net = StandInValueNet()
     net_params = net.init(jax.random.PRNGKey(0), jnp.zeros(35, dtype))
     phi = jnp.asarray(np.random.default_rng(0).normal(size=(a.n, 35)), dtype)
-    for solver in ("ipm", "jaxopt"):
+    # ipm_lapack: the same algorithm on jnp.linalg (LAPACK) calls, the previous default
+    for solver in ("ipm", "ipm_lapack", "jaxopt"):
         f = jax.jit(lambda *x, s=solver: solve_force_qp(*x, params, solver=s))
 
         def with_net(phi, g, H, v, com, feet, contact, s=solver):
@@ -131,18 +133,22 @@ def main():
                                  "object, P/q/u updated per solve, best of reps"}
     px = out["proxqp"]["latency_us_median"]
     out["ratio_vs_proxqp"] = {k: out[k]["latency_us_median"] / px
-                              for k in ("ipm", "jaxopt", "osqp")}
+                              for k in ("ipm", "ipm_lapack", "jaxopt", "osqp")}
+    out["ratio_ipm_vs_ipm_lapack"] = (out["ipm"]["latency_us_median"]
+                                      / out["ipm_lapack"]["latency_us_median"])
+    out["xla_flags"] = os.environ.get("XLA_FLAGS", "")
 
     # ---- batched throughput (device 0)
     out["batched"] = {}
     for n in a.batch:
         big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
         bargs = [jnp.asarray(getattr(big, k)) for k in FIELDS]
-        for solver in ("ipm", "jaxopt") if n <= a.jaxopt_batch_max else ("ipm",):
+        small = n <= a.jaxopt_batch_max
+        for solver in ("ipm", "ipm_lapack", "jaxopt") if small else ("ipm",):
             fb = jax.jit(jax.vmap(lambda *x, s=solver: solve_force_qp(*x, params, solver=s)))
             jax.block_until_ready(fb(*bargs))
             t = time.perf_counter()
-            reps = 3 if solver == "ipm" else 1
+            reps = 1 if solver == "jaxopt" else 3
             for _ in range(reps):
                 jax.block_until_ready(fb(*bargs))
             dt = (time.perf_counter() - t) / reps

@@ -14,6 +14,7 @@ i.e. ``min ½ Fᵀ P F + qᵀ F`` with ``P = B_Fᵀ H̃ B_F + diag(r)`` and
 ``F = 0`` is always feasible: no instance is infeasible.
 """
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -21,18 +22,24 @@ import jax.numpy as jnp
 from flax import struct
 
 from vnqp.dynamics import velocity_input_matrix
-from vnqp.qp.psd import min_eigenvalue, project_psd
+from vnqp.qp.linalg import as_one_loop, inv3, matmul
+from vnqp.qp.psd import project_psd_min
 from vnqp.qp.solvers import (
+    LAPACK,
+    LOOPS,
     ROWS_PER_FOOT,
     QPStatus,
+    _eq_solve,
+    _ipm_forward_ops,
     constraint_rows,
     default_tol,
+    pyramid_rows,
     solve_ipm,
     solve_jaxopt,
     solve_unconstrained,
 )
 
-SOLVERS = ("ipm", "jaxopt")
+SOLVERS = ("ipm", "ipm_lapack", "jaxopt")
 
 
 def _robot_inertia():
@@ -52,7 +59,9 @@ class ForceQPParams:
       fz_max: normal-force bound [N]; r: force weight, scalar or [12];
       psd_floor: eigenvalue floor of the projection of ``H``;
       constrained: False drops friction, unilateral and fz bounds (ablation);
-      solver: ``"ipm"`` (default, interior point + active-set polish) or ``"jaxopt"``;
+      solver: ``"ipm"`` (default, interior point + active-set polish), ``"ipm_lapack"`` (the
+        same algorithm on ``jnp.linalg``/LAPACK calls: the previous, slower CPU baseline) or
+        ``"jaxopt"``;
       max_iter: iteration cap (None: 30 for ipm, 4000 for jaxopt);
       tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.solvers.default_tol`).
     """
@@ -90,7 +99,8 @@ class ForceQPResult(NamedTuple):
 
 class ForceQP(NamedTuple):
     """Dense QP data: P [12, 12], q [12], G [24, 12], h [24], row_mask [24], B_F [6, 12],
-    B_0 [6], H [6, 6] (projected), foot mask [12]."""
+    B_0 [6], H [6, 6] (projected), foot mask [12], smallest eigenvalue of ½(H + Hᵀ)
+    before the projection."""
 
     P: jax.Array
     q: jax.Array
@@ -101,28 +111,40 @@ class ForceQP(NamedTuple):
     B_0: jax.Array
     H: jax.Array
     var_mask: jax.Array
+    h_min_eig: jax.Array
 
 
 def build_force_qp(g, H, v, com, foot_pos, contact, params: ForceQPParams) -> ForceQP:
     """Assemble the dense QP. g [6], H [6, 6], v [6], com [3], foot_pos [4, 3], contact [4]."""
     dtype = g.dtype
-    inertia = jnp.asarray(params.inertia, dtype)
-    b_f, b_0 = velocity_input_matrix(
-        com, foot_pos, jnp.asarray(params.mass, dtype), jnp.linalg.inv(inertia),
-        jnp.asarray(params.dt, dtype),
-    )
+    Hp, h_min = project_psd_min(H, jnp.asarray(params.psd_floor, dtype))
+    r = jnp.broadcast_to(jnp.asarray(params.r, dtype), (12,))
+    phys = _physical(params, dtype)
+    return _assemble(g, Hp, v, com, foot_pos, contact, r, phys)._replace(
+        h_min_eig=jax.lax.stop_gradient(h_min))
+
+
+def _physical(params: ForceQPParams, dtype):
+    """(mass, inertia [3, 3], dt, mu, fz_max) of ``params`` as arrays of ``dtype``."""
+    return tuple(jnp.asarray(getattr(params, k), dtype)
+                 for k in ("mass", "inertia", "dt", "mu", "fz_max"))
+
+
+def _assemble(g, Hp, v, com, foot_pos, contact, r, phys) -> ForceQP:
+    """The dense QP from the projected Hessian Hp [6, 6] (``h_min_eig`` left at 0)."""
+    mass, inertia, dt, mu, fz_max = phys
+    dtype = g.dtype
+    b_f, b_0 = velocity_input_matrix(com, foot_pos, mass, inv3(inertia), dt)
     var_mask = jnp.repeat(contact, 3)
     b_f = b_f * var_mask[None, :].astype(dtype)
-    Hp = project_psd(H, jnp.asarray(params.psd_floor, dtype))
-    r = jnp.broadcast_to(jnp.asarray(params.r, dtype), (12,))
-    P = b_f.T @ Hp @ b_f + jnp.diag(r)
+    P = matmul(b_f.T, matmul(Hp, b_f)) + jnp.diag(r)
     pair = var_mask[:, None] & var_mask[None, :]
     P = jnp.where(pair, P, jnp.eye(12, dtype=dtype))
     P = 0.5 * (P + P.T)
     q = b_f.T @ (g + Hp @ (v + b_0))
-    G, h = constraint_rows(params.mu, params.fz_max, dtype)
+    G, h = constraint_rows(mu, fz_max, dtype)
     row_mask = jnp.repeat(contact, ROWS_PER_FOOT)
-    return ForceQP(P, q, G, h, row_mask, b_f, b_0, Hp, var_mask)
+    return ForceQP(P, q, G, h, row_mask, b_f, b_0, Hp, var_mask, jnp.zeros((), dtype))
 
 
 def qp_objective(forces, g, Hp, v, b_f, b_0, r):
@@ -133,6 +155,61 @@ def qp_objective(forces, g, Hp, v, b_f, b_0, r):
 
 def _finite(*xs):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in xs]))
+
+
+# --------------------------------------------------------------- fused default path ("ipm")
+# Forward: everything after the eigendecomposition of H (problem assembly, interior point,
+# polish, status, objective) runs inside one `as_one_loop`, i.e. one XLA:CPU kernel. Backward
+# (custom VJP): implicit differentiation on the final active set, then the VJP of the
+# assembly by ordinary autodiff.
+
+
+def _fused_core(static, g, Hp, v, com, foot_pos, r, contact, phys, finite, projected):
+    max_iter, tol = static
+    qp = _assemble(g, Hp, v, com, foot_pos, contact, r, phys)
+    d = jnp.where(qp.var_mask, r, 1.0)
+    sol, fac = _ipm_forward_ops(qp.P, qp.q, qp.G, qp.h, qp.row_mask, phys[3], (qp.B_F, qp.H, d),
+                                max_iter, tol, LOOPS)
+    forces = jnp.where(finite & qp.var_mask, sol.x, 0.0)
+    violation = jnp.max(jnp.where(qp.row_mask, pyramid_rows(phys[3]).apply(forces) - qp.h,
+                                  -jnp.inf), initial=0.0)
+    status = sol.status | jnp.where(projected, int(QPStatus.H_PROJECTED), 0)
+    status = jnp.where(jnp.any(contact), status, int(QPStatus.NO_CONTACT))
+    status = jnp.where(finite, status, int(QPStatus.NONFINITE_INPUT)).astype(jnp.int32)
+    violation = jnp.where(finite, violation, 0.0).astype(g.dtype)
+    objective = qp_objective(forces, g, qp.H, v, qp.B_F, qp.B_0, r)
+    return ForceQPResult(forces, status, violation, sol.iterations, objective), fac
+
+
+@partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _fused_solve(static, g, Hp, v, com, foot_pos, r, contact, phys, finite, projected):
+    return as_one_loop(partial(_fused_core, static), g, Hp, v, com, foot_pos, r, contact, phys,
+                       finite, projected)[0]
+
+
+def _fused_fwd(static, *args):
+    res, fac = as_one_loop(partial(_fused_core, static), *args)
+    return res, (args, res.forces, fac)
+
+
+def _fused_bwd(static, saved, ct):
+    (g, Hp, v, com, foot_pos, r, contact, phys, finite, projected), x, fac = saved
+
+    def pq_obj(g, Hp, v, com, foot_pos, r, phys):
+        qp = _assemble(g, Hp, v, com, foot_pos, contact, r, phys)
+        return qp.P, qp.q, qp_objective(x, g, qp.H, v, qp.B_F, qp.B_0, r)
+
+    (P, q, _), vjp = jax.vjp(pq_obj, g, Hp, v, com, foot_pos, r, phys)
+    live = finite.astype(x.dtype)
+    ct_obj = live * ct.objective
+    # forces: dF/dθ through the active-set KKT (∂obj/∂F = P F + q, folded into x̄)
+    xbar = live * jnp.where(jnp.repeat(contact, 3), ct.forces + ct_obj * (P @ x + q), 0.0)
+    u, _ = _eq_solve(fac, -xbar, jnp.zeros(fac.Ga.shape[0], x.dtype), LOOPS)
+    grads = vjp((-jnp.outer(u, x), -u, ct_obj))
+    return (*grads[:6], None, grads[6], None, None)
+
+
+_fused_solve.defvjp(_fused_fwd, _fused_bwd)
 
 
 def solve_force_qp(
@@ -169,21 +246,29 @@ def solve_force_qp(
     foot_pos = jnp.where(finite, foot_pos, 0.0)
     r = jnp.where(finite, r, 1.0)
     params = params.replace(r=r)
+    if solver == "ipm" and params.constrained:
+        Hp, h_min = project_psd_min(H, jnp.asarray(params.psd_floor, dtype))
+        projected = jax.lax.stop_gradient(h_min) < params.psd_floor
+        tol = default_tol(dtype) if params.tol is None else params.tol
+        max_iter = 30 if params.max_iter is None else params.max_iter
+        return _fused_solve((max_iter, tol), g, Hp, v, com, foot_pos, r, contact,
+                            _physical(params, dtype), finite, projected)
     qp = build_force_qp(g, H, v, com, foot_pos, contact, params)
 
+    la = LAPACK if solver == "ipm_lapack" else LOOPS
     if not params.constrained:
-        forces = jnp.where(qp.var_mask, solve_unconstrained(qp.P, qp.q), 0.0)
+        forces = jnp.where(qp.var_mask, solve_unconstrained(qp.P, qp.q, la), 0.0)
         status = jnp.zeros((), jnp.int32)
         iterations = jnp.zeros((), jnp.int32)
         violation = jnp.zeros((), dtype)
     else:
         mu = jnp.asarray(params.mu, dtype)
-        if solver == "ipm":
+        if solver in ("ipm", "ipm_lapack"):
             tol = default_tol(dtype) if params.tol is None else params.tol
             max_iter = 30 if params.max_iter is None else params.max_iter
             d = jnp.where(qp.var_mask, r, 1.0)
             factors = (qp.B_F, qp.H, d)
-            sol = solve_ipm(qp.P, qp.q, qp.G, qp.h, qp.row_mask, mu, factors, max_iter, tol)
+            sol = solve_ipm(qp.P, qp.q, qp.G, qp.h, qp.row_mask, mu, factors, max_iter, tol, la)
         else:
             tol = 1e-6 if params.tol is None else params.tol
             max_iter = 4000 if params.max_iter is None else params.max_iter
@@ -194,7 +279,7 @@ def solve_force_qp(
             jnp.where(qp.row_mask, qp.G @ forces - qp.h, -jnp.inf), initial=0.0
         ).astype(dtype)
 
-    projected = min_eigenvalue(H) < params.psd_floor
+    projected = qp.h_min_eig < params.psd_floor
     status = status | jnp.where(projected, int(QPStatus.H_PROJECTED), 0)
     status = jnp.where(jnp.any(contact), status, int(QPStatus.NO_CONTACT))
     status = jnp.where(finite, status, int(QPStatus.NONFINITE_INPUT)).astype(jnp.int32)

@@ -22,20 +22,28 @@ def _sym(a: jax.Array) -> jax.Array:
     return 0.5 * (a + jnp.swapaxes(a, -1, -2))
 
 
-@jax.custom_jvp
 def project_psd(H: jax.Array, floor) -> jax.Array:
     """Symmetrise ``H`` [n, n] and clamp its eigenvalues from below at ``floor`` (scalar > 0).
 
     Returns the projected matrix [n, n]. Differentiable in ``H`` and ``floor`` with a
     derivative that stays finite at repeated eigenvalues.
     """
+    return project_psd_min(H, floor)[0]
+
+
+@jax.custom_jvp
+def project_psd_min(H: jax.Array, floor) -> tuple[jax.Array, jax.Array]:
+    """(``project_psd(H, floor)``, smallest eigenvalue of ½(H + Hᵀ)) from one ``eigh``.
+
+    The eigenvalue carries no derivative (its tangent is zero).
+    """
     A = _sym(H)
     lam, u = jnp.linalg.eigh(A)
     # Already PD: return ½(H + Hᵀ) itself (a reconstruction would add round-off).
-    return jnp.where(lam[0] >= floor, A, (u * jnp.maximum(lam, floor)) @ u.T)
+    return jnp.where(lam[0] >= floor, A, (u * jnp.maximum(lam, floor)) @ u.T), lam[0]
 
 
-@project_psd.defjvp
+@project_psd_min.defjvp
 def _project_psd_jvp(primals, tangents):
     H, floor = primals
     dH, dfloor = tangents
@@ -55,7 +63,8 @@ def _project_psd_jvp(primals, tangents):
     )
     da = u.T @ _sym(dH) @ u
     dout = u @ (k * da + jnp.diag((1.0 - fp) * dfloor)) @ u.T
-    return jnp.where(lam[0] >= floor, A, (u * f) @ u.T), dout
+    out = jnp.where(lam[0] >= floor, A, (u * f) @ u.T)
+    return (out, lam[0]), (dout, jnp.zeros_like(lam[0]))
 
 
 def min_eigenvalue(H: jax.Array) -> jax.Array:

@@ -41,6 +41,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from vnqp.qp import linalg
+
 NV = 12
 ROWS_PER_FOOT = 6
 NC = 4 * ROWS_PER_FOOT
@@ -111,6 +113,72 @@ def default_tol(dtype) -> float:
     return 1e-8 if jnp.dtype(dtype) == jnp.float64 else 1e-5
 
 
+# ------------------------------------------------------------------------ linear algebra
+class LinAlg(NamedTuple):
+    """The dense routines a solve uses: ``cholesky(A)``, ``cho_solve(L, B)``,
+    ``solve_lower(L, B)`` (B [n] or [n, m])."""
+
+    cholesky: object
+    cho_solve: object
+    solve_lower: object
+
+
+def _lapack_cho_solve(L, B):
+    return jax.scipy.linalg.cho_solve((L, True), B)
+
+
+def _lapack_solve_lower(L, B):
+    return jax.scipy.linalg.solve_triangular(L, B, lower=True)
+
+
+#: Loops of slices (:mod:`vnqp.qp.linalg`): no custom calls, so XLA:CPU fuses whole solves.
+LOOPS = LinAlg(linalg.cholesky, linalg.cho_solve, linalg.solve_lower)
+#: ``jnp.linalg`` / LAPACK custom calls (the previous implementation; kept as a baseline).
+LAPACK = LinAlg(jnp.linalg.cholesky, _lapack_cho_solve, _lapack_solve_lower)
+
+
+class RowOps(NamedTuple):
+    """Products with the constraint matrix G [24, 12]: ``apply(x) = G x`` [24],
+    ``apply_t(y) = Gᵀ y`` [12], ``gram(w) = Gᵀ diag(w) G`` [12, 12]."""
+
+    apply: object
+    apply_t: object
+    gram: object
+
+
+def dense_rows(G) -> RowOps:
+    """Products with an explicit G (matmuls)."""
+    return RowOps(lambda x: G @ x, lambda y: G.T @ y, lambda w: G.T @ (w[:, None] * G))
+
+
+def pyramid_rows(mu) -> RowOps:
+    """Products with the G of :func:`constraint_rows` from its structure (elementwise: each
+    foot's six rows touch only its own three forces)."""
+
+    def apply(x):
+        fx, fy, fz = x.reshape(4, 3).T
+        return jnp.stack([fx - mu * fz, -fx - mu * fz, fy - mu * fz, -fy - mu * fz, -fz, fz],
+                         axis=1).ravel()
+
+    def apply_t(y):
+        y = y.reshape(4, ROWS_PER_FOOT).T
+        fz = -mu * (y[0] + y[1] + y[2] + y[3]) - y[4] + y[5]
+        return jnp.stack([y[0] - y[1], y[2] - y[3], fz], axis=1).ravel()
+
+    def gram(w):
+        w = w.reshape(4, ROWS_PER_FOOT).T
+        z = jnp.zeros_like(w[0])
+        xz, yz = -mu * (w[0] - w[1]), -mu * (w[2] - w[3])
+        zz = mu * mu * (w[0] + w[1] + w[2] + w[3]) + w[4] + w[5]
+        blocks = jnp.stack([jnp.stack([w[0] + w[1], z, xz], -1),
+                            jnp.stack([z, w[2] + w[3], yz], -1),
+                            jnp.stack([xz, yz, zz], -1)], 1)  # [4, 3, 3]
+        eye = jnp.eye(4, dtype=blocks.dtype)
+        return (blocks[:, :, None, :] * eye[:, None, :, None]).reshape(NV, NV)
+
+    return RowOps(apply, apply_t, gram)
+
+
 # ----------------------------------------------------------------------------- interior point
 class _IPMState(NamedTuple):
     x: jax.Array
@@ -127,28 +195,32 @@ def _max_step(z, dz):
     return jnp.minimum(1.0, jnp.min(ratio))
 
 
-def interior_point(P, q, G, h, row_mask, max_iter: int, tol: float) -> _IPMState:
+def interior_point(P, q, G, h, row_mask, max_iter: int, tol: float,
+                   la: LinAlg = LOOPS, rows: RowOps | None = None) -> _IPMState:
     """Mehrotra predictor–corrector IPM. P [12, 12], q [12], G [24, 12], h [24], row_mask [24].
 
     Masked rows are frozen at s = 1, λ = 0. Stops when the scaled dual and primal residuals and
-    the mean complementarity are below ``tol`` or after ``max_iter`` iterations.
+    the mean complementarity are below ``tol`` or after ``max_iter`` iterations. ``rows``:
+    how to multiply by G (default: the explicit ``G``).
     """
     dtype = P.dtype
     mf = row_mask.astype(dtype)
     m = jnp.maximum(jnp.sum(mf), 1.0)
-    Gm = G * mf[:, None]
+    rows = dense_rows(G) if rows is None else rows
+    gx = lambda x: mf * rows.apply(x)  # noqa: E731  (G_m x, masked rows zero)
+    gty = lambda y: rows.apply_t(mf * y)  # noqa: E731
     hm = jnp.where(row_mask, h, 1.0)
     fz_max = h[5]
     foot_on = row_mask.reshape(4, ROWS_PER_FOOT)[:, 0]
     x0 = jnp.zeros((4, 3), dtype).at[:, 2].set(jnp.where(foot_on, 0.25 * fz_max, 0.0)).ravel()
-    s0 = jnp.where(row_mask, hm - Gm @ x0, 1.0)
+    s0 = jnp.where(row_mask, hm - gx(x0), 1.0)
     qscale = 1.0 + jnp.max(jnp.abs(q))
     lam0 = mf * jnp.sqrt(qscale)
     hscale = 1.0 + jnp.max(jnp.abs(h))
 
     def residuals(st):
-        rd = P @ st.x + q + Gm.T @ st.lam
-        rp = mf * (Gm @ st.x + st.s - hm)
+        rd = P @ st.x + q + gty(st.lam)
+        rp = mf * (gx(st.x) + st.s - hm)
         mu = jnp.dot(st.s, st.lam) / m
         return rd, rp, mu
 
@@ -165,12 +237,12 @@ def interior_point(P, q, G, h, row_mask, max_iter: int, tol: float) -> _IPMState
     def body(st):
         rd, rp, mu = residuals(st)
         w = mf * st.lam / st.s
-        L = jnp.linalg.cholesky(P + Gm.T @ (w[:, None] * Gm))
+        L = la.cholesky(P + rows.gram(w))
 
         def direction(rc):
-            rhs = -rd - Gm.T @ (w * rp - mf * rc / st.s)
-            dx = jax.scipy.linalg.cho_solve((L, True), rhs)
-            gdx = Gm @ dx
+            rhs = -rd - gty(w * rp - mf * rc / st.s)
+            dx = la.cho_solve(L, rhs)
+            gdx = gx(dx)
             dlam = mf * (w * (gdx + rp) - rc / st.s)
             ds = mf * (-rp - gdx)
             return dx, ds, dlam
@@ -214,31 +286,31 @@ class _EqKKT(NamedTuple):
     Ls: jax.Array
 
 
-def _eq_factor(L, G, active) -> _EqKKT:
+def _eq_factor(L, G, active, la: LinAlg) -> _EqKKT:
     af = active.astype(L.dtype)
     Ga = G * af[:, None]
-    Y = jax.scipy.linalg.solve_triangular(L, Ga.T, lower=True)  # L⁻¹ G_Aᵀ  [12, 24]
-    Ls = jnp.linalg.cholesky(Y.T @ Y + jnp.diag(1.0 - af))
+    Y = la.solve_lower(L, Ga.T)  # L⁻¹ G_Aᵀ  [12, 24]
+    Ls = la.cholesky(linalg.matmul(Y.T, Y) + jnp.diag(1.0 - af))
     return _EqKKT(L, Ga, af, Ls)
 
 
-def _eq_solve(f: _EqKKT, q, h):
+def _eq_solve(f: _EqKKT, q, h, la: LinAlg):
     """x [12], λ [24] with P x + q + G_Aᵀλ = 0, G_A x = h_A (λ = 0 off the active set)."""
-    xu = jax.scipy.linalg.cho_solve((f.L, True), -q)
-    lam = f.af * jax.scipy.linalg.cho_solve((f.Ls, True), f.Ga @ xu - f.af * h)
-    x = xu - jax.scipy.linalg.cho_solve((f.L, True), f.Ga.T @ lam)
+    xu = la.cho_solve(f.L, -q)
+    lam = f.af * la.cho_solve(f.Ls, f.Ga @ xu - f.af * h)
+    x = xu - la.cho_solve(f.L, f.Ga.T @ lam)
     return x, lam
 
 
-def _eq_qp_refined(f: _EqKKT, pmv, q, h, n_refine: int):
+def _eq_qp_refined(f: _EqKKT, pmv, q, h, n_refine: int, la: LinAlg):
     """Equality-QP solve plus ``n_refine`` steps of iterative refinement whose residuals use
     the matvec ``pmv`` (the factored ``B_Fᵀ H B_F x + r x``: accurate in the directions that
     only ``r`` weights, where an explicitly formed float32 ``P`` is not)."""
-    x, lam = _eq_solve(f, q, h)
+    x, lam = _eq_solve(f, q, h, la)
     for _ in range(n_refine):
         rd = pmv(x) + q + f.Ga.T @ lam
         rp = f.af * (f.Ga @ x - h)
-        dx, dlam = _eq_solve(f, rd, -rp)
+        dx, dlam = _eq_solve(f, rd, -rp, la)
         x, lam = x + dx, lam + dlam
     return x, lam
 
@@ -276,23 +348,58 @@ class _PolishState(NamedTuple):
     k: jax.Array
 
 
-def _polish(P, q, G, h, row_mask, mu, L, pmv, active0, n_refine, n_repair, tol):
+def _slot_rows(active, mu, fz_max):
+    """A normalised active set [24] as three *slots* per foot (x face: row 0 or 1; y face: row
+    2 or 3; z: row 4 or 5; at most one row each after :func:`_normalise`). Returns the slot
+    matrix Gs [12, 12] (zero rows for empty slots), its right-hand side hs [12], the slot mask
+    [12] and ``to_rows``, which maps slot multipliers [12] to row multipliers [24]. The
+    equality KKT system then has a 12×12 Schur complement instead of 24×24."""
+    dtype = jnp.result_type(mu)
+    a = active.reshape(4, ROWS_PER_FOOT).T.astype(dtype)  # [6, 4]
+    z = jnp.zeros_like(a[0])
+    blocks = jnp.stack([
+        jnp.stack([a[0] - a[1], z, -mu * (a[0] + a[1])], -1),
+        jnp.stack([z, a[2] - a[3], -mu * (a[2] + a[3])], -1),
+        jnp.stack([z, z, a[5] - a[4]], -1),
+    ], 1)  # [4 feet, 3 slots, 3 forces]
+    eye = jnp.eye(4, dtype=dtype)
+    Gs = (blocks[:, :, None, :] * eye[:, None, :, None]).reshape(NV, NV)
+    hs = jnp.stack([z, z, fz_max * a[5]], 1).ravel()
+    on = jnp.stack([a[0] + a[1], a[2] + a[3], a[4] + a[5]], 1).ravel() > 0
+
+    def to_rows(lam_s):
+        ls = lam_s.reshape(4, 3).T
+        return jnp.stack([a[0] * ls[0], a[1] * ls[0], a[2] * ls[1], a[3] * ls[1],
+                          a[4] * ls[2], a[5] * ls[2]], 1).ravel()
+
+    return Gs, hs, on, to_rows
+
+
+def _polish(P, q, G, h, row_mask, mu, L, pmv, active0, n_refine, n_repair, tol, la,
+            slots=False):
     """Equality-KKT solves on a repaired active set. Each pass solves on the current set and,
     if the worst scaled offence exceeds ``tol``, fixes it (add the most violated row, drop
-    the most negative multiplier, or release an apex foot); at most ``n_repair`` repairs."""
+    the most negative multiplier, or release an apex foot); at most ``n_repair`` repairs.
+    ``slots``: solve in the 12-slot form of :func:`_slot_rows` (else on all 24 rows)."""
+    rix = jnp.arange(NC)
+    fix = jnp.arange(4)
 
     def solve(active):
         active, apex = _normalise(active, row_mask)
-        fac = _eq_factor(L, G, active)
-        x, lam = _eq_qp_refined(fac, pmv, q, h, n_refine)
+        if slots:
+            Gs, hs, on, to_rows = _slot_rows(active, mu, h[5])
+            fac = _eq_factor(L, Gs, on, la)
+            x, lam_s = _eq_qp_refined(fac, pmv, q, hs, n_refine, la)
+            lam = to_rows(lam_s)
+        else:
+            fac = _eq_factor(L, G, active, la)
+            x, lam = _eq_qp_refined(fac, pmv, q, h, n_refine, la)
         rows, feet = _offences(P, q, G, h, row_mask, mu, x, lam, active, apex, pmv)
         worst = jnp.maximum(jnp.max(rows), jnp.max(feet))
         ok = (worst <= tol) & jnp.all(jnp.isfinite(x))
         # the repair, applied on the next pass if not ok
-        fix_row = jnp.argmax(rows)
-        flip = active.at[fix_row].set(~active[fix_row])
-        foot = jnp.argmax(feet)
-        release = active.reshape(4, ROWS_PER_FOOT).at[foot].set(False).ravel()
+        flip = active ^ (rix == jnp.argmax(rows))
+        release = active & jnp.repeat(fix != jnp.argmax(feet), ROWS_PER_FOOT)
         nxt = jnp.where(jnp.max(feet) > jnp.max(rows), release, flip)
         return active, nxt, x, lam, fac, ok
 
@@ -315,10 +422,18 @@ def _clip_to_pyramid(x, row_mask, mu, fz_max):
     return jnp.where(on[:, None], out, 0.0).ravel()
 
 
-def _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol):
+def _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol, la):
+    if la == LOOPS:  # one CPU kernel for the whole solve
+        return linalg.as_one_loop(partial(_ipm_forward_ops, max_iter=max_iter, tol=tol, la=la),
+                                  P, q, G, h, row_mask, mu, factors)
+    return _ipm_forward_ops(P, q, G, h, row_mask, mu, factors, max_iter, tol, la)
+
+
+def _ipm_forward_ops(P, q, G, h, row_mask, mu, factors, max_iter, tol, la):
     fz_max = h[5]
-    st = interior_point(P, q, G, h, row_mask, max_iter, tol)
-    L = jnp.linalg.cholesky(P)
+    rows = dense_rows(G) if la == LAPACK else pyramid_rows(mu)
+    st = interior_point(P, q, G, h, row_mask, max_iter, tol, la, rows)
+    L = la.cholesky(P)
     f32 = P.dtype == jnp.float32
     if factors is None:
         pmv, n_refine = (lambda x: P @ x), 0
@@ -327,7 +442,8 @@ def _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol):
         pmv, n_refine = (lambda x: b_f.T @ (hp @ (b_f @ x)) + d * x), (2 if f32 else 1)
     active0 = (st.s < st.lam) & row_mask
     cert_tol = 1e-5 if f32 else 1e-10
-    pol = _polish(P, q, G, h, row_mask, mu, L, pmv, active0, n_refine, 4, cert_tol)
+    pol = _polish(P, q, G, h, row_mask, mu, L, pmv, active0, n_refine, 4, cert_tol, la,
+                  slots=la == LOOPS)
     x = jnp.where(pol.ok, pol.x, st.x)
     lam = jnp.where(pol.ok, pol.lam, st.lam)
     x = _clip_to_pyramid(x, row_mask, mu, fz_max)
@@ -338,29 +454,31 @@ def _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol):
     return sol, pol.fac
 
 
-@partial(jax.custom_vjp, nondiff_argnums=(7, 8))
+@partial(jax.custom_vjp, nondiff_argnums=(7, 8, 9))
 def solve_ipm(
-    P, q, G, h, row_mask, mu, factors=None, max_iter: int = 30, tol: float = 1e-8
+    P, q, G, h, row_mask, mu, factors=None, max_iter: int = 30, tol: float = 1e-8,
+    la: LinAlg = LOOPS,
 ) -> QPSolution:
     """Interior point + active-set polish (module docstring). Differentiable in P and q.
 
     P [12, 12] PD, q [12], G [24, 12], h [24], row_mask [24] bool, mu scalar;
     factors: optional ``(B [6, 12], H [6, 6], d [12])`` with ``P = Bᵀ H B + diag(d)``, used
     for iterative refinement of the polish (needed for 1e-3 N accuracy in float32); treated
-    as constants by the derivative (P carries it).
+    as constants by the derivative (P carries it); la: :data:`LOOPS` (default) or
+    :data:`LAPACK`, the dense routines (static).
     """
-    return _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol)[0]
+    return _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol, la)[0]
 
 
-def _solve_ipm_fwd(P, q, G, h, row_mask, mu, factors, max_iter, tol):
-    sol, fac = _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol)
+def _solve_ipm_fwd(P, q, G, h, row_mask, mu, factors, max_iter, tol, la):
+    sol, fac = _ipm_forward(P, q, G, h, row_mask, mu, factors, max_iter, tol, la)
     return sol, (fac, sol.x)
 
 
-def _solve_ipm_bwd(max_iter, tol, res, ct):
+def _solve_ipm_bwd(max_iter, tol, la, res, ct):
     fac, x = res
     # u = Z x̄ with Z the reduced inverse on the active set: the eq-QP with linear term −x̄.
-    u, _ = _eq_solve(fac, -ct.x, jnp.zeros(fac.Ga.shape[0], fac.L.dtype))
+    u, _ = _eq_solve(fac, -ct.x, jnp.zeros(fac.Ga.shape[0], fac.L.dtype), la)
     qbar = -u
     Pbar = -jnp.outer(u, x)
     return (Pbar, qbar, None, None, None, None, None)
@@ -391,6 +509,6 @@ def solve_jaxopt(P, q, G, h, row_mask, mu, max_iter: int = 4000, tol: float = 1e
     return QPSolution(x.astype(dtype), lam, active, status, out.state.iter_num.astype(jnp.int32))
 
 
-def solve_unconstrained(P, q) -> jax.Array:
+def solve_unconstrained(P, q, la: LinAlg = LOOPS) -> jax.Array:
     """Ablation without friction/unilateral/fz bounds: x = −P⁻¹q [12]."""
-    return jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(P), True), -q)
+    return la.cho_solve(la.cholesky(P), -q)
