@@ -220,18 +220,23 @@ def dict_push(time, duration, force, robots):
     return PushConfig(time=time, duration=duration, force=force, robots=robots)
 
 
-def test_push_and_value_hold_in_the_centroidal_loop():
-    """A push of impulse J changes the CoM velocity by J/m in the step it acts (forces held
-    at zero by a value source that asks for none); a held source is called every k steps."""
+def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
+    """One batch: robot 0 is pushed, robot 1 starts with a NaN velocity, robot 2 is left
+    alone. With a value source that asks for no force (g = 0, tiny H, large r), a push of
+    force F for k steps changes the CoM velocity by k·dt·F/m; the held source runs every
+    4th step only (a real branch under vmap, not a select); the NaN robot is flagged, its
+    QP reports non-finite input every step, and the others stay finite."""
     calls = []
 
     def zero_source(x, phi, cs):
         jax.debug.callback(lambda: calls.append(1))
         return jnp.zeros(6), jnp.eye(6) * 1e-3, cs.aux
 
-    ev = EvalConfig(seconds=0.02, control_hz=500, value_divisor=4,
-                    pushes=[dict_push(0.004, 0.004, [5.0, 0.0, 0.0], [])])
+    ev = EvalConfig(seconds=0.02, settle=0.0, control_hz=500, value_divisor=4,
+                    commands=[[0.0, 0.0]], num_robots=3,
+                    pushes=[dict_push(0.004, 0.004, [5.0, 0.0, 0.0], [0])])
     sc = evaluate.build_scenario(ev, 0.21)
+    sc = sc._replace(x0=sc.x0.at[1, 7].set(jnp.nan))
     spec = evaluate.LoopSpec(trot(), ev.steps(), 0.002, 4, 0)
     qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), r=1e3)
     log = evaluate.simulate_centroidal(spec, sc, zero_source, qp, None,
@@ -239,13 +244,24 @@ def test_push_and_value_hold_in_the_centroidal_loop():
                                        inertia=ROBOT.inertia)
     log = jax.tree.map(np.asarray, log)
     jax.effects_barrier()
-    assert len(calls) == 10 // 4 + 1  # steps 0, 4, 8
-    vx = log.x[0, :, 6]
+    # Steps 0, 4, 8 (the callback takes no batched argument: one call per batch); a cond
+    # turned into a select under vmap would run the source at all 10 steps.
+    assert len(calls) == 3
+    vx = log.x[:, :, 6]
     dv = 0.002 * 5.0 / ROBOT.mass  # one step of the push
-    np.testing.assert_allclose(vx[:2], 0.0, atol=1e-7)
-    # Steps 2 and 3 (t = 0.004, 0.006) feel the push.
-    np.testing.assert_allclose(vx[2], dv, rtol=1e-4)
-    np.testing.assert_allclose(vx[3:], 2 * dv, rtol=1e-4)
+    np.testing.assert_allclose(vx[0, :2], 0.0, atol=1e-7)
+    np.testing.assert_allclose(vx[0, 2], dv, rtol=1e-4)  # steps 2, 3 (t = 0.004, 0.006)
+    np.testing.assert_allclose(vx[0, 3:], 2 * dv, rtol=1e-4)
+    np.testing.assert_allclose(vx[2], 0.0, atol=1e-7)
+
+    m = evaluate.compute_metrics(jax.tree.map(jnp.asarray, log), 0.002, 0.0)
+    assert m["nonfinite"].tolist() == [False, True, False] and bool(m["fell"][1])
+    assert m["qp_failures"].tolist() == [0, ev.steps(), 0]
+    assert np.isfinite(log.x[[0, 2]]).all()
+    rows, agg = evaluate.tabulate(m, ev, ev.steps())
+    assert agg["nonfinite"] == 1 and rows[1]["velocity_rmse"] is None
+    np.testing.assert_allclose(agg["velocity_rmse_mean"],
+                               np.mean(np.asarray(m["velocity_rmse"])[[0, 2]]), rtol=1e-6)
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -340,22 +356,3 @@ def test_mjx_eval_equals_a_direct_mjx_rollout(ckpt):
     assert np.array_equal(res.metrics["fell"], ref["fell"] | ref["failed"])
     assert res.log.x.shape == (2, 6, 12) and res.log.forces.shape == (2, 6, 12)
 
-
-def test_a_nan_robot_is_reported_and_the_batch_goes_on():
-    def source(x, phi, cs):
-        return jnp.zeros(6), jnp.eye(6) * 1e3, cs.aux
-
-    ev = EvalConfig(seconds=0.02, settle=0.0, commands=[[0.1, 0.0], [0.2, 0.0]])
-    sc = evaluate.build_scenario(ev, 0.21)
-    sc = sc._replace(x0=sc.x0.at[0, 7].set(jnp.nan))
-    spec = evaluate.LoopSpec(trot(), ev.steps(), 0.002, 1, 0)
-    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
-    log = evaluate.simulate_centroidal(spec, sc, source, qp, None, shoulders=ROBOT.nominal_feet,
-                                       mass=ROBOT.mass, inertia=ROBOT.inertia)
-    m = evaluate.compute_metrics(log, 0.002, 0.0)
-    assert m["nonfinite"].tolist() == [True, False] and m["fell"].tolist()[0]
-    assert int(m["qp_failures"][0]) == ev.steps() and int(m["qp_failures"][1]) == 0
-    assert np.isfinite(np.asarray(log.x[1])).all()
-    rows, agg = evaluate.tabulate(m, ev, ev.steps())
-    assert agg["nonfinite"] == 1 and rows[0]["velocity_rmse"] is None
-    np.testing.assert_allclose(agg["velocity_rmse_mean"], float(m["velocity_rmse"][1]))
