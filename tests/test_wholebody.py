@@ -290,3 +290,29 @@ def test_accumulated_metrics_match_the_log(closed_loop):
     err = log.x[1, after, 6:8] - log.v_cmd[1, after]
     rmse_log = np.sqrt(np.mean(np.sum(err**2, axis=-1)))
     assert m["velocity_rmse"][1] == pytest.approx(rmse_log, rel=0.15)
+
+
+@pytest.mark.slow
+def test_closed_loop_with_boxddp_source_trots(sim):
+    """The receding-horizon BoxDDP value (no net) at 50 Hz, held between solves, drives 1 s of
+    trot on MJX without a fall and tracks the command."""
+    from vnqp.gait import contact_schedule
+    from vnqp.ocp.centroidal import gravity_compensation
+    from vnqp.sim.centroidal_loop import ddp_source
+
+    gait, horizon, every = trot(), 100, 10
+    params = WholeBodyParams(qp=ForceQPParams(mass=ROBOT.mass,
+                                              inertia=jnp.asarray(ROBOT.inertia)),
+                             value_every=every)
+    src = ddp_source(gait, jnp.asarray(ROBOT.nominal_feet), horizon, max_iterations=10,
+                     shift=int(round(every * params.control_dt / 0.004)))
+    cfg = RolloutConfig(duration=1.0, log_every=10, settle=0.5)
+    fn = make_rollout(sim, gait, src, params, cfg)
+    sc = make_scenario(2, v_cmd=[[0.0, 0.0], [0.3, 0.0]])
+    us0 = gravity_compensation(contact_schedule(gait, 0.0, horizon, 0.004).contact, ROBOT.mass)
+    res = fn(sc, jnp.broadcast_to(us0.astype(jnp.float32), (2, horizon, 12)))
+    m = metrics(res)
+    x = np.asarray(res.log.x)
+    assert not m["fell"].any() and not m["failed"].any()
+    assert np.all(np.abs(x[:, :, 2] - 0.21) < 0.03)
+    assert m["velocity_rmse"][0] < 0.05 and m["velocity_rmse"][1] < 0.1

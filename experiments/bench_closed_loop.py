@@ -1,0 +1,130 @@
+"""Closed-loop throughput on MJX (issue 6): controlled robot-steps/s (whole-body controller
+at 500 Hz + physics at 1 kHz, trot) for N robots, beside bare MJX steps/s of the same model
+with the same solver options, in the same run.
+
+    python experiments/bench_closed_loop.py                       # CPU: 1, 16, 64 robots
+    python experiments/bench_closed_loop.py --robots 1 1024 4096 32768 --time-limit 500 \\
+        --out experiments/results/bench_closed_loop_h100.json     # GPU
+
+A "robot-step" is one physics step (1 ms) of one robot; the controlled figure includes the
+controller (state estimate, foothold plan, value source, force QP, impedance law) every
+``control_dt``. The value source is ``tracking_source`` (no trained net), or a ValueNet
+checkpoint with ``--checkpoint``. Sizes are run in order and skipped once the time limit
+would be passed.
+"""
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from vnqp.benchmarking import environment, time_call, write_json
+from vnqp.gait import get_gait
+from vnqp.qp import ForceQPParams
+from vnqp.robot import solo12_constants
+from vnqp.sim.centroidal_loop import valuenet_source
+from vnqp.sim.mjx_loop import RolloutConfig, make_rollout, make_scenario, metrics, summarize
+from vnqp.sim.wholebody import WholeBodyParams, load_mjx_model, tracking_source
+
+
+def bare_mjx(sim, n: int, physics_steps: int):
+    """jitted fn(qpos [N, 19]) -> final qpos: ``physics_steps`` MJX steps of N robots, zero
+    torque (contact count is fixed in MJX, so the cost does not depend on the motion)."""
+    mx = sim.mx
+
+    def one(qpos):
+        d = mjx.make_data(mx).replace(qpos=qpos)
+        d = jax.lax.fori_loop(0, physics_steps, lambda _, dd: mjx.step(mx, dd), d)
+        return d.qpos
+
+    return jax.jit(jax.vmap(one))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--robots", type=int, nargs="+", default=[1, 16, 64])
+    ap.add_argument("--duration", type=float, default=0.2, help="simulated s per timed call")
+    ap.add_argument("--time-limit", type=float, default=600.0, help="s for the whole run")
+    ap.add_argument("--gait", default="trot")
+    ap.add_argument("--v", type=float, default=0.3, help="commanded forward velocity")
+    ap.add_argument("--iterations", type=int, default=None, help="MJX solver iterations")
+    ap.add_argument("--ls-iterations", type=int, default=None)
+    ap.add_argument("--value-every", type=int, default=1)
+    ap.add_argument("--unconstrained", action="store_true")
+    ap.add_argument("--checkpoint", default=None, help="ValueNet checkpoint (else tracking)")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default="experiments/results/bench_closed_loop_cpu.json")
+    a = ap.parse_args()
+    start = time.perf_counter()
+
+    robot = solo12_constants()
+    sim = load_mjx_model(iterations=a.iterations, ls_iterations=a.ls_iterations)
+    gait = get_gait(a.gait)
+    if a.checkpoint:
+        from vnqp.valuenet import load_checkpoint
+
+        source = valuenet_source(load_checkpoint(a.checkpoint).params)
+    else:
+        source = tracking_source()
+    params = WholeBodyParams(
+        qp=ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia),
+                         constrained=not a.unconstrained),
+        value_every=a.value_every)
+    control_steps = int(round(a.duration / params.control_dt))
+    physics_steps = int(round(a.duration / sim.timestep))
+    cfg = RolloutConfig(duration=a.duration, log_every=control_steps, settle=0.0,
+                        log_qpos=False)
+    controlled = make_rollout(sim, gait, source, params, cfg)
+
+    record = {**environment(), "gait": a.gait, "v_cmd": a.v, "duration": a.duration,
+              "control_dt": params.control_dt, "physics_dt": sim.timestep,
+              "solver": {"iterations": int(sim.mj.opt.iterations),
+                         "ls_iterations": int(sim.mj.opt.ls_iterations)},
+              "value_every": a.value_every, "constrained": not a.unconstrained,
+              "source": a.checkpoint or "tracking_source", "sizes": []}
+    last = None
+    for n in a.robots:
+        elapsed = time.perf_counter() - start
+        if last is not None and elapsed + last(n) > a.time_limit:
+            print(f"skip N={n}: time limit")
+            record["sizes"].append({"robots": n, "skipped": "time limit"})
+            continue
+        sc = make_scenario(n, v_cmd=(a.v, 0.0))
+        t0 = time.perf_counter()
+        jax.block_until_ready(controlled(sc))
+        compile_ctl = time.perf_counter() - t0
+        t_ctl, res = time_call(controlled, sc, repeats=a.repeats)
+        bare = bare_mjx(sim, n, physics_steps)
+        q = jnp.broadcast_to(jnp.asarray(robot.qpos_standing, sc.qpos0.dtype), (n, 19))
+        t0 = time.perf_counter()
+        jax.block_until_ready(bare(q))
+        compile_bare = time.perf_counter() - t0
+        t_bare, _ = time_call(bare, q, repeats=a.repeats)
+        row = {
+            "robots": n,
+            "controlled_steps_per_s": n * physics_steps / t_ctl,
+            "controlled_control_steps_per_s": n * control_steps / t_ctl,
+            "bare_mjx_steps_per_s": n * physics_steps / t_bare,
+            "ratio_controlled_to_bare": t_bare / t_ctl,
+            "seconds_controlled": t_ctl, "seconds_bare": t_bare,
+            "compile_s_controlled": compile_ctl, "compile_s_bare": compile_bare,
+            "metrics": summarize(metrics(res)),
+        }
+        record["sizes"].append(row)
+        print(f"N={n:6d}  controlled {row['controlled_steps_per_s']:.3g} steps/s  bare "
+              f"{row['bare_mjx_steps_per_s']:.3g} steps/s  ratio "
+              f"{row['ratio_controlled_to_bare']:.2f}  (compile {compile_ctl:.0f} s)", flush=True)
+        # Estimated cost of a size: compiles again, runs scale at most linearly in N.
+        last = (lambda m, c=compile_ctl + compile_bare, r=(t_ctl + t_bare) * (a.repeats + 2),
+                k=n: c + r * max(m / k, 1.0))
+    record["wall_s"] = time.perf_counter() - start
+    write_json(a.out, record)
+    return record
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=4)
+    main()
