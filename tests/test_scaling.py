@@ -198,3 +198,72 @@ def test_datagen_cli_two_independent_processes_at_once(tmp_path):
                          capture_output=True, text=True, timeout=300,
                          env=dict(os.environ, VNQP_NUM_PROCESSES="2", VNQP_PROCESS_ID="0"))
     assert out.returncode != 0 and "split only vnqp-datagen" in out.stderr
+
+
+_DIST_SCRIPT = """
+import sys
+import jax
+import numpy as np
+from vnqp.distributed import initialize_from_env
+
+info = initialize_from_env()  # from VNQP_COORDINATOR / VNQP_NUM_PROCESSES / VNQP_PROCESS_ID
+assert info.mode == "distributed" and jax.process_count() == 2 and jax.device_count() == 2
+sys.path.insert(0, sys.argv[2])
+from test_data import PROBLEM, TINY
+from vnqp.data import generate
+from vnqp.valuenet import TrainConfig, ValueNetConfig, train
+from vnqp.valuenet.testing import synthetic_dataset
+
+out = sys.argv[1]
+ds = generate(TINY, PROBLEM, out_dir=f"{out}/ds", log=lambda *a: None)
+with jax.enable_x64(True):
+    cfg = TrainConfig(model=ValueNetConfig(width=16, depth=2), epochs=4, batch_size=32,
+                      learning_rate=1e-3, log_every=0, ckpt_dir=f"{out}/ckpt",
+                      log_dir=f"{out}/log", checkpoint_every=2)
+    res = train(cfg, synthetic_dataset(40, 20, feature_dim=6, seed=3))
+np.savez(f"{out}/p{info.index}.npz", **{f"data_{k}": v for k, v in ds.arrays().items()},
+         **{f"param{i}": np.asarray(p) for i, p in enumerate(jax.tree.leaves(res.params.net))})
+"""
+
+
+@pytest.mark.slow  # two jax.distributed CPU processes (gloo), ~1 min
+def test_real_jax_distributed_two_processes(tmp_path):
+    """Two processes under jax.distributed (one CPU device each): every process returns
+    the whole dataset (each generated half), and training over both processes' devices
+    equals one-device training."""
+    import socket
+
+    import jax
+
+    from vnqp.valuenet import TrainConfig, ValueNetConfig, train
+    from vnqp.valuenet.testing import synthetic_dataset
+
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    script = tmp_path / "dist.py"
+    script.write_text(_DIST_SCRIPT)
+    tests_dir = os.path.dirname(os.path.abspath(__file__))
+    procs = [subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path), tests_dir], stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, JAX_PLATFORMS="cpu", JAX_CPU_COLLECTIVES_IMPLEMENTATION="gloo",
+                 VNQP_COORDINATOR=f"localhost:{port}", VNQP_NUM_PROCESSES="2",
+                 VNQP_PROCESS_ID=str(i))) for i in range(2)]
+    outs = [p.communicate(timeout=600) for p in procs]
+    for p, (_, err) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, err[-3000:]
+    one = generate(TINY, PROBLEM, log=_quiet)
+    with jax.enable_x64(True):
+        ref = train(TrainConfig(model=ValueNetConfig(width=16, depth=2), epochs=4,
+                                batch_size=32, learning_rate=1e-3, log_every=0, devices=1),
+                    synthetic_dataset(40, 20, feature_dim=6, seed=3))
+    ref_params = [np.asarray(p) for p in jax.tree.leaves(ref.params.net)]
+    for i in range(2):
+        with np.load(tmp_path / f"p{i}.npz") as z:
+            for name, a in one.arrays().items():
+                np.testing.assert_allclose(z[f"data_{name}"], a, rtol=1e-9, atol=1e-9)
+            for k, p in enumerate(ref_params):
+                np.testing.assert_allclose(z[f"param{k}"], p, rtol=0,
+                                           atol=1e-12 * np.abs(p).max())
+    assert (tmp_path / "log" / "metrics.json").exists()  # written by process 0

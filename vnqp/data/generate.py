@@ -212,8 +212,9 @@ def _map_chunked(fn, inputs, replicated, chunk: int) -> dict:
 
 
 def auto_batch(bytes_per_problem: float, fallback: int) -> int:
-    """Problems per call that fit in ~40% of the first device's memory (GPU), else fallback."""
-    stats = jax.devices()[0].memory_stats() or {}
+    """Problems per call that fit in ~40% of the first local device's memory (GPU), else
+    fallback."""
+    stats = jax.local_devices()[0].memory_stats() or {}
     limit = stats.get("bytes_limit")
     if not limit:
         return fallback
