@@ -98,7 +98,7 @@ def run(cfg: Config) -> dict:
     metrics["closed_loop"] = closed_loop_eval(cfg, params)
     timings["closed_loop_s"] = time.perf_counter() - t0
     metrics["timings"] = timings
-    stats = jax.devices()[0].memory_stats() or {}
+    stats = jax.local_devices()[0].memory_stats() or {}  # (another process's: no stats)
     metrics["peak_device_bytes"] = stats.get("peak_bytes_in_use")
     with open(os.path.join(cfg.out_dir, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=2)
