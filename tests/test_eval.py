@@ -221,11 +221,12 @@ def dict_push(time, duration, force, robots):
 
 
 def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
-    """One batch: robot 0 is pushed, robot 1 starts with a NaN velocity, robot 2 is left
-    alone. With a value source that asks for no force (g = 0, tiny H, large r), a push of
-    force F for k steps changes the CoM velocity by k·dt·F/m; the held source runs every
-    4th step only (a real branch under vmap, not a select); the NaN robot is flagged, its
-    QP reports non-finite input every step, and the others stay finite."""
+    """One batch (compiled once, run with two push forces and commands): robot 0 is
+    pushed, robot 1 starts with a NaN velocity, robot 2 is left alone. With a value source
+    that asks for no force (g = 0, tiny H, large r), a push of force F for k steps changes
+    the CoM velocity by k·dt·F/m; the held source runs every 4th step only (a real branch
+    under vmap, not a select); the NaN robot is flagged, its QP reports non-finite input
+    every step, and the others stay finite."""
     calls = []
 
     def zero_source(x, phi, cs):
@@ -239,11 +240,25 @@ def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
     sc = sc._replace(x0=sc.x0.at[1, 7].set(jnp.nan))
     spec = evaluate.LoopSpec(trot(), ev.steps(), 0.002, 4, 0)
     qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), r=1e3)
-    log = evaluate.simulate_centroidal(spec, sc, zero_source, qp, None,
-                                       shoulders=ROBOT.nominal_feet, mass=ROBOT.mass,
-                                       inertia=ROBOT.inertia)
-    log = jax.tree.map(np.asarray, log)
+    traces = []
+
+    @jax.jit
+    def loop(sc):
+        traces.append(1)
+        return evaluate.simulate_centroidal(spec, sc, zero_source, qp, None,
+                                            shoulders=ROBOT.nominal_feet, mass=ROBOT.mass,
+                                            inertia=ROBOT.inertia)
+
+    log = jax.tree.map(np.asarray, loop(sc))
     jax.effects_barrier()
+    # Another push force and command: runtime arrays of the same compiled loop.
+    calls.clear()
+    log2 = jax.tree.map(np.asarray, loop(sc._replace(push_force=2 * sc.push_force,
+                                                        cmd=sc.cmd + 0.1)))
+    jax.effects_barrier()
+    assert len(traces) == 1
+    np.testing.assert_allclose(log2.x[0, -1, 6], 2 * log.x[0, -1, 6], rtol=1e-4)
+    np.testing.assert_allclose(log2.v_cmd[:, -1], 0.1, rtol=1e-6)
     # Steps 0, 4, 8 (the callback takes no batched argument: one call per batch); a cond
     # turned into a select under vmap would run the source at all 10 steps.
     assert len(calls) == 3

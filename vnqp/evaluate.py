@@ -458,30 +458,43 @@ def make_source(cfg: Config, params=None):
     return src, warm
 
 
-def evaluate(cfg: Config, params=None) -> EvalResult:
-    """Run ``cfg.eval``'s scenario with ValueNet ``params`` (source ``valuenet``) or BoxDDP;
-    per-robot metrics on device, logs of the first ``eval.plot_robots`` robots to host."""
+def make_runner(cfg: Config):
+    """The jitted centroidal closed loop of ``cfg.eval``: ``fn(scenario, params) ->
+    (per-robot metrics [B], logs of the first eval.plot_robots robots)``.
+
+    ``params`` (ValueNet parameters; ``None`` for BoxDDP) and the scenario are arguments,
+    so another checkpoint of the same architecture, or a scenario with other commands,
+    push forces, noise levels or delays (same shapes), reuses the compiled function.
+    """
     ev = cfg.eval
     robot = solo12_constants()
+    spec = loop_spec(cfg)
+    qp = qp_params(cfg)
+
+    def run(sc: Scenario, params):
+        source, warm = make_source(cfg, params)
+        aux0 = None if warm is None else jax.vmap(warm)(sc.x0, sc.cmd[:, 0])
+        log = simulate_centroidal(spec, sc, source, qp, aux0, shoulders=robot.nominal_feet,
+                                  mass=robot.mass, inertia=robot.inertia)
+        sub = jax.tree.map(lambda a: a[:ev.plot_robots, ::ev.log_every], log)
+        return compute_metrics(log, spec.control_dt, ev.settle), sub
+
+    return jax.jit(run)
+
+
+def evaluate(cfg: Config, params=None) -> EvalResult:
+    """Run ``cfg.eval``'s scenario with ValueNet ``params`` (source ``valuenet``) or BoxDDP;
+    per-robot metrics, logs of the first ``eval.plot_robots`` robots (numpy)."""
+    ev = cfg.eval
     dtype = jnp.float64 if cfg.x64 else jnp.float32
     with jax.enable_x64(cfg.x64):
         sc = build_scenario(ev, cfg.ocp.com_height, dtype)
-        spec = loop_spec(cfg)
-        source, warm = make_source(cfg, params)
-        qp = qp_params(cfg)
-        n_plot = min(ev.plot_robots, sc.num_robots)
-
         if ev.sim == "centroidal":
-            def run(sc):
-                aux0 = None if warm is None else jax.vmap(warm)(sc.x0, sc.cmd[:, 0])
-                log = simulate_centroidal(spec, sc, source, qp, aux0,
-                                          shoulders=robot.nominal_feet, mass=robot.mass,
-                                          inertia=robot.inertia)
-                sub = jax.tree.map(lambda a: a[:n_plot, ::ev.log_every], log)
-                return compute_metrics(log, spec.control_dt, ev.settle), sub
-            metrics, log = jax.jit(run)(sc)
+            metrics, log = make_runner(cfg)(sc, params)
         else:
-            metrics, log = run_mjx(cfg, spec, sc, source, warm, qp, n_plot)
+            source, warm = make_source(cfg, params)
+            metrics, log = run_mjx(cfg, loop_spec(cfg), sc, source, warm, qp_params(cfg),
+                                   min(ev.plot_robots, sc.num_robots))
         log = jax.tree.map(np.asarray, log)
     return EvalResult(metrics, log, sc)
 
