@@ -9,10 +9,17 @@ targets, 2048 trajectories), measures
   minibatch, each batch sliced on the host and copied to the device;
 * ``train``: ``vnqp.valuenet.train`` end to end for ``--epochs`` epochs (validation, metrics,
   checkpoint at the end), and the projected wall time of 256 epochs from its median epoch;
-  with ``--full`` it runs the whole 256-epoch schedule and reports the actual wall time.
+  with ``--full`` it runs the whole 256-epoch schedule and reports the actual wall time;
+* ``devices`` (``--devices 1 2 ...``): the scanned epoch data parallel over that many
+  devices (``TrainConfig.devices``: batch axis sharded, data and parameters replicated),
+  each against the same data; on a CPU force host devices with
+  ``XLA_FLAGS=--xla_force_host_platform_device_count=N`` (they share the same cores, so
+  this measures the overhead of the split, not a speed-up).
 
     python experiments/bench_train.py --samples 313000 --epochs 3 --out results/x.json
     python experiments/bench_train.py --full --out experiments/results/bench_train_gpu.json
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python experiments/bench_train.py \
+        --samples 40000 --epochs 3 --unroll 1 --naive-steps 0 --train-epochs 0 --devices 1 2
 """
 
 import argparse
@@ -44,13 +51,16 @@ def paper_shaped_data(samples: int, features: int, seed: int = 0):
                           for k in ("features", "g", "Vvv", "traj_id", "knot")})
 
 
-def bench_scan(cfg: TrainConfig, x, y, epochs: int, unroll: int) -> dict:
-    """Time the library's scanned epoch (``_train_epoch``) on device-resident data."""
+def bench_scan(cfg: TrainConfig, x, y, epochs: int, unroll: int, devices: int = 1) -> dict:
+    """Time the library's scanned epoch (``_train_epoch``) on device-resident data,
+    data parallel over ``devices`` devices."""
+    mesh = T.train_mesh(devices)
     net = T.init_net(cfg.model, x.shape[1], jax.random.PRNGKey(0), x.dtype)
     lr = jnp.asarray(cfg.learning_rate, x.dtype)
     opt = T._init_opt_state(net, lr)
+    x, y, net, opt = T._replicated((x, y, net, opt), mesh)
     run = functools.partial(T._train_epoch, config=cfg.model, batch_size=cfg.batch_size,
-                            unroll=unroll)
+                            unroll=unroll, mesh=mesh)
     key = jax.random.PRNGKey(1)
     t0 = time.perf_counter()
     net, opt, loss = jax.block_until_ready(run(net, opt, x, y, key, lr))
@@ -63,7 +73,7 @@ def bench_scan(cfg: TrainConfig, x, y, epochs: int, unroll: int) -> dict:
         times.append(time.perf_counter() - t0)
     steps = x.shape[0] // cfg.batch_size
     t = float(np.median(times))
-    return {"unroll": unroll, "steps_per_epoch": steps, "epoch_s": t,
+    return {"unroll": unroll, "devices": devices, "steps_per_epoch": steps, "epoch_s": t,
             "first_epoch_s_with_compile": first, "steps_per_s": steps / t,
             "samples_per_s": steps * cfg.batch_size / t, "epochs_timed": epochs,
             "final_loss": float(loss)}
@@ -113,6 +123,10 @@ def main():
     ap.add_argument("--unroll", type=int, nargs="+", default=[1, 4])
     ap.add_argument("--naive-steps", type=int, default=2000)
     ap.add_argument("--full", action="store_true", help="also run all 256 epochs via train()")
+    ap.add_argument("--devices", type=int, nargs="*", default=[],
+                    help="also time the scanned epoch data parallel over these device counts")
+    ap.add_argument("--train-epochs", type=int, default=None,
+                    help="epochs of the end-to-end train() run (default --epochs; 0: skip)")
     ap.add_argument("--out", default="experiments/results/bench_train_cpu.json")
     args = ap.parse_args()
 
@@ -140,13 +154,25 @@ def main():
               f"{r['samples_per_s']:,.0f} samples/s, epoch {r['epoch_s']:.2f} s")
         record["scan"].append(r)
     best = max(record["scan"], key=lambda r: r["steps_per_s"])
-    naive = bench_naive(cfg, x_host, y_host, args.naive_steps)
-    print(f"naive per-step loop: {naive['steps_per_s']:,.0f} steps/s")
-    record["naive"] = naive
-    record["speedup_scan_over_naive"] = best["steps_per_s"] / naive["steps_per_s"]
+    if args.devices:
+        record["scan_devices"] = []
+        for d in args.devices:
+            r = bench_scan(cfg, x, y, args.epochs, best["unroll"], devices=d)
+            print(f"scan on {d} device(s): {r['steps_per_s']:,.0f} steps/s, "
+                  f"epoch {r['epoch_s']:.2f} s, final loss {r['final_loss']:.6f}")
+            record["scan_devices"].append(r)
+    if args.naive_steps:
+        naive = bench_naive(cfg, x_host, y_host, args.naive_steps)
+        print(f"naive per-step loop: {naive['steps_per_s']:,.0f} steps/s")
+        record["naive"] = naive
+        record["speedup_scan_over_naive"] = best["steps_per_s"] / naive["steps_per_s"]
 
     # End to end through the library (validation, metrics, checkpoint), then the schedule.
-    epochs = PAPER_EPOCHS if args.full else args.epochs
+    epochs = PAPER_EPOCHS if args.full else (args.epochs if args.train_epochs is None
+                                             else args.train_epochs)
+    if epochs == 0:
+        write_json(args.out, record)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         run_cfg = TrainConfig(model=cfg.model, batch_size=args.batch, epochs=epochs,
                               scan_unroll=best["unroll"], ckpt_dir=os.path.join(tmp, "ckpt"),
