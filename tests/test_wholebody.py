@@ -316,3 +316,44 @@ def test_closed_loop_with_boxddp_source_trots(sim):
     assert not m["fell"].any() and not m["failed"].any()
     assert np.all(np.abs(x[:, :, 2] - 0.21) < 0.03)
     assert m["velocity_rmse"][0] < 0.05 and m["velocity_rmse"][1] < 0.1
+
+
+# --- estimate noise and latency -------------------------------------------------------------
+
+def test_estimate_latency_and_noise(sim):
+    """With latency L the controller sees the estimate of L control steps ago (the first one
+    until then); with noise σ the seen estimate differs from the delayed true one by N(0, σ²)
+    per component (sample std within 10 % over 3000 samples)."""
+    from vnqp.sim.wholebody import init_wholebody
+
+    gait, steps, lat, sigma = trot(), 250, 3, 0.01
+    src = tracking_source()
+    d = refresh(sim, mjx_data(sim, jnp.asarray(ROBOT.qpos_standing, jnp.float32),
+                              jnp.zeros(18)))
+    kin0 = estimate(sim, d)
+    drift = jnp.arange(steps, dtype=jnp.float32)[:, None] * 1e-3 * jnp.arange(1, 13)
+    shoulders = jnp.asarray(ROBOT.nominal_feet, jnp.float32)
+
+    def seen(params):
+        ws = init_wholebody(sim, gait, kin0, jnp.zeros(2), shoulders, params,
+                            jax.random.PRNGKey(1))
+
+        def step(ws, k):
+            from vnqp.sim.wholebody import controller_step
+
+            kin = kin0._replace(x=kin0.x + drift[k])
+            ws, info = controller_step(sim, gait, shoulders, src, params, kin, ws,
+                                       jnp.zeros(2), k)
+            return ws, info.x
+
+        return jax.lax.scan(step, ws, jnp.arange(steps))[1]
+
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
+    true = np.asarray(kin0.x + drift)
+    delayed = np.asarray(jax.jit(lambda: seen(WholeBodyParams(qp=qp, latency=lat)))())
+    np.testing.assert_allclose(delayed[lat:], true[:-lat], atol=1e-6)
+    np.testing.assert_allclose(delayed[:lat], np.broadcast_to(true[0], (lat, 12)), atol=1e-6)
+    noisy = np.asarray(jax.jit(lambda: seen(WholeBodyParams(qp=qp, noise_std=sigma)))())
+    err = noisy - true
+    assert abs(err.mean()) < 3 * sigma / np.sqrt(err.size)
+    assert err.std() == pytest.approx(sigma, rel=0.1)
