@@ -359,7 +359,7 @@ def load_valuenet(cfg: Config):
     Returns ``(Checkpoint, info dict)``; raises :class:`EvalSetupError` (a missing path,
     another gait) or :class:`vnqp.valuenet.CheckpointMismatchError` (feature layout).
     """
-    from vnqp.valuenet import load_checkpoint
+    from vnqp.valuenet import CheckpointMismatchError, load_checkpoint
 
     ev = cfg.eval
     if not ev.checkpoint:
@@ -369,8 +369,12 @@ def load_valuenet(cfg: Config):
         raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r}: no such directory")
     try:
         ckpt = load_checkpoint(ev.checkpoint, ev.checkpoint_step, feature_dim=NUM_FEATURES)
-    except FileNotFoundError as e:
-        raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r}: {e}") from e
+    except CheckpointMismatchError:
+        raise
+    except (FileNotFoundError, ValueError, KeyError, OSError) as e:
+        first = (str(e).splitlines() or [""])[0][:300]
+        raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r} cannot be restored "
+                             f"({type(e).__name__}: {first})") from e
     problem, where = checkpoint_problem(ckpt)
     want = dataclasses.asdict(cfg.problem())
     info = {"path": ckpt.path, "epoch": ckpt.epoch, "step": ckpt.step,
