@@ -1,4 +1,6 @@
-"""Closed loop: the one-step QP controller on the centroidal model (MJX Solo12 to come)."""
+"""Closed loop: the one-step QP controller on the centroidal model (``centroidal_loop``) and
+on Solo12 in MJX (``wholebody``: controller; ``mjx_loop``: rollout and metrics; import those
+modules directly, so that ``import vnqp.sim`` does not load MJX)."""
 
 from vnqp.sim.centroidal_loop import (
     ControllerState,

@@ -24,6 +24,7 @@ The foot contact point used by the centroidal model (QP, φ) is the foot centre 
 sphere radius in z, so that a standing foot sits at z = 0 as in the dataset's plans.
 """
 
+import copy
 from typing import NamedTuple
 
 import jax
@@ -73,7 +74,7 @@ def load_mjx_model(mj: mujoco.MjModel | None = None, *, iterations: int | None =
 
     Floating point follows JAX's default (float32; float64 under ``jax_enable_x64``).
     """
-    mj = load_model() if mj is None else mj
+    mj = load_model() if mj is None else copy.copy(mj)  # the caller's options stay as they are
     if iterations is not None:
         mj.opt.iterations = iterations
     if ls_iterations is not None:
