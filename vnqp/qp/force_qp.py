@@ -59,9 +59,10 @@ class ForceQPParams:
       fz_max: normal-force bound [N]; r: force weight, scalar or [12];
       psd_floor: eigenvalue floor of the projection of ``H``;
       constrained: False drops friction, unilateral and fz bounds (ablation);
-      solver: ``"ipm"`` (default, interior point + active-set polish), ``"ipm_lapack"`` (the
-        same algorithm on ``jnp.linalg``/LAPACK calls: the previous, slower CPU baseline) or
-        ``"jaxopt"``;
+      solver: ``"ipm"`` (default, interior point + active-set polish; on CPU fused into one
+        XLA kernel, on other backends the same as ``"ipm_lapack"``), ``"ipm_lapack"`` (the
+        same algorithm on ``jnp.linalg`` calls: the previous implementation, slower for a
+        single CPU solve, 3-8x faster for vmapped CPU batches of 4096) or ``"jaxopt"``;
       max_iter: iteration cap (None: 30 for ipm, 4000 for jaxopt);
       tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.solvers.default_tol`).
     """
@@ -231,6 +232,10 @@ def solve_force_qp(
     solver = params.solver if solver is None else solver
     if solver not in SOLVERS:
         raise ValueError(f"unknown force-QP solver {solver!r}; choose from {SOLVERS}")
+    if solver == "ipm" and jax.default_backend() != "cpu":
+        # The fused loop-based path is a CPU latency design; on GPU the batched LAPACK-style
+        # (cuSOLVER) factorisations of the previous implementation are kept.
+        solver = "ipm_lapack"
     g, H, v = jnp.asarray(g), jnp.asarray(H), jnp.asarray(v)
     dtype = jnp.result_type(g, H, v, com, foot_pos, jnp.float32)
     g, H, v = g.astype(dtype), H.astype(dtype), v.astype(dtype)
