@@ -1,11 +1,13 @@
-"""Hydra entry points. The only module that imports Hydra/OmegaConf.
+"""Hydra entry points. With :mod:`vnqp.hydra_callbacks` (the sweep summary), the only
+module that imports Hydra/OmegaConf.
 
 ``vnqp``: the main job (so far: batched BoxDDP solves of the configured gait, with plots and
 ``metrics.json`` in the run directory). ``vnqp-datagen``: dataset generation into
 ``<run dir>/dataset``; rerun with the same overrides to resume. ``vnqp-train
 train_data=DIR``: ValueNet training from a dataset on disk. The config schema is
 :class:`vnqp.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
-type fails at start.
+type fails at start. Every job first calls :func:`vnqp.distributed.initialize_from_env`
+(``jax.distributed`` across hosts when the environment says so; README "Scaling").
 """
 
 import hashlib
