@@ -21,8 +21,12 @@ Metrics per robot (:func:`compute_metrics`, at the full control rate, on device)
 velocity RMSE after ``settle`` (against the command of each step), fall (CoM below 0.1 m or
 |roll|, |pitch| above 0.8 rad, as :func:`vnqp.sim.tracking_metrics`) and its time, CoM
 height range, minimum commanded F_z over stance feet, mean |ΔF| per step, QP failures
-(steps whose status is not accurate, :meth:`vnqp.qp.QPStatus.accurate`), non-finite states;
-from the MJX simulator also stance-foot slip and the torque-saturation fraction.
+(steps whose status is not accurate, :meth:`vnqp.qp.QPStatus.accurate`), non-finite states.
+On MJX they come from :func:`vnqp.sim.mjx_loop.metrics` (full-rate accumulators), with
+stance-foot slip and the torque-saturation fraction added and, until that loop provides
+them, fall time and mean |ΔF| left ``None``; a robot marked ``failed`` there counts as fallen.
+The centroidal loop keeps its full-rate log on the device for the metrics
+(about 110 bytes per robot-step: 2.2 GB for 4096 robots × 5000 steps).
 
 :func:`run` does it all for a :class:`vnqp.config.Config` and writes ``metrics.json``,
 ``velocity.png``, ``forces.png`` (and ``rollout.gif``) into ``cfg.out_dir``. This module
@@ -81,10 +85,10 @@ class Scenario(NamedTuple):
 
 
 class EvalLog(NamedTuple):
-    """Per control step (leading axes [B, T]): x [12] true centroidal state after the step,
-    v_cmd [2] command of the step, forces [12] commanded, contact [4], qp_status [];
-    optional (MJX): qpos [nq], slip [4] stance-foot slip this step [m], torque_saturated []
-    fraction of joints at their limit."""
+    """Per control step (leading axes [B, T]): x [12] centroidal state (centroidal sim:
+    after the step; MJX: the estimate the controller saw), v_cmd [2] command of the step,
+    forces [12] commanded, contact [4] scheduled, qp_status []; qpos [nq] (MJX, when
+    rendering)."""
 
     x: jax.Array
     v_cmd: jax.Array
@@ -92,8 +96,6 @@ class EvalLog(NamedTuple):
     contact: jax.Array
     qp_status: jax.Array
     qpos: jax.Array | None = None
-    slip: jax.Array | None = None
-    torque_saturated: jax.Array | None = None
 
 
 # ----------------------------------------------------------------------------- scenario
@@ -273,10 +275,6 @@ def compute_metrics(log: EvalLog, control_dt: float, settle: float) -> dict:
         "qp_failures": jnp.sum(~QPStatus.accurate(log.qp_status), axis=1),
         "nonfinite": ~jnp.all(finite, axis=1),
     }
-    if log.slip is not None:
-        m["slip"] = jnp.sum(log.slip, axis=(1, 2))
-    if log.torque_saturated is not None:
-        m["torque_saturation"] = jnp.mean(log.torque_saturated, axis=1)
     return m
 
 
