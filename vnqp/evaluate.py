@@ -680,9 +680,10 @@ def summary(metrics: dict) -> str:
              f"{'robot':>5} {'v_cmd':>14} {'vel RMSE':>9} {'fell':>5} {'min Fz':>8} "
              f"{'QP fail':>7} {'slip':>7} {'τ sat':>6}"]
     for r in metrics["robots"][:16]:
-        v = r["v_cmd"][0] if isinstance(r["v_cmd"][0], list) else r["v_cmd"]
-        v = v[-2:]
-        lines.append(f"{r['robot']:>5} ({v[0]:+.2f}, {v[1]:+.2f}) {fmt(r['velocity_rmse']):>9} "
+        v = r["v_cmd"]
+        cmd = (f"schedule ({len(v)})" if isinstance(v[0], list)
+               else f"({v[0]:+.2f}, {v[1]:+.2f})")
+        lines.append(f"{r['robot']:>5} {cmd:>14} {fmt(r['velocity_rmse']):>9} "
                      f"{'yes' if r['fell'] else 'no':>5} {fmt(r['min_fz'], '.2f'):>8} "
                      f"{r['qp_failures']:>7} {fmt(r['slip']):>7} "
                      f"{fmt(r['torque_saturation'], '.2f'):>6}")
