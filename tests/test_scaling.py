@@ -34,7 +34,7 @@ res = {}
 for x64 in (False, True):
     with jax.enable_x64(x64):
         for d in (1, 2):
-            cfg = TrainConfig(model=ValueNetConfig(width=16, depth=2), epochs=6, batch_size=32,
+            cfg = TrainConfig(model=ValueNetConfig(targets="g", width=16, depth=2), epochs=6, batch_size=32,
                               learning_rate=1e-3, log_every=0, devices=d)
             r = train(cfg, ds)
             tag = f"{'f64' if x64 else 'f32'}_d{d}"
@@ -217,7 +217,7 @@ from vnqp.valuenet.testing import synthetic_dataset
 out = sys.argv[1]
 ds = generate(TINY, PROBLEM, out_dir=f"{out}/ds", log=lambda *a: None)
 with jax.enable_x64(True):
-    cfg = TrainConfig(model=ValueNetConfig(width=16, depth=2), epochs=4, batch_size=32,
+    cfg = TrainConfig(model=ValueNetConfig(targets="g", width=16, depth=2), epochs=4, batch_size=32,
                       learning_rate=1e-3, log_every=0, ckpt_dir=f"{out}/ckpt",
                       log_dir=f"{out}/log", checkpoint_every=2)
     res = train(cfg, synthetic_dataset(40, 20, feature_dim=6, seed=3))
@@ -255,7 +255,7 @@ def test_real_jax_distributed_two_processes(tmp_path):
         assert p.returncode == 0, err[-3000:]
     one = generate(TINY, PROBLEM, log=_quiet)
     with jax.enable_x64(True):
-        ref = train(TrainConfig(model=ValueNetConfig(width=16, depth=2), epochs=4,
+        ref = train(TrainConfig(model=ValueNetConfig(targets="g", width=16, depth=2), epochs=4,
                                 batch_size=32, learning_rate=1e-3, log_every=0, devices=1),
                     synthetic_dataset(40, 20, feature_dim=6, seed=3))
     ref_params = [np.asarray(p) for p in jax.tree.leaves(ref.params.net)]

@@ -27,7 +27,7 @@ from vnqp.valuenet import (
 from vnqp.valuenet import training as train_mod
 from vnqp.valuenet.testing import synthetic_dataset, target_function
 
-SMALL = ValueNetConfig(width=16, depth=2)
+SMALL = ValueNetConfig(targets="g", width=16, depth=2)
 
 
 def _tiny_cfg(tmp, **kw):
@@ -109,7 +109,7 @@ def _numpy_forward(params: ValueNetParams, phi):
 def test_predict_symmetric_matches_numpy_and_vmaps():
     F = 7
     rng = np.random.default_rng(2)
-    cfg = ValueNetConfig(width=32, depth=3)
+    cfg = ValueNetConfig(targets="g", width=32, depth=3)
     params = ValueNetParams(
         net=init_net(cfg, F, jax.random.PRNGKey(1)),
         features=Normalizer(rng.normal(size=F), rng.uniform(0.5, 2, F)),
@@ -131,6 +131,33 @@ def test_predict_symmetric_matches_numpy_and_vmaps():
     np.testing.assert_allclose(np.asarray(v1), np.asarray(v), rtol=1e-6, atol=1e-3)
 
 
+def test_velocity_targets_round_trip_and_reject_indefinite_vvv():
+    """targets='velocity': decode(encode(g, V)) = (g, V) to 1e-9 relative (float64 host
+    encode, float32 decode is checked by the learning tests); Δv is the minimiser of
+    gᵀv' + ½ v'ᵀ V v' minus v = φ[4:10]."""
+    from vnqp.valuenet.model import decode_targets, encode_targets
+
+    rng = np.random.default_rng(5)
+    n = 50
+    phi = rng.normal(size=(n, 32))
+    m = rng.normal(size=(n, 6, 6))
+    vvv = m @ np.swapaxes(m, 1, 2) * 1e3 + 10 * np.eye(6)
+    g = rng.normal(size=(n, 6)) * 300
+    cfg = ValueNetConfig(targets="velocity")
+    y = encode_targets(cfg, phi, g, vvv)
+    v_star = np.linalg.solve(vvv, -g[..., None])[..., 0]
+    np.testing.assert_allclose(y[:, :6], v_star - phi[:, 4:10], rtol=1e-10, atol=1e-12)
+    with jax.enable_x64(True):
+        g2, v2 = decode_targets(cfg, jnp.asarray(phi), jnp.asarray(y))
+    np.testing.assert_allclose(np.asarray(g2), g, rtol=1e-9, atol=1e-9 * np.abs(g).max())
+    np.testing.assert_allclose(np.asarray(v2), vvv, rtol=1e-12)
+    vvv[7, 2, 2] = -1e5
+    with pytest.raises(ValueError, match="positive definite V\\^vv; 1 samples.*index 7"):
+        encode_targets(cfg, phi, g, vvv)
+    with pytest.raises(ValueError, match="model.targets='x'"):
+        ValueNetConfig(targets="x").validate()
+
+
 # ----------------------------------------------------------------------------- learning
 
 
@@ -138,7 +165,7 @@ def test_predict_symmetric_matches_numpy_and_vmaps():
 def learned(tmp_path_factory):
     ds = synthetic_dataset(200, 50, feature_dim=8, seed=0)
     log = tmp_path_factory.mktemp("learned") / "log"
-    cfg = TrainConfig(model=ValueNetConfig(width=64, depth=2), epochs=40, learning_rate=1e-3,
+    cfg = TrainConfig(model=ValueNetConfig(targets="g", width=64, depth=2), epochs=40, learning_rate=1e-3,
                       val_fraction=0.2, log_every=0, log_dir=str(log))
     return ds, cfg, train(cfg, ds)
 
@@ -212,7 +239,7 @@ def test_resume_after_kill_equals_uninterrupted(tiny_data, tmp_path):
 def test_checkpoint_mismatch_errors(tiny_data, tmp_path):
     cfg = _tiny_cfg(tmp_path, epochs=2)
     train(cfg, tiny_data)
-    wider = dataclasses.replace(cfg, model=ValueNetConfig(width=32, depth=2))
+    wider = dataclasses.replace(cfg, model=ValueNetConfig(targets="g", width=32, depth=2))
     with pytest.raises(CheckpointMismatchError, match=r"model\.width: checkpoint 16, expected 32"):
         train(wider, tiny_data)
     with pytest.raises(CheckpointMismatchError, match=r"learning_rate"):
@@ -221,7 +248,7 @@ def test_checkpoint_mismatch_errors(tiny_data, tmp_path):
     with pytest.raises(CheckpointMismatchError, match="dataset_hash"):
         train(cfg, other)
     with pytest.raises(CheckpointMismatchError, match=r"model\.depth: checkpoint 2, expected 3"):
-        load_checkpoint(cfg.ckpt_dir, model=ValueNetConfig(width=16, depth=3))
+        load_checkpoint(cfg.ckpt_dir, model=ValueNetConfig(targets="g", width=16, depth=3))
     with pytest.raises(CheckpointMismatchError, match="feature_dim: checkpoint 6, expected 32"):
         load_checkpoint(cfg.ckpt_dir, feature_dim=32)
     ck = load_checkpoint(cfg.ckpt_dir)
@@ -255,7 +282,7 @@ def test_float64_mode(tiny_data, tmp_path):
 
 def test_epochs_do_not_retrace(tiny_data):
     before = train_mod._train_epoch._cache_size()
-    train(TrainConfig(model=ValueNetConfig(width=12, depth=1), epochs=4, batch_size=32,
+    train(TrainConfig(model=ValueNetConfig(targets="g", width=12, depth=1), epochs=4, batch_size=32,
                       log_every=0), tiny_data)
     assert train_mod._train_epoch._cache_size() == before + 1
 
@@ -267,7 +294,7 @@ def test_paper_architecture_learns_paper_shaped_data():
     Measured (CPU, seed 0): relative L1 0.099 (g), 0.012 (V^vv) on fresh trajectories.
     """
     ds = synthetic_dataset(2048, 30, feature_dim=32, seed=0)
-    res = train(TrainConfig(epochs=16, log_every=0), ds)
+    res = train(TrainConfig(model=ValueNetConfig(targets="g"), epochs=16, log_every=0), ds)
     fresh = synthetic_dataset(200, 30, feature_dim=32, seed=9)
     g_true, v_true = target_function(32)(fresh.features)
     g, v = (np.asarray(a, np.float64) for a in predict(res.params, fresh.features))

@@ -7,6 +7,7 @@ schemas without pulling in Flax/optax/orbax.
 from dataclasses import asdict, dataclass, field
 
 ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "elu", "softplus")
+TARGET_KINDS = ("g", "velocity")
 
 
 @dataclass(unsafe_hash=True)
@@ -23,8 +24,14 @@ class ValueNetConfig:
     depth: int = 3
     activation: str = "tanh"
     normalize_features: bool = True
+    # What the first six outputs are: "g" (the paper's linear coefficient) or "velocity"
+    # (Δv = −V^vv⁻¹ g − v, the value's preferred next velocity minus the current one;
+    # predict() turns it back into g = −V^vv (v + Δv)). See vnqp.valuenet.model.
+    targets: str = "velocity"
 
     def validate(self) -> "ValueNetConfig":
+        if self.targets not in TARGET_KINDS:
+            raise ValueError(f"model.targets={self.targets!r} is not one of {TARGET_KINDS}")
         if self.width < 1 or self.depth < 0:
             raise ValueError(f"model width must be >= 1 and depth >= 0, got {self}")
         if self.activation not in ACTIVATION_NAMES:

@@ -1,12 +1,25 @@
-"""The value network: an MLP from features φ [F] to ``[g (6), vec(V^vv) (36)]`` (DESIGN §5).
+"""The value network: an MLP from features φ [F] to ``[a (6), vec(V^vv) (36)]`` (DESIGN §5).
 
 ``vec`` is row-major (``V.reshape(36)``). The network predicts all 36 entries of V^vv, as the
 paper does; :func:`predict` returns the symmetric part ``(A + Aᵀ)/2`` of the predicted
 matrix ``A`` in physical units, so the controller always gets a symmetric V^vv.
+
+The first six outputs ``a`` depend on ``ValueNetConfig.targets``:
+
+- ``"g"`` (the paper): ``a = g``, the linear coefficient of the value in ``v_{t+1}``.
+- ``"velocity"`` (default): ``a = Δv = −V^vv⁻¹ g − v``, where ``v = φ[4:10]`` is the current
+  CoM and angular velocity, so ``v + Δv`` is the next velocity the value prefers, and
+  :func:`predict` returns ``g = −V^vv (v + Δv)``. The same information, but
+  ``g ≈ −V^vv v̂₁`` is dominated by a large term the controller does not need to learn
+  (``|V^vv|`` ~ 1e2–1e4, so an error of 1 in g moves the QP's velocity target by ~1e-3
+  m/s, i.e. about 0.6 N of force at dt = 4 ms). On a 9600-sample trot dataset the QP forces
+  from predicted targets were 3× closer to those from the true ones with ``"velocity"``
+  (mean |ΔF| 4.7 N vs 14.9 N, same net and schedule; README).
 """
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import linen as nn
 from flax import struct
 
@@ -65,6 +78,45 @@ class ValueNetParams:
         return self.features.dim
 
 
+VELOCITY_FEATURES = slice(4, 10)  # φ's [vx, vy, vz, wx, wy, wz] (vnqp.data.features)
+
+
+def encode_targets(config: ValueNetConfig, phi: np.ndarray, g: np.ndarray,
+                   vvv: np.ndarray) -> np.ndarray:
+    """Training targets [N, 42] (host, float64) from features φ [N, F] and (g, V^vv).
+
+    Raises ValueError when ``config.targets == "velocity"`` and a V^vv is not positive
+    definite (Δv is undefined there) or φ has no velocity entries.
+    """
+    g, vvv = np.asarray(g, np.float64), np.asarray(vvv, np.float64)
+    if config.targets == "velocity":
+        phi = np.asarray(phi, np.float64)
+        if phi.shape[-1] < VELOCITY_FEATURES.stop:
+            raise ValueError(f"targets='velocity' needs φ[4:10] = velocities; φ has "
+                             f"{phi.shape[-1]} entries")
+        sym = 0.5 * (vvv + np.swapaxes(vvv, -1, -2))
+        lam_min = np.linalg.eigvalsh(sym)[..., 0]
+        if np.any(~(lam_min > 0)):
+            bad = np.flatnonzero(~(lam_min > 0))
+            raise ValueError(f"targets='velocity' needs positive definite V^vv; {bad.size} "
+                             f"samples are not (first: index {bad[0]}, smallest eigenvalue "
+                             f"{lam_min[bad[0]]:.3g}); use valuenet.model.targets=g")
+        a = -np.linalg.solve(sym, g[..., None])[..., 0] - phi[..., VELOCITY_FEATURES]
+    else:
+        a = g
+    return np.concatenate([a, vvv.reshape(*vvv.shape[:-2], N_G * N_G)], axis=-1)
+
+
+def decode_targets(config: ValueNetConfig, phi, y):
+    """(g [..., 6], V^vv [..., 6, 6] symmetric) from outputs y [..., 42] in physical units."""
+    a, m = unpack_targets(y)
+    vvv = 0.5 * (m + jnp.swapaxes(m, -1, -2))
+    if config.targets == "velocity":
+        v = jnp.asarray(phi, y.dtype)[..., VELOCITY_FEATURES]
+        return -jnp.einsum("...ij,...j->...i", vvv, v + a), vvv
+    return a, vvv
+
+
 def pack_targets(g, vvv):
     """g [..., 6], V^vv [..., 6, 6] → [..., 42] (row-major vec)."""
     return jnp.concatenate([g, vvv.reshape(*vvv.shape[:-2], N_G * N_G)], axis=-1)
@@ -95,8 +147,7 @@ def predict(params: ValueNetParams, phi):
     pytree with the architecture in its static part).
     """
     z = apply_normalized(params, phi)
-    g, a = unpack_targets(params.targets.denormalize(z))
-    return g, 0.5 * (a + jnp.swapaxes(a, -1, -2))
+    return decode_targets(params.config, phi, params.targets.denormalize(z))
 
 
 def make_predict(params: ValueNetParams):

@@ -52,6 +52,7 @@ from vnqp.valuenet.model import (
     TARGET_LAYOUT,
     ValueNetModel,
     ValueNetParams,
+    encode_targets,
     init_net,
 )
 from vnqp.valuenet.normalizer import Normalizer, fit_normalizer
@@ -269,7 +270,8 @@ def _read_meta(mngr, step: int) -> dict:
 
 def _config_from_dict(d: dict) -> TrainConfig:
     d = dict(d)
-    d["model"] = ValueNetConfig(**d["model"])
+    # Checkpoints written before ValueNetConfig.targets existed learned g.
+    d["model"] = ValueNetConfig(**{"targets": "g", **d["model"]})
     return TrainConfig(**d)
 
 
@@ -483,6 +485,9 @@ def train(cfg: TrainConfig, dataset, *,
     t_start = time.perf_counter()
     data = as_arrays(dataset)
     data_hash = dataset_hash(data)
+    data = data._replace(targets=encode_targets(
+        cfg.model, data.features, data.targets[:, :N_G],
+        data.targets[:, N_G:].reshape(-1, N_G, N_G)))
     F = data.features.shape[1]
     dtype = jnp.asarray(0.0).dtype
     train_idx, val_idx = split_by_trajectory(data.traj_id, cfg.val_fraction, cfg.seed)
