@@ -371,3 +371,11 @@ def test_mjx_eval_equals_a_direct_mjx_rollout(ckpt):
     assert np.array_equal(res.metrics["fell"], ref["fell"] | ref["failed"])
     assert res.log.x.shape == (2, 6, 12) and res.log.forces.shape == (2, 6, 12)
 
+
+
+def test_run_directory_of_a_checkpoint_override_is_one_directory():
+    from vnqp.cli import run_name
+
+    name = run_name("eval.checkpoint=/runs/a/checkpoints,eval.source=boxddp")
+    assert "/" not in name and name.startswith("eval.checkpoint=%runs%a%checkpoints,")
+    assert run_name("eval.checkpoint=a/b") != run_name("eval.checkpoint=a_b")

@@ -28,13 +28,16 @@ CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__
 
 def run_name(overrides: str) -> str:
     """A directory name from the override string: itself when short, else a readable
-    prefix and a hash (file names are limited to 255 bytes); "default" when empty."""
+    prefix and a hash (file names are limited to 255 bytes); "default" when empty. Path
+    separators in values (``eval.checkpoint=runs/a/checkpoints``) become ``%`` so that a
+    run is one directory, not a tree (the hash is of the original string)."""
     if not overrides:
         return "default"
-    if len(overrides) <= 120:
-        return overrides
+    name = overrides.replace(os.sep, "%")
+    if len(name) <= 120:
+        return name
     digest = hashlib.sha1(overrides.encode()).hexdigest()[:12]
-    return f"{overrides[:100]}..{digest}"
+    return f"{name[:100]}..{digest}"
 
 
 OmegaConf.register_new_resolver("vnqp_run_name", run_name, replace=True)
