@@ -374,20 +374,21 @@ def controller_step(sim: SimModel, gait: Gait, shoulders, source: ValueSource,
 
 def tracking_source(*, com_height: float | None = None, kv: float = 5.0, kp_z: float = 100.0,
                     kd_z: float = 20.0, kp_att: float = 100.0, kd_att: float = 20.0,
-                    scale: float = 1e5, dt: float = 0.004, mass=None, inertia=None
-                    ) -> ValueSource:
+                    scale: float = 1e5, angular_weight: float = 1.0, dt: float = 0.004,
+                    mass=None, inertia=None) -> ValueSource:
     """A hand-made value for debugging and benchmarks: ``V(v') = ½ s (v' − v*)ᵀ W (v' − v*)``
-    with ``W = blockdiag(m I₃, I)`` (kinetic-energy metric) and ``v* = v + dt a*``, the
-    velocity after one knot of PD accelerations: ``a*_xy = k_v (v_cmd − ċ_xy)``,
-    ``a*_z = k_pz (h − c_z) − k_dz ċ_z``, ``α̇* = −k_p,att rpy − k_d,att ω``. Returns
-    ``g = −s W v*``, ``V^vv = s W``; the aux is passed through.
+    with ``W = blockdiag(m I₃, w_ang I)`` (the kinetic-energy metric for ``w_ang = 1``) and
+    ``v* = v + dt a*``, the velocity after one knot of PD accelerations:
+    ``a*_xy = k_v (v_cmd − ċ_xy)``, ``a*_z = k_pz (h − c_z) − k_dz ċ_z``,
+    ``α̇* = −k_p,att rpy − k_d,att ω``. Returns ``g = −s W v*``, ``V^vv = s W``; the aux is
+    passed through.
     """
     robot = solo12_constants()
     h = 0.21 if com_height is None else com_height
     m = robot.mass if mass is None else mass
     inertia = robot.inertia if inertia is None else inertia
     W = scale * jnp.asarray(np.block([[m * np.eye(3), np.zeros((3, 3))],
-                                      [np.zeros((3, 3)), np.asarray(inertia)]]))
+                                      [np.zeros((3, 3)), angular_weight * np.asarray(inertia)]]))
 
     def source(x, phi, cs):
         dtype = x.dtype
