@@ -4,7 +4,7 @@ with the same solver options, in the same run.
 
     python experiments/bench_closed_loop.py                       # CPU: 1, 16, 64 robots
     python experiments/bench_closed_loop.py --robots 1 1024 4096 32768 --time-limit 500 \\
-        --out experiments/results/bench_closed_loop_h100.json     # GPU
+        --breakdown 4096 --out experiments/results/bench_closed_loop_h100.json     # GPU
 
 A "robot-step" is one physics step (1 ms) of one robot; the controlled figure includes the
 controller (state estimate, foothold plan, value source, force QP, impedance law) every
@@ -23,11 +23,19 @@ from mujoco import mjx
 
 from vnqp.benchmarking import environment, time_call, write_json
 from vnqp.gait import get_gait
-from vnqp.qp import ForceQPParams
+from vnqp.qp import ForceQPParams, solve_force_qp
 from vnqp.robot import solo12_constants
-from vnqp.sim.centroidal_loop import valuenet_source
+from vnqp.sim.centroidal_loop import plan_from, valuenet_source
 from vnqp.sim.mjx_loop import RolloutConfig, make_rollout, make_scenario, metrics, summarize
-from vnqp.sim.wholebody import WholeBodyParams, load_mjx_model, tracking_source
+from vnqp.sim.wholebody import (
+    WholeBodyParams,
+    controller_step,
+    estimate,
+    init_wholebody,
+    load_mjx_model,
+    refresh,
+    tracking_source,
+)
 
 
 def bare_mjx(sim, n: int, physics_steps: int):
@@ -43,6 +51,45 @@ def bare_mjx(sim, n: int, physics_steps: int):
     return jax.jit(jax.vmap(one))
 
 
+def breakdown(sim, gait, source, params, n: int, repeats: int) -> dict:
+    """Median ms per call of the pieces of one control step for N robots (each jitted alone):
+    the physics substeps, kinematics + estimate, foothold plan, force QP, whole controller."""
+    robot = solo12_constants()
+    mx = sim.mx
+    sh = jnp.asarray(robot.nominal_feet, jnp.float32)
+    substeps = int(round(params.control_dt / sim.timestep))
+    q = jnp.broadcast_to(jnp.asarray(robot.qpos_standing, jnp.float32), (n, 19))
+    d = jax.jit(jax.vmap(lambda qq: refresh(sim, mjx.make_data(mx).replace(qpos=qq))))(q)
+    kin = jax.jit(jax.vmap(lambda dd: estimate(sim, dd)))(d)
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    ws = jax.jit(jax.vmap(lambda k, key: init_wholebody(sim, gait, k, jnp.zeros(2), sh, params,
+                                                        key)))(kin, keys)
+
+    def physics(dd):
+        return jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(mx, x), dd)
+
+    def plan(k, w):
+        return plan_from(gait, k.x, w.cl, sh, 1).foot_pos[0]
+
+    def qp(k, w):
+        return solve_force_qp(w.g, 1e3 * w.Vvv, k.x[6:], k.x[:3], w.cl.feet, w.cl.contact,
+                              params.qp).forces
+
+    def control(k, w):
+        return controller_step(sim, gait, sh, source, params, k, w, jnp.zeros(2), 0)[1].tau
+
+    pieces = {"physics_substeps": (physics, (d,)),
+              "refresh_estimate": (lambda dd: estimate(sim, refresh(sim, dd)), (d,)),
+              "foothold_plan": (plan, (kin, ws)), "force_qp": (qp, (kin, ws)),
+              "controller_step": (control, (kin, ws))}
+    out = {}
+    for name, (fn, args) in pieces.items():
+        t, _ = time_call(jax.jit(jax.vmap(fn)), *args, repeats=repeats)
+        out[name + "_ms"] = 1e3 * t
+    print(f"N={n} breakdown (ms): " + ", ".join(f"{k} {v:.3g}" for k, v in out.items()))
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--robots", type=int, nargs="+", default=[1, 16, 64])
@@ -56,6 +103,8 @@ def main():
     ap.add_argument("--unconstrained", action="store_true")
     ap.add_argument("--checkpoint", default=None, help="ValueNet checkpoint (else tracking)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--breakdown", type=int, nargs="*", default=[],
+                    help="robot counts at which to time the pieces of a control step")
     ap.add_argument("--out", default="experiments/results/bench_closed_loop_cpu.json")
     a = ap.parse_args()
     start = time.perf_counter()
@@ -120,6 +169,11 @@ def main():
         # Estimated cost of a size: compiles again, runs scale at most linearly in N.
         last = (lambda m, c=compile_ctl + compile_bare, r=(t_ctl + t_bare) * (a.repeats + 2),
                 k=n: c + r * max(m / k, 1.0))
+    record["breakdown"] = {}
+    for n in a.breakdown:
+        if time.perf_counter() - start > a.time_limit:
+            break
+        record["breakdown"][str(n)] = breakdown(sim, gait, source, params, n, a.repeats)
     record["wall_s"] = time.perf_counter() - start
     write_json(a.out, record)
     return record
