@@ -132,6 +132,9 @@ def test_state_estimate_matches_mujoco_c():
                 np.testing.assert_allclose(kin.foot_pos[i], data.site_xpos[sid], atol=1e-6)
                 mujoco.mj_objectVelocity(mj, data, mujoco.mjtObj.mjOBJ_SITE, sid, vel6, 0)
                 np.testing.assert_allclose(kin.foot_vel[i], vel6[3:], atol=1e-6)
+                # Sole point (sphere bottom) of the body the site rides on: v + ω × (−r ẑ).
+                sole = vel6[3:] + np.cross(vel6[:3], [0.0, 0.0, -ROBOT.foot_radius])
+                np.testing.assert_allclose(kin.sole_vel[i], sole, atol=1e-6)
                 jacp = np.zeros((3, mj.nv))
                 mujoco.mj_jacSite(mj, data, jacp, None, sid)
                 np.testing.assert_allclose(kin.leg_jac[i], jacp[:, 6 + 3 * i: 9 + 3 * i],
@@ -231,6 +234,8 @@ def closed_loop(sim):
     push[0][4], push[1][4], push[2][4] = PUSH[0], PUSH[1], PUSH[2]
     sc = make_scenario(n, cmd_times=cmd_t, cmd_vel=cmd_v, qpos0=qpos0, push_arrays=push)
     res = fn(sc)
+    fn(sc)
+    assert fn._cache_size() == 1  # the second call does not retrace
     return jax.tree.map(np.asarray, res.log), metrics(res), sc
 
 

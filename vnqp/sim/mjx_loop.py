@@ -147,10 +147,11 @@ class Accumulators(NamedTuple):
     """Full-rate running sums per robot (leading axis N in a result).
 
     sq_err, n_err: Σ |ċ_xy − v_cmd|² and count after ``settle``; fell, failed: bool;
-    min_fz: min commanded F_z over stance feet [N]; slip: [4] horizontal foot travel while
-    in stance [m]; saturated: count of clipped joint torques; steps: control steps;
+    min_fz: min commanded F_z over stance feet [N]; slip: [4] horizontal slip while in
+    stance [m] (∫ |sole velocity_xy| dt, rolling excluded); saturated: count of clipped
+    joint torques; steps: control steps;
     qp_failures: steps with a non-accurate QP status; height_min / height_max: CoM z;
-    prev_foot [4, 3], prev_contact [4]: last step's foot positions and contact flags.
+    prev_contact [4]: last step's contact flags.
     """
 
     sq_err: jax.Array
@@ -164,7 +165,6 @@ class Accumulators(NamedTuple):
     qp_failures: jax.Array
     height_min: jax.Array
     height_max: jax.Array
-    prev_foot: jax.Array
     prev_contact: jax.Array
 
 
@@ -235,7 +235,7 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
         inf = jnp.asarray(jnp.inf, dtype)
         zero = jnp.zeros((), dtype)
         acc = Accumulators(zero, zero, jnp.zeros((), bool), ~finite, inf, jnp.zeros(4, dtype),
-                           zero, zero, zero, inf, -inf, kin.foot_pos, ws.cl.contact)
+                           zero, zero, zero, inf, -inf, ws.cl.contact)
         return d, ws, acc
 
     def robot_step(d: mjx.Data, ws: WholeBodyState, acc: Accumulators, sc: Scenario, step):
@@ -266,7 +266,7 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
                                      | jnp.any(jnp.abs(x[3:5]) > config.fall_tilt))
         fz = jnp.where(info.contact, info.forces[:, 2], jnp.inf)
         both = info.contact & acc.prev_contact
-        step_slip = jnp.linalg.norm(kin.foot_pos[:, :2] - acc.prev_foot[:, :2], axis=-1)
+        step_slip = dt_c * jnp.linalg.norm(kin.sole_vel[:, :2], axis=-1)
         live = ~failed
         acc = Accumulators(
             acc.sq_err + jnp.where(track, err, 0.0), acc.n_err + track.astype(dtype),
@@ -277,7 +277,7 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
             acc.steps + 1, acc.qp_failures + (~QPStatus.accurate(info.qp_status)).astype(dtype),
             jnp.minimum(acc.height_min, jnp.where(live, x[2], jnp.inf)),
             jnp.maximum(acc.height_max, jnp.where(live, x[2], -jnp.inf)),
-            kin.foot_pos, info.contact)
+            info.contact)
         rec = dict(x=x, com=x[:3], base_vel=kin.base_vel, v_cmd=v_cmd, forces_cmd=info.forces,
                    forces_meas=f_meas, contact=info.contact, contact_meas=f_meas[:, 2] > 0,
                    foot_pos=kin.foot_pos, foot_des=info.foot_des, tau=tau,
@@ -329,7 +329,8 @@ def rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBodyPar
 def metrics(result: RolloutResult) -> dict:
     """Per-robot metrics, numpy [N]: velocity_rmse [m/s] (CoM x/y vs command after the
     settling time), fell, failed, min_fz_stance [N] (min commanded F_z of scheduled-stance
-    feet), slip_distance [m] (horizontal travel of stance feet, summed over feet),
+    feet), slip_distance [m] (∫ |horizontal velocity of the sole point| dt over the control
+    steps a foot is in scheduled stance (this step and the last), summed over feet),
     torque_saturation (fraction of joint-steps clipped), qp_failures (count),
     height_min, height_max [m]."""
     a = jax.tree.map(np.asarray, result.acc)

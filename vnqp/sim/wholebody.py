@@ -107,6 +107,9 @@ class Kinematics(NamedTuple):
       x: [12] centroidal state [c, rpy, ċ, ω] (rpy ZYX: R = Rz(yaw) Ry(pitch) Rx(roll),
         yaw in (−π, π]; ω world frame).
       foot_pos: [4, 3] foot centres (sites), world. foot_vel: [4, 3] their velocities.
+      sole_vel: [4, 3] velocity of the foot sphere's material point at its bottom
+        (centre − r ẑ): the slip velocity of a foot on flat ground (a rolling foot has
+        sole_vel = 0 while its centre moves).
       leg_jac: [4, 3, 3] ∂foot_pos_i / ∂q_leg_i (world rows, the leg's HAA/HFE/KFE columns).
       base_vel: [3] base-origin linear velocity, world.
       leg_bias: [12] ``qfrc_bias`` of the leg joints (gravity + Coriolis) as left by the
@@ -116,6 +119,7 @@ class Kinematics(NamedTuple):
     x: jax.Array
     foot_pos: jax.Array
     foot_vel: jax.Array
+    sole_vel: jax.Array
     leg_jac: jax.Array
     base_vel: jax.Array
     leg_bias: jax.Array
@@ -148,15 +152,17 @@ def estimate(sim: SimModel, d: mjx.Data) -> Kinematics:
     com_vel = jnp.sum(mass[:, None] * vel, axis=0) / jnp.sum(mass)
     omega = d.cvel[b, :3]
     x = jnp.concatenate([com, quat_to_rpy(d.xquat[b]), com_vel, omega])
-    pos, vels, jacs = [], [], []
+    pos, vels, soles, jacs = [], [], [], []
+    down = jnp.zeros(3, x.dtype).at[2].set(-sim.foot_radius)
     for i, (site, body) in enumerate(zip(sim.foot_sites, sim.foot_bodies, strict=True)):
         p = d.site_xpos[site]
         jacp, _ = mjx.jac(mx, d, p, body)  # [nv, 3]
         pos.append(p)
         vels.append(d.qvel @ jacp)
+        soles.append(vels[-1] + jnp.cross(d.cvel[body, :3], down))
         jacs.append(jacp[6 + 3 * i: 9 + 3 * i].T)
-    return Kinematics(x, jnp.stack(pos), jnp.stack(vels), jnp.stack(jacs), d.qvel[:3],
-                      d.qfrc_bias[6:])
+    return Kinematics(x, jnp.stack(pos), jnp.stack(vels), jnp.stack(soles), jnp.stack(jacs),
+                      d.qvel[:3], d.qfrc_bias[6:])
 
 
 # --- swing trajectory ----------------------------------------------------------------------
