@@ -249,6 +249,7 @@ def test_closed_loop_trots_without_falling(closed_loop):
     assert m["velocity_rmse"][0] < 0.05 and m["velocity_rmse"][1] < 0.15
     assert m["qp_failures"][ok].sum() == 0
     assert np.all(m["min_fz_stance"][ok] >= 0.0)
+    assert m["slip_distance"][0] < 0.02  # trotting in place, 4 feet, 1 s (measured 7 mm)
     # The gait clock's contacts are followed: swing feet off the ground (after the first
     # touchdowns; measured 8 % of swing samples touch, at liftoff or an early touchdown),
     # stance feet carry the weight.
