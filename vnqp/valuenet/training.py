@@ -352,6 +352,11 @@ def _restore_arrays(mngr, step: int, path: str, items: dict):
         raise CheckpointMismatchError(
             f"checkpoint {path} (epoch {step}): stored parameter shapes differ from the "
             f"architecture in its metadata: " + "; ".join(diff))
+    # Restore onto this process's first device whatever device saved it (a checkpoint
+    # written on a GPU must load on a CPU, and vice versa).
+    local = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    items = {k: jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=local),
+                             v) for k, v in items.items()}
     return mngr.restore(step, args=ocp.args.Composite(
         **{k: ocp.args.StandardRestore(v) for k, v in items.items()}))
 
