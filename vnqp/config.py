@@ -47,6 +47,22 @@ class PushConfig:
     robots: list[int] = field(default_factory=list)
 
 
+@dataclass
+class PushGridConfig:
+    """One push per robot on a grid of impulses [N s] × ``directions`` horizontal directions
+    (evenly spaced from +x, counter-clockwise): robot ``i`` gets impulse
+    ``impulses[i // directions]`` from direction ``i % directions``, as a force of
+    ``impulse / duration`` from ``time`` [s] for ``duration`` [s]. Empty ``impulses``: none."""
+
+    impulses: list[float] = field(default_factory=list)
+    directions: int = 8
+    time: float = 1.0
+    duration: float = 0.1
+
+    def robots(self) -> int:
+        return len(self.impulses) * self.directions
+
+
 EVAL_SOURCES = ("valuenet", "boxddp")
 EVAL_SIMS = ("centroidal", "mjx")
 
@@ -56,9 +72,11 @@ class EvalConfig:
     """A closed-loop scenario for ``vnqp-eval`` (:mod:`vnqp.evaluate`).
 
     ``checkpoint``: a ValueNet checkpoint directory (``<run dir>/checkpoints``), needed for
-    ``source=valuenet``; ``checkpoint_step``: its epoch (None: latest). ``source``: the value
-    fed to the force QP, the ValueNet or receding-horizon BoxDDP (``ddp_iterations`` per
-    solve). ``sim``: ``centroidal`` model or Solo12 on ``mjx``. ``num_robots``: robots in
+    ``source=valuenet``; ``auto``: the committed one of the gait (``vnqp/assets/valuenet/
+    <gait>``, :func:`vnqp.evaluate.resolve_checkpoint`); ``checkpoint_step``: its epoch
+    (None: latest). ``source``: the value fed to the force QP, the ValueNet or
+    receding-horizon BoxDDP (``ddp_iterations`` per solve). ``sim``: ``centroidal`` model
+    or Solo12 on ``mjx``. ``num_robots``: robots in
     the batch (0: one per command); robot i follows ``commands[i % len]`` unless
     ``command_schedule`` (rows ``[t, vx, vy]``: from time t on; the first t is 0) is given,
     which all robots then follow. ``control_hz``: QP rate; the value source runs every
@@ -72,7 +90,11 @@ class EvalConfig:
     ``obstacle_distance`` [m] ahead of the start (MJX only). ``require_gait``: refuse a
     checkpoint that does not record its gait. ``log_every``: decimation of the logs kept for
     plots and rendering (metrics use every step); ``plot_robots``: how many robots' logs.
-    ``render``: write ``rollout.gif`` of robot ``render_robot``.
+    ``render``: write ``rollout.gif`` of robot ``render_robot``. ``push_grid``: a batch of
+    robots each pushed once (:class:`PushGridConfig`; sets the robot count when
+    ``num_robots`` is 0). ``experiment``: the experiment whose metrics and plots are added
+    (:data:`vnqp.experiments.ANALYSES`; empty: none). ``timing_repeats``: rerun the compiled
+    rollout that many times and record its time per control step (0: not measured).
     """
 
     checkpoint: str | None = None
@@ -101,10 +123,14 @@ class EvalConfig:
     render: bool = False
     render_robot: int = 0
     render_fps: int = 25
+    push_grid: PushGridConfig = field(default_factory=PushGridConfig)
+    experiment: str = ""
+    timing_repeats: int = 0
 
     def robots(self) -> int:
         """Robots in the batch."""
-        return self.num_robots or (1 if self.command_schedule else len(self.commands))
+        return self.num_robots or self.push_grid.robots() or (
+            1 if self.command_schedule else len(self.commands))
 
     def steps(self) -> int:
         """Control steps."""
@@ -119,7 +145,7 @@ class EvalConfig:
             raise ValueError(f"eval.source={self.source!r} is not one of {EVAL_SOURCES}")
         if self.sim not in EVAL_SIMS:
             raise ValueError(f"eval.sim={self.sim!r} is not one of {EVAL_SIMS}")
-        if self.checkpoint and not os.path.isdir(self.checkpoint):
+        if self.checkpoint and self.checkpoint != "auto" and not os.path.isdir(self.checkpoint):
             raise ValueError(f"eval.checkpoint={self.checkpoint!r}: no such directory")
         if require_checkpoint and not self.checkpoint:
             raise ValueError(f"eval.checkpoint is required with eval.source={self.source} "
@@ -158,6 +184,15 @@ class EvalConfig:
             if any(not 0 <= r < self.robots() for r in p.robots):
                 raise ValueError(f"eval.pushes[{i}].robots={p.robots}: indices must be in "
                                  f"[0, {self.robots()})")
+        pg = self.push_grid
+        if pg.impulses and (pg.directions < 1 or pg.time < 0 or not pg.duration > 0):
+            raise ValueError(f"eval.push_grid needs directions >= 1, time >= 0 and duration "
+                             f"> 0, got {pg}")
+        if pg.impulses and self.num_robots and self.num_robots != pg.robots():
+            raise ValueError(f"eval.num_robots={self.num_robots} but eval.push_grid has "
+                             f"{pg.robots()} robots (set num_robots=0)")
+        if self.timing_repeats < 0:
+            raise ValueError(f"eval.timing_repeats must be >= 0, got {self.timing_repeats}")
         if len(self.noise_std) != 4 or min(self.noise_std) < 0:
             raise ValueError(f"eval.noise_std must be 4 non-negative numbers [position, "
                              f"angle, velocity, angular velocity], got {self.noise_std}")

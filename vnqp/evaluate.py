@@ -127,6 +127,15 @@ def build_scenario(ev: EvalConfig, com_height: float, dtype=jnp.float32) -> Scen
     noise = np.asarray([sp] * 3 + [sa] * 3 + [sv] * 3 + [sw] * 3)
     x0 = np.zeros((B, 12))
     x0[:, 2] = com_height
+    if ev.push_grid.impulses:
+        pg = ev.push_grid
+        i = np.arange(B)
+        imp = np.asarray(pg.impulses, np.float64)[(i // pg.directions) % len(pg.impulses)]
+        ang = 2 * np.pi * (i % pg.directions) / pg.directions
+        grid = np.stack([np.cos(ang), np.sin(ang), np.zeros(B)], -1) * (imp / pg.duration)[:, None]
+        start = np.concatenate([start, np.full((B, 1), pg.time)], 1)
+        end = np.concatenate([end, np.full((B, 1), pg.time + pg.duration)], 1)
+        force = np.concatenate([force, grid[:, None]], 1)
     keys = jax.random.split(jax.random.PRNGKey(ev.seed), B)
     f = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     return Scenario(f(x0), f(cmd_time), f(cmd), f(start), f(end), f(force),
@@ -333,6 +342,25 @@ def tabulate(per_robot: dict, ev: EvalConfig, steps: int) -> tuple[list[dict], d
 # ----------------------------------------------------------------------------- checkpoint
 
 
+ASSET_VALUENETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "valuenet")
+
+
+def resolve_checkpoint(cfg: Config) -> str | None:
+    """``eval.checkpoint``, with ``auto`` meaning the committed ValueNet of ``gait``
+    (``vnqp/assets/valuenet/<gait>``; None when there is none and the source is BoxDDP)."""
+    ck = cfg.eval.checkpoint
+    if ck != "auto":
+        return ck
+    path = os.path.join(ASSET_VALUENETS, cfg.gait.name)
+    if os.path.isdir(path):
+        return path
+    if cfg.eval.source == "valuenet":
+        have = sorted(os.listdir(ASSET_VALUENETS)) if os.path.isdir(ASSET_VALUENETS) else []
+        raise EvalSetupError(f"eval.checkpoint=auto: no committed ValueNet for gait="
+                             f"{cfg.gait.name} (committed: {have}); pass a checkpoint directory")
+    return None
+
+
 def checkpoint_problem(ckpt) -> tuple[dict | None, str]:
     """The gait/OCP settings the checkpoint's dataset was generated with, and where they
     were found: stored in the checkpoint, or the manifest of a dataset directory beside it
@@ -413,11 +441,13 @@ def _same(a, b) -> bool:
 
 class EvalResult(NamedTuple):
     """What :func:`evaluate` returns: per-robot metrics [B] (device arrays), the logs of
-    the plotted robots (numpy, [b, T, ...]), and the scenario."""
+    the plotted robots (numpy, [b, T, ...]), the scenario, and the warm rollout timing
+    (``eval.timing_repeats``; empty when off)."""
 
     metrics: dict
     log: EvalLog
     scenario: Scenario
+    timing: dict = {}
 
 
 def loop_spec(cfg: Config) -> LoopSpec:
@@ -492,13 +522,33 @@ def evaluate(cfg: Config, params=None) -> EvalResult:
     with jax.enable_x64(cfg.x64):
         sc = build_scenario(ev, cfg.ocp.com_height, dtype)
         if ev.sim == "centroidal":
-            metrics, log = make_runner(cfg)(sc, params)
+            runner = make_runner(cfg)
+            metrics, log = jax.block_until_ready(runner(sc, params))
+            timing = _time_repeats(lambda: runner(sc, params), ev)
         else:
             source, warm = make_source(cfg, params)
-            metrics, log = run_mjx(cfg, loop_spec(cfg), sc, source, warm, qp_params(cfg),
-                                   min(ev.plot_robots, sc.num_robots))
+            metrics, log, timing = run_mjx(cfg, loop_spec(cfg), sc, source, warm,
+                                           qp_params(cfg), min(ev.plot_robots, sc.num_robots))
         log = jax.tree.map(np.asarray, log)
-    return EvalResult(metrics, log, sc)
+    return EvalResult(metrics, log, sc, timing)
+
+
+def _time_repeats(call, ev: EvalConfig) -> dict:
+    """Wall time of ``ev.timing_repeats`` further calls of the compiled rollout ``call``:
+    best and median seconds per call and per control step of the whole batch (empty when
+    ``timing_repeats`` is 0)."""
+    if not ev.timing_repeats:
+        return {}
+    ts = []
+    for _ in range(ev.timing_repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(call())
+        ts.append(time.perf_counter() - t0)
+    best, med, n = min(ts), float(np.median(ts)), ev.steps()
+    return {"repeats": len(ts), "repeat_total_s": float(sum(ts)), "rollout_s_best": best,
+            "rollout_s_median": med,
+            "ms_per_control_step": 1e3 * best / n, "ms_per_control_step_median": 1e3 * med / n,
+            "robots": ev.robots()}
 
 
 def mjx_model(ev: EvalConfig):
@@ -553,7 +603,8 @@ def run_mjx(cfg: Config, spec: LoopSpec, sc: Scenario, source, warm, qp, n_plot:
     msc = mjx_loop.Scenario(q0, jnp.zeros((B, sim.mj.nv), dtype), sc.cmd_time, sc.cmd,
                             sc.push_start, sc.push_end - sc.push_start, sc.push_force, sc.key)
     aux0 = None if warm is None else jax.jit(jax.vmap(warm))(sc.x0, sc.cmd[:, 0])
-    res = fn(msc, aux0)
+    res = jax.block_until_ready(fn(msc, aux0))
+    timing = _time_repeats(lambda: fn(msc, aux0), ev)
     m = mjx_loop.metrics(res)
     out = {"velocity_rmse": m["velocity_rmse"], "fell": m["fell"] | m["failed"],
            "height_min": m["height_min"], "height_max": m["height_max"],
@@ -568,7 +619,7 @@ def run_mjx(cfg: Config, spec: LoopSpec, sc: Scenario, source, warm, qp, n_plot:
     log = EvalLog(x=cut(lg.x), v_cmd=cut(lg.v_cmd),
                   forces=cut(lg.forces_cmd).reshape(*lg.forces_cmd[:n_plot].shape[:2], 12),
                   contact=cut(lg.contact), qp_status=cut(lg.qp_status), qpos=cut(lg.qpos))
-    return out, log
+    return out, log, timing
 
 
 def run(cfg: Config) -> dict:
@@ -576,6 +627,8 @@ def run(cfg: Config) -> dict:
     from vnqp.benchmarking import environment
 
     cfg.validate()
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval,
+                                                            checkpoint=resolve_checkpoint(cfg)))
     ev = cfg.eval
     ev.validate(require_checkpoint=ev.source == "valuenet")
     if ev.sim == "centroidal" and ev.obstacle_height > 0:
@@ -592,11 +645,19 @@ def run(cfg: Config) -> dict:
     t0 = time.perf_counter()
     res = evaluate(cfg, params)
     jax.block_until_ready(res.metrics)
-    timings["rollout_s_incl_compile"] = time.perf_counter() - t0
+    timings["rollout_s_incl_compile"] = (time.perf_counter() - t0
+                                         - res.timing.get("repeat_total_s", 0.0))
     spec = loop_spec(cfg)
     rows, agg = tabulate(res.metrics, ev, spec.steps)
     plots = plot_eval(res, cfg, cfg.out_dir)
     files = dict(plots)
+    experiment = None
+    if ev.experiment:
+        from vnqp.experiments import analyze
+
+        experiment, extra = analyze(ev.experiment, res, cfg, rows)
+        files.update(extra)
+    timings.update({f"warm_{k}": v for k, v in res.timing.items()})
     if ev.render:
         from vnqp.sim import render
 
@@ -609,7 +670,8 @@ def run(cfg: Config) -> dict:
         "control_hz": ev.control_hz, "value_hz": ev.control_hz / ev.value_divisor,
         "steps": spec.steps, "seconds": ev.seconds, "settle": ev.settle,
         "constrained": ev.constrained, "checkpoint": ck_info,
-        "aggregate": agg, "robots": rows, "files": files, "timings": timings,
+        "aggregate": agg, "robots": rows, "experiment": experiment, "files": files,
+        "timings": timings,
         "config": dataclasses.asdict(cfg), "environment": environment(),
     }
     with open(os.path.join(cfg.out_dir, "metrics.json"), "w") as f:
@@ -630,6 +692,7 @@ def plot_eval(res: EvalResult, cfg: Config, out_dir: str) -> dict:
 
     log, ev = res.log, cfg.eval
     n, T = log.x.shape[:2]
+    n = min(n, 8)  # robots drawn (more may be logged for an experiment's analysis)
     if n == 0:
         return {}
     t = (np.arange(T) * ev.log_every + 1) / ev.control_hz
@@ -649,7 +712,7 @@ def plot_eval(res: EvalResult, cfg: Config, out_dir: str) -> dict:
     plt.close(fig)
 
     nr = min(n, 4)
-    f = log.forces.reshape(n, T, 4, 3)
+    f = log.forces[:n].reshape(n, T, 4, 3)
     fig, ax = plt.subplots(4, nr, figsize=(4 * nr + 1, 8), sharex=True, squeeze=False)
     for i in range(nr):
         for k, foot in enumerate(FOOT_NAMES):

@@ -26,3 +26,10 @@ plot_robots: 4
 render: false             # write rollout.gif (needs an OpenGL backend: README)
 render_robot: 0
 render_fps: 25
+push_grid:                # one push per robot: impulses [N s] x directions (sets the robot count)
+  impulses: []
+  directions: 8
+  time: 1.0
+  duration: 0.1
+experiment: ""            # adds that experiment's metrics and plots (vnqp.experiments; presets set it)
+timing_repeats: 0         # rerun the compiled rollout to time a control step (0: off)

@@ -16,6 +16,9 @@ class ValueNetConfig:
 
     Paper defaults: 3 × 256, tanh. ``normalize_features``: standardise φ with statistics of
     the training split (the paper is silent on input scaling; ``False`` feeds raw φ).
+    ``normalize_targets``: regress standardised targets (the paper's choice; ``False``
+    regresses them in physical units, an ablation). ``drop_foot_positions``: zero φ's foot
+    positions (entries 10:22) in training and prediction (an ablation of φ).
     Hashable (``unsafe_hash``) because it is a static field of :class:`ValueNetParams`;
     do not mutate an instance that is in use.
     """
@@ -28,6 +31,8 @@ class ValueNetConfig:
     # (Δv = −V^vv⁻¹ g − v, the value's preferred next velocity minus the current one;
     # predict() turns it back into g = −V^vv (v + Δv)). See vnqp.valuenet.model.
     targets: str = "velocity"
+    normalize_targets: bool = True
+    drop_foot_positions: bool = False
 
     def validate(self) -> "ValueNetConfig":
         if self.targets not in TARGET_KINDS:
@@ -98,4 +103,9 @@ class TrainConfig:
         for k in ("epochs", "checkpoint_every", "max_to_keep", "ckpt_dir", "log_dir",
                   "restart", "log_every", "scan_unroll", "devices"):
             d.pop(k)
+        # Ablation switches at their defaults are left out, so runs from before they
+        # existed keep their fingerprint (and resume).
+        for k, default in (("normalize_targets", True), ("drop_foot_positions", False)):
+            if d["model"][k] == default:
+                d["model"].pop(k)
         return d

@@ -79,6 +79,17 @@ class ValueNetParams:
 
 
 VELOCITY_FEATURES = slice(4, 10)  # φ's [vx, vy, vz, wx, wy, wz] (vnqp.data.features)
+FOOT_FEATURES = slice(10, 22)  # φ's foot positions relative to the CoM
+
+
+def input_features(config: ValueNetConfig, phi):
+    """φ [..., F] as the network sees it: foot positions zeroed under
+    ``config.drop_foot_positions`` (numpy in, numpy out; jax in, jax out)."""
+    if not config.drop_foot_positions:
+        return phi
+    mask = np.ones(phi.shape[-1], np.float64)
+    mask[FOOT_FEATURES] = 0.0
+    return phi * mask.astype(phi.dtype)
 
 
 def encode_targets(config: ValueNetConfig, phi: np.ndarray, g: np.ndarray,
@@ -136,7 +147,7 @@ def init_net(config: ValueNetConfig, feature_dim: int, key, param_dtype=jnp.floa
 def apply_normalized(params: ValueNetParams, phi):
     """Raw network output [..., 42] in normalised target units, from physical φ [..., F]."""
     dtype = jax.tree_util.tree_leaves(params.net)[0].dtype
-    x = params.features.normalize(jnp.asarray(phi, dtype))
+    x = params.features.normalize(input_features(params.config, jnp.asarray(phi, dtype)))
     return ValueNetModel(params.config, param_dtype=dtype).apply(params.net, x)
 
 

@@ -54,6 +54,7 @@ from vnqp.valuenet.model import (
     ValueNetParams,
     encode_targets,
     init_net,
+    input_features,
 )
 from vnqp.valuenet.normalizer import Normalizer, fit_normalizer
 
@@ -499,7 +500,10 @@ def train(cfg: TrainConfig, dataset, *,
     if len(train_idx) < cfg.batch_size:
         raise ValueError(f"training split has {len(train_idx)} samples, fewer than one batch "
                          f"({cfg.batch_size})")
-    t_norm = fit_normalizer(data.targets[train_idx])
+    data = data._replace(features=input_features(cfg.model, np.asarray(data.features)))
+    n_y = data.targets.shape[1]
+    t_norm = (fit_normalizer(data.targets[train_idx]) if cfg.model.normalize_targets
+              else Normalizer(np.zeros(n_y), np.ones(n_y)))
     f_norm = (fit_normalizer(data.features[train_idx]) if cfg.model.normalize_features
               else Normalizer(np.zeros(F), np.ones(F)))
     x_tr = jnp.asarray(f_norm.normalize(data.features[train_idx].astype(np.float64)), dtype)

@@ -1,0 +1,219 @@
+"""The experiment presets (issue 7): every preset and its sweep composes, the committed
+checkpoint is picked per gait, the push grid, the analysis helpers against hand-computed
+references, a tiny run of presets through ``vnqp-eval``'s library entry and the report
+regenerated from those run directories alone."""
+
+import dataclasses
+import glob
+import importlib.util
+import json
+import os
+
+import numpy as np
+import pytest
+from hydra import compose, initialize_config_dir
+
+from vnqp import evaluate
+from vnqp import experiments as ex
+from vnqp.cli import CONF_DIR, to_config
+
+PRESETS = sorted(os.path.splitext(os.path.basename(p))[0]
+                 for p in glob.glob(os.path.join(CONF_DIR, "experiment", "*.yaml")))
+EVAL_PRESETS = [p for p in PRESETS if p in ex.ANALYSES]
+REPORT = os.path.join(os.path.dirname(__file__), "..", "experiments", "report.py")
+
+
+def _compose(overrides, hydra=False):
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return compose(config_name="config", overrides=overrides, return_hydra_config=hydra)
+
+
+def _sweep_params(name) -> dict:
+    cfg = _compose([f"experiment={name}"], hydra=True)
+    return dict(cfg.hydra.sweeper.params or {})
+
+
+def test_every_experiment_has_a_preset():
+    assert set(ex.ANALYSES) <= set(PRESETS)
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_preset_and_each_sweep_value_compose(name):
+    """The preset validates, and so does every value of every swept key (one at a time)."""
+    extra = ["train_data=/nonexistent"] if name == "learning_ablations_train" else []
+    cfg = to_config(_compose([f"experiment={name}", *extra]))
+    if name in ex.ANALYSES:
+        assert cfg.eval.experiment == name
+    for key, values in _sweep_params(name).items():
+        # Hydra's sweep syntax: split the top-level commas (lists stay whole).
+        depth, cur, vals = 0, "", []
+        for ch in str(values):
+            depth += ch == "["
+            depth -= ch == "]"
+            if ch == "," and depth == 0:
+                vals.append(cur)
+                cur = ""
+            else:
+                cur += ch
+        vals.append(cur)
+        assert len(vals) >= 2, (key, values)
+        for v in vals:
+            c = to_config(_compose([f"experiment={name}", f"{key}={v}", *extra]))
+            assert c is not None
+
+
+@pytest.mark.parametrize("gait", ["trot", "bound"])
+def test_auto_checkpoint_is_the_gaits_committed_valuenet(gait):
+    cfg = to_config(_compose(["experiment=tracking", f"gait={gait}"]))
+    assert cfg.eval.checkpoint == "auto"
+    path = evaluate.resolve_checkpoint(cfg)
+    assert os.path.samefile(path, os.path.join(evaluate.ASSET_VALUENETS, gait))
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, checkpoint=path))
+    ckpt, info = evaluate.load_valuenet(cfg)  # raises for a checkpoint of another gait
+    assert info["problem"]["gait_name"] == gait
+
+
+def test_auto_checkpoint_without_a_committed_net():
+    cfg = to_config(_compose(["experiment=tracking", "gait=pace"]))
+    with pytest.raises(evaluate.EvalSetupError, match="no committed ValueNet"):
+        evaluate.resolve_checkpoint(cfg)
+    cfg = to_config(_compose(["experiment=vs_boxddp", "gait=pace", "eval.source=boxddp"]))
+    assert evaluate.resolve_checkpoint(cfg) is None
+
+
+def test_push_grid_scenario():
+    """Robot i: impulse i // D from direction i % D, as force impulse / duration."""
+    cfg = to_config(_compose(["experiment=push", "eval.push_grid.impulses=[0.5,2.0]",
+                              "eval.push_grid.directions=4", "eval.push_grid.duration=0.05",
+                              "eval.push_grid.time=0.7"]))
+    ev = cfg.eval
+    assert ev.robots() == 8
+    sc = evaluate.build_scenario(ev, 0.21)
+    f = np.asarray(sc.push_force)[:, -1]
+    expect = np.array([[10, 0, 0], [0, 10, 0], [-10, 0, 0], [0, -10, 0],
+                       [40, 0, 0], [0, 40, 0], [-40, 0, 0], [0, -40, 0]], float)
+    np.testing.assert_allclose(f, expect, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(sc.push_start)[:, -1], 0.7, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(sc.push_end)[:, -1], 0.75, atol=1e-6)
+    with pytest.raises(ValueError, match="push_grid"):
+        to_config(_compose(["experiment=push", "eval.num_robots=3"]))
+
+
+def test_force_stats_against_hand_computed():
+    dt = 0.002
+    f = np.zeros((1, 4, 12))
+    f[0, :, 2] = [10.0, 11.0, 11.0, 0.0]  # FL fz; lifts off at step 3
+    f[0, :, 5] = [5.0, 5.0, -1.0, -1.0]  # FR fz goes negative
+    f[0, :, 3] = [0.0, 0.0, 1.0, 1.0]  # FR fx: |fx| 1 > 0.6 * fz once fz < 0
+    c = np.zeros((1, 4, 4), bool)
+    c[0, :3, 0] = True
+    c[0, :, 1] = True
+    s = ex.force_stats(f, c, dt)
+    d1 = 1.0
+    d2 = np.sqrt(6.0**2 + 1.0**2)
+    d3 = 11.0
+    assert s["mean_abs_dF"] == pytest.approx((d1 + d2 + d3) / 3)
+    assert s["mean_abs_dF_no_switch"] == pytest.approx((d1 + d2) / 2)  # step 3 switches
+    assert s["min_fz"] == pytest.approx(-1.0)
+    assert s["neg_fz_fraction"] == pytest.approx(2 / 7)  # 7 stance foot-steps, 2 with fz<0
+    assert s["cone_violation_fraction"] == pytest.approx(2 / 7)
+    assert ex.force_stats(f, c, dt, seconds=2 * dt)["steps"] == 2
+
+
+def test_push_table_and_lowest_stable_rate():
+    rows = [{"fell": f} for f in [False, False, False, True, True, True]]
+    t = ex.push_table(rows, [0.5, 1.0, 2.0], 2)
+    assert t["success_rate"] == [1.0, 0.5, 0.0]
+    t = ex.push_table(rows, [0.5, 1.0, 2.0], 2, recovered=[True, False, True, True, True, True])
+    assert t["success_rate"] == [0.5, 0.5, 0.0]
+    runs = [{"gait": "bound", "experiment": {"value_hz": hz, "falls": f}}
+            for hz, f in [(500, 0), (250, 0), (125, 0), (62.5, 1), (31.25, 0)]]
+    s = ex.lowest_stable_rate(runs)["bound"]
+    assert s["lowest_stable_hz"] == 125  # 31.25 Hz stable but 62.5 Hz fell: not counted
+
+
+def test_recovered():
+    log = type("L", (), {})()
+    x = np.zeros((2, 100, 12))
+    x[1, -20:, 6] = 0.5  # robot 1 still moving at the end
+    log.x, log.v_cmd = x, np.zeros((2, 100, 2))
+    np.testing.assert_array_equal(ex.recovered(log, 0.002, 10, window=0.2), [True, False])
+
+
+# ----------------------------------------------------------------------------- tiny runs
+
+TINY = ["eval.seconds=0.3", "eval.settle=0.1", "eval.log_every=1"]
+
+
+def _run(name, out, overrides):
+    cfg = to_config(_compose([f"experiment={name}", *TINY, *overrides]))
+    cfg = dataclasses.replace(cfg, out_dir=str(out))
+    return evaluate.run(cfg)
+
+
+@pytest.fixture(scope="module")
+def tiny_runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ex_runs")
+    cmds = "eval.commands=[[0.3,0.0],[0.0,0.0]]"
+    runs = {
+        "push": _run("push", root / "push", ["eval.push_grid.impulses=[0.2,3.0]",
+                                             "eval.push_grid.directions=1",
+                                             "eval.push_grid.time=0.05", "eval.plot_robots=2"]),
+        "tracking": _run("tracking", root / "tracking", [cmds, "eval.plot_robots=2"]),
+        "force_smoothness": _run("force_smoothness", root / "fs", [cmds, "eval.plot_robots=2"]),
+    }
+    return root, runs
+
+
+def test_tiny_runs_write_experiment_metrics_and_plots(tiny_runs):
+    root, runs = tiny_runs
+    p = runs["push"]["experiment"]
+    rows = runs["push"]["robots"]
+    assert p["name"] == "push" and p["impulses"] == [0.2, 3.0]
+    # success <= not fallen, robot by robot (recovery can only remove successes)
+    assert all(s <= (not r["fell"]) for s, r in zip(np.ravel(p["success"]), rows, strict=True))
+    t = runs["tracking"]["experiment"]
+    assert t["velocity_rmse"] == [r["velocity_rmse"] for r in runs["tracking"]["robots"]]
+    fs = runs["force_smoothness"]
+    assert fs["gait"] == "bound"
+    # the whole-run |ΔF| of robot 0 equals the generic per-robot metric (same definition)
+    assert fs["experiment"]["whole_run"]["mean_abs_dF"] == pytest.approx(
+        fs["robots"][0]["mean_force_change"], rel=1e-5)
+    for name, sub, png in [("push", "push", "push_success.png"),
+                           ("tracking", "tracking", "tracking_rmse.png"),
+                           ("force_smoothness", "fs", "force_profile.png")]:
+        assert os.path.exists(root / sub / png), name
+        m = json.load(open(root / sub / "metrics.json"))
+        assert m["config"]["eval"]["experiment"] == name and "seed" in m
+
+
+def test_report_regenerates_from_run_dirs(tiny_runs, tmp_path):
+    root, runs = tiny_runs
+    spec = importlib.util.spec_from_file_location("report", REPORT)
+    report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(report)
+    out = tmp_path / "rep"
+    s = report.build([str(root)], str(out))
+    md = open(out / "report.md").read()
+    # numbers equal the runs' metrics.json
+    p = runs["push"]["experiment"]
+    assert s["push"]["bound" if runs["push"]["gait"] == "bound" else "trot"]["success_rate"] \
+        == p["success_rate"]
+    tr = s["tracking"][runs["tracking"]["gait"]]
+    rm = [r["velocity_rmse"] for r in runs["tracking"]["robots"]]
+    assert [row[3] for row in tr["rows"]] == rm
+    for v in rm:
+        assert f"{v:.3f}" in md
+    fs = runs["force_smoothness"]["experiment"]["first_second"]
+    assert f"{fs['mean_abs_dF_no_switch']:.3f}" in md
+    assert "| 3 obstacles |" in md and "not run" in md
+    assert len(glob.glob(str(out / "figures" / "*.png"))) >= 3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["constraints", "prediction_rate", "vs_boxddp",
+                                  "noise_latency"])
+def test_tiny_run_other_presets(name, tmp_path):
+    m = _run(name, tmp_path, ["eval.commands=[[0.3,0.0]]", "eval.plot_robots=1",
+                              "eval.timing_repeats=0"])
+    assert m["experiment"]["name"] == name and m["aggregate"]["robots"] == 1

@@ -1,0 +1,503 @@
+"""The paper's experiments (issue 7): per-run analysis for ``vnqp-eval experiment=<name>``
+and the cross-run summaries that ``experiments/report.py`` turns into the report.
+
+Per run, :func:`analyze` (called by :func:`vnqp.evaluate.run` when ``eval.experiment`` is
+set) returns ``metrics["experiment"]`` — a dict with at least ``name`` — and writes the
+experiment's extra PNGs into the run directory. It reads only the run's result: per-robot
+rows (``metrics["robots"]``) and the full-rate logs of the plotted robots (presets that
+need logs set ``eval.plot_robots`` and ``eval.log_every=1``).
+
+Across runs, :func:`load_runs` reads run directories (``metrics.json`` written by
+``vnqp-eval`` or by the main job / ``vnqp-train``) and the ``summarize_*`` functions
+compute the numbers that the report sets beside the paper's claims. No Hydra here.
+"""
+
+import glob
+import json
+import os
+
+import numpy as np
+
+from vnqp.robot import FOOT_NAMES
+
+ANALYSES = ("tracking", "push", "obstacles", "force_smoothness", "constraints",
+            "prediction_rate", "vs_boxddp", "learning_ablations", "noise_latency")
+MU = 0.6  # friction coefficient of the QP's cone (ocp.f_xy_max / ocp.fz_max)
+
+
+# ----------------------------------------------------------------------------- per run
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def force_stats(forces, contact, dt: float, seconds: float | None = None,
+                mu: float = MU) -> dict:
+    """Force-profile statistics of logged robots over their first ``seconds`` (None: all).
+
+    forces [b, T, 12] commanded (FL FR HL HR × xyz), contact [b, T, 4] scheduled, at the
+    full control rate (``dt``). ``mean_abs_dF``: mean over steps of |F_t − F_{t−1}| (the
+    12-vector norm, as :func:`vnqp.evaluate.compute_metrics`); ``mean_abs_dF_no_switch``:
+    the same over steps where no foot's scheduled contact changes (a lift-off or
+    touch-down is a jump by design); ``mean_abs_F``: mean |F| over steps. Per stance
+    foot-step: ``min_fz``, ``neg_fz_fraction`` (F_z < 0) and ``cone_violation_fraction``
+    (|F_xy| > μ F_z + 1e-6 N).
+    """
+    f = np.asarray(forces, np.float64)
+    c = np.asarray(contact, bool)
+    if seconds is not None:
+        n = max(2, int(round(seconds / dt)))
+        f, c = f[:, :n], c[:, :n]
+    df = np.linalg.norm(np.diff(f, axis=1), axis=-1)  # [b, T-1]
+    switch = np.any(c[:, 1:] != c[:, :-1], axis=-1)
+    f4 = f.reshape(*f.shape[:2], 4, 3)
+    fz, fxy = f4[..., 2], np.linalg.norm(f4[..., :2], axis=-1)
+    st = c
+    per_foot = np.linalg.norm(np.diff(f4, axis=1), axis=-1)  # [b, T-1, 4]
+    return {
+        "steps": int(f.shape[1]),
+        "mean_abs_dF": float(df.mean()),
+        "max_abs_dF": float(df.max()),
+        "mean_abs_dF_no_switch": float(df[~switch].mean()) if (~switch).any() else None,
+        "max_abs_dF_no_switch": float(df[~switch].max()) if (~switch).any() else None,
+        "mean_abs_dF_per_foot": {k: float(per_foot[..., i].mean())
+                                 for i, k in enumerate(FOOT_NAMES)},
+        "mean_abs_F": float(np.linalg.norm(f, axis=-1).mean()),
+        "min_fz": float(fz[st].min()) if st.any() else None,
+        "neg_fz_fraction": float((fz[st] < 0).mean()) if st.any() else None,
+        "cone_violation_fraction": float((fxy[st] > mu * fz[st] + 1e-6).mean())
+        if st.any() else None,
+    }
+
+
+RECOVER_WINDOW = 0.5  # [s] at the end of a push run
+RECOVER_TOL = 0.15  # [m/s] mean |v - v_cmd| over that window
+
+
+def recovered(log, control_dt: float, log_every: int, window: float = RECOVER_WINDOW,
+              tol: float = RECOVER_TOL) -> np.ndarray:
+    """[b] bool: the mean horizontal velocity error |ċ_xy − v_cmd| over the last ``window``
+    seconds of the logs (x [b, T, 12], v_cmd [b, T, 2]) is below ``tol``."""
+    k = max(1, int(round(window / (control_dt * log_every))))
+    err = np.linalg.norm(np.asarray(log.x)[:, -k:, 6:8] - np.asarray(log.v_cmd)[:, -k:], axis=-1)
+    return err.mean(axis=1) < tol
+
+
+def push_table(rows: list[dict], impulses, directions: int, recovered=None) -> dict:
+    """Success per impulse from the rows of a ``push_grid`` batch (robot i: impulse
+    ``i // directions``, direction ``i % directions``): not fallen and, where
+    ``recovered`` [B] is given, back at the command by the end (:func:`recovered`)."""
+    fell = np.asarray([bool(r["fell"]) for r in rows])
+    n = len(impulses) * directions
+    ok = ~fell[:n]
+    if recovered is not None:
+        ok = ok & np.asarray(recovered, bool)[:n]
+    grid = ok.reshape(len(impulses), directions)
+    return {"criterion": "not fallen" + ("" if recovered is None else
+                                         f" and mean |v - v_cmd| < {RECOVER_TOL} m/s over "
+                                         f"the last {RECOVER_WINDOW} s"),
+            "fall_rate": fell[:n].reshape(len(impulses), directions).mean(axis=1).tolist(),
+            "impulses": [float(v) for v in impulses], "directions": directions,
+            "direction_deg": [360.0 * k / directions for k in range(directions)],
+            "success_rate": grid.mean(axis=1).tolist(),
+            "success": grid.astype(int).tolist()}
+
+
+def _tracking(res, cfg, rows):
+    ev = cfg.eval
+    out = {"commands": [r["v_cmd"] for r in rows],
+           "velocity_rmse": [r["velocity_rmse"] for r in rows],
+           "fell": [r["fell"] for r in rows]}
+    n = res.log.x.shape[0]
+    if n:
+        k = min(int(round(ev.settle * ev.control_hz / ev.log_every)), res.log.x.shape[1] - 1)
+        mv = np.asarray(res.log.x)[:, k:, 6:8].mean(axis=1)
+        bias = np.linalg.norm(mv - np.asarray(res.log.v_cmd)[:, k:].mean(axis=1), axis=-1)
+        out["mean_velocity"] = mv.tolist() + [None] * (len(rows) - n)
+        out["mean_velocity_error"] = bias.tolist() + [None] * (len(rows) - n)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3))
+    lab = [f"({c[0]:+.1f},{c[1]:+.1f})" if not isinstance(c[0], list) else "sched"
+           for c in out["commands"]]
+    v = [np.nan if x is None else x for x in out["velocity_rmse"]]
+    ax.bar(range(len(v)), v, color=["C3" if f else "C0" for f in out["fell"]])
+    ax.set_xticks(range(len(v)), lab, rotation=30, fontsize=7)
+    ax.set_ylabel("velocity RMSE [m/s]")
+    ax.set_title(f"{cfg.gait.name} on {ev.sim}: RMSE per command (red: fell)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(os.path.join(cfg.out_dir, "tracking_rmse.png"), dpi=100)
+    plt.close(fig)
+    return out, {"tracking_plot": "tracking_rmse.png"}
+
+
+def _push(res, cfg, rows):
+    pg = cfg.eval.push_grid
+    if not pg.impulses:
+        return {"note": "no eval.push_grid"}, {}
+    ev = cfg.eval
+    rec = None
+    if res.log.x.shape[0] >= len(rows):
+        rec = recovered(res.log, 1.0 / ev.control_hz, ev.log_every)
+    out = push_table(rows, pg.impulses, pg.directions, rec)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3))
+    ax.plot(out["impulses"], out["success_rate"], "o-")
+    ax.set_xlabel("impulse [N s]")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(f"{cfg.gait.name}: pushes from {pg.directions} directions "
+                 f"({pg.duration:g} s)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(os.path.join(cfg.out_dir, "push_success.png"), dpi=100)
+    plt.close(fig)
+    return out, {"push_plot": "push_success.png"}
+
+
+def _force_smoothness(res, cfg, rows):
+    ev = cfg.eval
+    if ev.log_every != 1 or res.log.forces.shape[0] == 0:
+        return {"note": "needs eval.log_every=1 and eval.plot_robots >= 1"}, {}
+    dt = 1.0 / ev.control_hz
+    out = {"first_second": force_stats(res.log.forces[:1], res.log.contact[:1], dt, 1.0),
+           "whole_run": force_stats(res.log.forces[:1], res.log.contact[:1], dt)}
+    plt = _plt()
+    n = min(res.log.forces.shape[1], int(round(1.0 / dt)))
+    t = (np.arange(n) + 1) * dt
+    f = res.log.forces[0, :n].reshape(n, 4, 3)
+    fig, ax = plt.subplots(4, 1, figsize=(7, 7), sharex=True)
+    for k, foot in enumerate(FOOT_NAMES):
+        for j, lab in enumerate("xyz"):
+            ax[k].plot(t, f[:, k, j], lw=0.9, label=f"$F_{lab}$")
+        ax[k].set_ylabel(f"{foot} [N]")
+    ax[0].legend(ncol=3, fontsize=7)
+    ax[-1].set_xlabel("time [s]")
+    fs = out["first_second"]
+    fig.suptitle(f"{cfg.gait.name}, v_cmd {rows[0]['v_cmd']}: first second; mean |ΔF| "
+                 f"{fs['mean_abs_dF']:.2f} N/step ({fs['mean_abs_dF_no_switch']:.2f} off "
+                 "contact switches)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(os.path.join(cfg.out_dir, "force_profile.png"), dpi=100)
+    plt.close(fig)
+    return out, {"force_profile_plot": "force_profile.png"}
+
+
+def _constraints(res, cfg, rows):
+    ev = cfg.eval
+    out = {"constrained": ev.constrained,
+           "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows),
+           "min_fz": min((r["min_fz"] for r in rows if r["min_fz"] is not None),
+                         default=None),
+           "slip": [r["slip"] for r in rows]}
+    if ev.log_every == 1 and res.log.forces.shape[0]:
+        out["forces"] = force_stats(res.log.forces, res.log.contact, 1.0 / ev.control_hz)
+    return out, {}
+
+
+def _prediction_rate(res, cfg, rows):
+    ev = cfg.eval
+    return {"value_hz": ev.control_hz / ev.value_divisor, "value_divisor": ev.value_divisor,
+            "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows)}, {}
+
+
+def _vs_boxddp(res, cfg, rows):
+    out = {"source": cfg.eval.source, "timing": dict(res.timing)}
+    pg = cfg.eval.push_grid
+    if pg.impulses:
+        ev = cfg.eval
+        rec = (recovered(res.log, 1.0 / ev.control_hz, ev.log_every)
+               if res.log.x.shape[0] >= len(rows) else None)
+        out["push"] = push_table(rows, pg.impulses, pg.directions, rec)
+    return out, {}
+
+
+def _noise_latency(res, cfg, rows):
+    ev = cfg.eval
+    return {"noise_std": list(ev.noise_std), "latency_s": ev.latency_steps() / ev.control_hz,
+            "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows)}, {}
+
+
+def training_run_info(checkpoint: str | None) -> dict:
+    """What a checkpoint's training run (the directory holding ``checkpoints/``) records:
+    its Hydra overrides, ``train_data`` and ValueNet model config (``.hydra/config.yaml``)
+    and validation metrics (``valuenet/summary.json``); empty where absent."""
+    import yaml
+
+    if not checkpoint:
+        return {}
+    run = os.path.dirname(os.path.normpath(checkpoint))
+    out: dict = {"run": run}
+    ov = os.path.join(run, ".hydra", "overrides.yaml")
+    if os.path.exists(ov):
+        out["overrides"] = [str(o) for o in yaml.safe_load(open(ov)) or []]
+    cf = os.path.join(run, ".hydra", "config.yaml")
+    if os.path.exists(cf):
+        c = yaml.safe_load(open(cf))
+        out["model"] = c.get("valuenet", {}).get("model")
+        out["train_data"] = c.get("train_data")
+    sm = os.path.join(run, "valuenet", "summary.json")
+    if os.path.exists(sm):
+        s = json.load(open(sm))
+        out["samples"] = s.get("dataset", {}).get("samples")
+        out["val_l1"] = s.get("valuenet", {}).get("val_l1")
+        out["qp_force_mean_abs_N"] = s.get("qp_force", {}).get("mean_abs_N")
+    return out
+
+
+def _learning_ablations(res, cfg, rows):
+    return {"training": training_run_info(cfg.eval.checkpoint),
+            "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows)}, {}
+
+
+def _generic(res, cfg, rows):
+    return {}, {}
+
+
+_ANALYZE = {"tracking": _tracking, "push": _push, "obstacles": _generic,
+            "force_smoothness": _force_smoothness, "constraints": _constraints,
+            "prediction_rate": _prediction_rate, "vs_boxddp": _vs_boxddp,
+            "learning_ablations": _learning_ablations, "noise_latency": _noise_latency}
+
+
+def analyze(name: str, res, cfg, rows: list[dict]) -> tuple[dict, dict]:
+    """(``metrics["experiment"]``, {file key: PNG name}) for experiment ``name`` of one
+    ``vnqp-eval`` run (``res``: :class:`vnqp.evaluate.EvalResult`; ``rows``: per-robot
+    rows of :func:`vnqp.evaluate.tabulate`); PNGs are written into ``cfg.out_dir``."""
+    if name not in _ANALYZE:
+        raise ValueError(f"eval.experiment={name!r} is not one of {ANALYSES}")
+    out, files = _ANALYZE[name](res, cfg, rows)
+    return {"name": name, **out}, files
+
+
+# ----------------------------------------------------------------------------- across runs
+
+
+def load_runs(roots) -> list[dict]:
+    """Every ``metrics.json`` under the directories ``roots`` (recursively), each as the
+    parsed dict plus ``_dir`` (its run directory) and ``_overrides`` (Hydra's
+    ``.hydra/overrides.yaml`` when present), sorted by directory."""
+    import yaml
+
+    runs = []
+    for root in roots:
+        for path in sorted(glob.glob(os.path.join(root, "**", "metrics.json"), recursive=True)):
+            with open(path) as f:
+                m = json.load(f)
+            d = os.path.dirname(path)
+            ov = os.path.join(d, ".hydra", "overrides.yaml")
+            m["_dir"] = d
+            m["_overrides"] = yaml.safe_load(open(ov)) if os.path.exists(ov) else []
+            runs.append(m)
+    return runs
+
+
+def experiment_of(run: dict) -> str | None:
+    """The experiment a run belongs to: ``vnqp-eval``'s ``experiment.name``, or
+    ``learning_ablations`` for a training run made with that preset."""
+    e = run.get("experiment")
+    if isinstance(e, dict) and e.get("name"):
+        return e["name"]
+    if any(str(o).startswith("experiment=learning_ablations") for o in run["_overrides"]):
+        return "learning_ablations"
+    return None
+
+
+def by_experiment(runs: list[dict]) -> dict[str, list[dict]]:
+    out: dict[str, list[dict]] = {}
+    for r in runs:
+        name = experiment_of(r)
+        if name:
+            out.setdefault(name, []).append(r)
+    return out
+
+
+def lowest_stable_rate(runs: list[dict]) -> dict[str, dict]:
+    """Per gait, from ``prediction_rate`` runs: the value rates [Hz] tried, which were
+    stable (no robot fell), and the lowest rate at and above which every rate tried was
+    stable (None if the fastest already failed)."""
+    out: dict[str, dict] = {}
+    for r in runs:
+        e = r["experiment"]
+        g = out.setdefault(r["gait"], {"rates": {}})
+        g["rates"][e["value_hz"]] = e["falls"] == 0
+    for g in out.values():
+        rates = sorted(g["rates"], reverse=True)
+        lowest = None
+        for hz in rates:
+            if not g["rates"][hz]:
+                break
+            lowest = hz
+        g["lowest_stable_hz"] = lowest
+        g["rates"] = {str(k): g["rates"][k] for k in rates}
+    return out
+
+
+# ----------------------------------------------------------------------------- claims
+
+TRACK_TOL = 0.05  # [m/s] |mean velocity - command| below which a command is "tracked well"
+PUSH_TEST_IMPULSE = 1.0  # [N s] pushes up to this (~0.4 m/s on Solo12) must all be survived
+SMOOTH_TOL = 0.05  # mean |ΔF| per step off contact switches, relative to mean |F|
+
+
+def _gait_runs(runs, gait):
+    return [r for r in runs if r["gait"] == gait]
+
+
+def _fmt(v, f=".3f"):
+    return "-" if v is None else format(v, f)
+
+
+def tracking_summary(runs: list[dict]) -> dict[str, dict]:
+    """Per gait: commands, falls, RMSE mean/max over robots that stayed up, and the
+    per-command rows, from ``tracking`` runs (the last run of each gait)."""
+    out = {}
+    for r in runs:
+        rows, e = r["robots"], r["experiment"]
+        mv = e.get("mean_velocity") or [None] * len(rows)
+        bias = e.get("mean_velocity_error") or [None] * len(rows)
+        up = [x["velocity_rmse"] for x in rows if not x["fell"] and x["velocity_rmse"] is not None]
+        ok = [not x["fell"] and b is not None and b < TRACK_TOL
+              for x, b in zip(rows, bias, strict=True)]
+        bu = [b for x, b in zip(rows, bias, strict=True) if not x["fell"] and b is not None]
+        out[r["gait"]] = {"commands": len(rows), "falls": sum(bool(x["fell"]) for x in rows),
+                          "rmse_mean_standing": float(np.mean(up)) if up else None,
+                          "rmse_max_standing": float(np.max(up)) if up else None,
+                          "mean_error_max_standing": float(np.max(bu)) if bu else None,
+                          "tracked": int(sum(ok)),
+                          "rows": [(x["v_cmd"], v, b, x["velocity_rmse"], x["fell"])
+                                   for x, v, b in zip(rows, mv, bias, strict=True)],
+                          "seconds": r["seconds"], "sim": r["sim"], "dir": r["_dir"]}
+    return out
+
+
+def push_summary(runs: list[dict]) -> dict[str, dict]:
+    """Per gait: the success table and the largest impulse up to which every push of
+    every smaller-or-equal impulse was survived (``max_full_success``; None: not even the
+    smallest)."""
+    out = {}
+    for r in runs:
+        e = r["experiment"]
+        if "impulses" not in e:
+            continue
+        best = None
+        for imp, sr in zip(e["impulses"], e["success_rate"], strict=True):
+            if sr < 1.0:
+                break
+            best = imp
+        out[r["gait"]] = {**{k: e[k] for k in ("impulses", "success_rate", "fall_rate",
+                                                "directions", "criterion")},
+                          "max_full_success": best, "dir": r["_dir"], "sim": r["sim"],
+                          "push_duration": r["config"]["eval"]["push_grid"]["duration"]}
+    return out
+
+
+def constraints_summary(runs: list[dict]) -> dict[str, dict]:
+    """Per gait and ``constrained`` (True/False): falls, min Fz, negative-Fz and cone
+    violation fractions, mean slip (MJX)."""
+    out: dict[str, dict] = {}
+    for r in runs:
+        e = r["experiment"]
+        f = e.get("forces", {})
+        slips = [s for s in e.get("slip", []) if s is not None]
+        out.setdefault(r["gait"], {})[bool(e["constrained"])] = {
+            "falls": e["falls"], "robots": e["robots"], "min_fz": e["min_fz"],
+            "neg_fz_fraction": f.get("neg_fz_fraction"),
+            "cone_violation_fraction": f.get("cone_violation_fraction"),
+            "slip_mean": float(np.mean(slips)) if slips else None,
+            "rmse_mean": r["aggregate"]["velocity_rmse_mean"], "sim": r["sim"]}
+    return out
+
+
+def claims(groups: dict[str, list[dict]]) -> list[dict]:
+    """Rows ``{experiment, paper, ours, reproduced}`` setting our numbers beside the
+    paper's statements (criteria in the module constants, stated in the rows)."""
+    rows = []
+    add = lambda exp, paper, ours, rep: rows.append(  # noqa: E731
+        {"experiment": exp, "paper": paper, "ours": ours, "reproduced": rep})
+    tr = tracking_summary(groups.get("tracking", []))
+    for g, s in sorted(tr.items()):
+        ok = s["tracked"] == s["commands"]
+        add(f"1 tracking ({g})", f"{g}: commanded velocity 'tracked very well' (fwd/back, "
+            "several speeds, sim and robot)",
+            f"{s['tracked']}/{s['commands']} commands (up to 0.6 m/s) tracked, falls "
+            f"{s['falls']}; robots that stayed up: max |mean v − cmd| "
+            f"{_fmt(s['mean_error_max_standing'])} m/s, RMSE mean "
+            f"{_fmt(s['rmse_mean_standing'])}, max {_fmt(s['rmse_max_standing'])} m/s",
+            "yes" if ok else ("partly" if s["tracked"] else "no"))
+    ps = push_summary(groups.get("push", []))
+    for g, s in sorted(ps.items()):
+        small = [sr for imp, sr in zip(s["impulses"], s["success_rate"], strict=True)
+                 if imp <= PUSH_TEST_IMPULSE + 1e-9]
+        ok = bool(small) and min(small) == 1.0
+        add(f"2 push ({g})", "robot stays stable under random manual pushes (real robot, "
+            "qualitative)", f"all {s['directions']} directions survived up to "
+            f"{_fmt(s['max_full_success'], 'g')} N s; success at "
+            + ", ".join(f"{i:g}: {sr:.0%}" for i, sr in zip(s["impulses"], s["success_rate"],
+                                                              strict=True)),
+            ("yes" if ok else "no") + f" (criterion: every push <= {PUSH_TEST_IMPULSE:g} N s)")
+    if "obstacles" in groups:
+        for r in groups["obstacles"]:
+            add(f"3 obstacles ({r['gait']})", "stable over 2.5 cm obstacles",
+                f"height {r['config']['eval']['obstacle_height']} m: falls "
+                f"{r['aggregate']['falls']}/{r['aggregate']['robots']}",
+                "yes" if r["aggregate"]["falls"] == 0 else "no")
+    else:
+        add("3 obstacles", "stable over 2.5 cm obstacles (real robot)",
+            "not run: needs eval.sim=mjx with obstacle geoms (not supported yet)", "not run")
+    for r in groups.get("force_smoothness", []):
+        fs = r["experiment"].get("first_second")
+        if not fs:
+            continue
+        rel = fs["mean_abs_dF_no_switch"] / fs["mean_abs_F"]
+        add(f"4 force smoothness ({r['gait']})", "force profile of the first second of "
+            "bounding 'quite smooth' in simulation",
+            f"mean |ΔF| {fs['mean_abs_dF_no_switch']:.3f} N/step off contact switches "
+            f"({fs['mean_abs_dF']:.3f} with them; max {fs['max_abs_dF_no_switch']:.2f}) vs "
+            f"mean |F| {fs['mean_abs_F']:.1f} N: {rel:.1%}",
+            ("yes" if rel < SMOOTH_TOL else "no") + f" (criterion: < {SMOOTH_TOL:.0%})"
+            if r["gait"] == "bound" else "(trot: no claim)")
+    cs = constraints_summary(groups.get("constraints", []))
+    for g, s in sorted(cs.items()):
+        on, off = s.get(True), s.get(False)
+        if not (on and off):
+            continue
+        ours = (f"unconstrained: min Fz {_fmt(off['min_fz'], '.2f')} N, Fz<0 in "
+                f"{_fmt(off['neg_fz_fraction'], '.1%')} of stance foot-steps, cone violated in "
+                f"{_fmt(off['cone_violation_fraction'], '.1%')}, slip {_fmt(off['slip_mean'])}, "
+                f"falls {off['falls']}/{off['robots']}; constrained: min Fz "
+                f"{_fmt(on['min_fz'], '.2f')} N, falls {on['falls']}/{on['robots']}")
+        if g == "trot":
+            rep = "yes" if (off["min_fz"] or 0) < 0 and off["falls"] == 0 else "no"
+            paper = "trot without QP bounds: negative Fz applied, motion stays robust"
+        else:
+            rep = "yes" if off["falls"] > on["falls"] else "no"
+            paper = "bound without QP bounds: legs slip, motion becomes unstable"
+            if rep == "no" and off["sim"] == "centroidal":
+                rep = "no (the centroidal model cannot slip; needs MJX)"
+        add(f"5 constraints ({g})", paper, ours, rep)
+    lr = lowest_stable_rate(groups.get("prediction_rate", []))
+    for g, s in sorted(lr.items()):
+        tried = ", ".join(f"{float(k):g} Hz {'ok' if v else 'fell'}" for k, v in
+                          s["rates"].items())
+        low = s["lowest_stable_hz"]
+        if g == "bound":
+            rep = ("yes" if low == 62.5 else
+                   "no (stable at lower rates too)" if low is not None and low < 62.5 else "no")
+            paper = "bound stable with the value at 500 → 62.5 Hz, unstable below"
+        else:
+            rep, paper = "(no claim for trot)", "-"
+        add(f"6 prediction rate ({g})", paper, f"lowest stable {_fmt(low, 'g')} Hz ({tried})",
+            rep)
+    for r in groups.get("vs_boxddp", []):
+        t = r["experiment"].get("timing", {})
+        add(f"7 vs BoxDDP ({r['gait']}, {r['source']})", "(beyond the paper)",
+            f"RMSE mean {_fmt(r['aggregate']['velocity_rmse_mean'])} m/s, falls "
+            f"{r['aggregate']['falls']}/{r['aggregate']['robots']}, "
+            f"{_fmt(t.get('ms_per_control_step'), '.2f')} ms per control step "
+            f"({t.get('robots')} robots batched)", "-")
+    return rows
