@@ -217,3 +217,52 @@ def test_tiny_run_other_presets(name, tmp_path):
     m = _run(name, tmp_path, ["eval.commands=[[0.3,0.0]]", "eval.plot_robots=1",
                               "eval.timing_repeats=0"])
     assert m["experiment"]["name"] == name and m["aggregate"]["robots"] == 1
+
+
+# ----------------------------------------------------------------------------- ablation knobs
+
+
+def _train_tiny(**model_kw):
+    from vnqp.valuenet import TrainConfig, ValueNetConfig, train
+    from vnqp.valuenet.testing import synthetic_dataset
+
+    ds = synthetic_dataset(8, 20)
+    cfg = TrainConfig(model=ValueNetConfig(width=16, depth=2, targets="g", **model_kw),
+                      epochs=2, batch_size=32, val_fraction=0.25, log_every=0)
+    return train(cfg, ds), ds
+
+
+def test_drop_foot_positions_makes_the_net_blind_to_them():
+    from vnqp.valuenet import predict
+
+    res, ds = _train_tiny(drop_foot_positions=True)
+    phi = np.asarray(ds.features[:5], np.float32)
+    moved = phi.copy()
+    moved[:, 10:22] += np.random.default_rng(0).normal(size=(5, 12))
+    g0, v0 = predict(res.params, phi)
+    g1, v1 = predict(res.params, moved)
+    np.testing.assert_array_equal(np.asarray(g0), np.asarray(g1))
+    moved[:, 0] += 1.0  # an entry that is kept does change the output
+    assert not np.allclose(np.asarray(predict(res.params, moved)[0]), np.asarray(g0))
+
+
+def test_normalize_targets_off_is_the_identity_normaliser():
+    res, ds = _train_tiny(normalize_targets=False)
+    np.testing.assert_array_equal(np.asarray(res.params.targets.mean), 0.0)
+    np.testing.assert_array_equal(np.asarray(res.params.targets.std), 1.0)
+    res_on, _ = _train_tiny()
+    y = np.concatenate([ds.g, ds.Vvv.reshape(len(ds.g), 36)], 1)
+    # on: the training split's mean (the samples not held out for validation)
+    tr = np.setdiff1d(np.arange(len(y)), np.asarray(res_on.val_index))
+    np.testing.assert_allclose(np.asarray(res_on.params.targets.mean), y[tr].mean(0),
+                               rtol=1e-9, atol=1e-9)
+
+
+def test_ablation_defaults_keep_old_fingerprints():
+    from vnqp.valuenet import TrainConfig
+
+    fp = TrainConfig().fingerprint()
+    assert "normalize_targets" not in fp["model"] and "drop_foot_positions" not in fp["model"]
+    off = TrainConfig()
+    off.model = dataclasses.replace(off.model, normalize_targets=False)
+    assert off.fingerprint()["model"]["normalize_targets"] is False
