@@ -100,11 +100,12 @@ def controller_step(gait: Gait, shoulders, x, cs: ControllerState, source: Value
 
 
 def valuenet_source(params) -> ValueSource:
-    """(g, Vvv) predicted by a trained ValueNet from φ."""
+    """(g, Vvv) predicted by a trained ValueNet from φ, in the dtype of the net's params
+    (float32 as trained; cast the params to float64 for a float64 derivative check)."""
     from vnqp.valuenet import predict
 
     def source(x, phi, cs):
-        g, Vvv = predict(params, phi.astype(jnp.float32))
+        g, Vvv = predict(params, phi)  # predict casts φ to the params' dtype
         return g.astype(x.dtype), Vvv.astype(x.dtype), cs.aux
 
     return source
