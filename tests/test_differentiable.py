@@ -37,8 +37,13 @@ def _base(robot):
                                             inertia=jnp.asarray(robot.inertia, jnp.float64)))
 
 
-def _centroidal(robot, steps=60):
-    """The centroidal loop with the tracking source (its velocity gain kv is the 'gain')."""
+@pytest.fixture(scope="module")
+def centroidal(x64):
+    """(f, θ): the centroidal loop with the tracking source (its velocity gain kv is the
+    'gain'; the impedance gains exist only in MJX), two robots, 60 control steps. One ``f``
+    for the module, so the check and the tuning share one compiled gradient."""
+    robot = solo12_constants()
+    steps = 60
     x0 = np.zeros((2, 12))
     x0[:, 2] = robot.com_height
     x0[:, 6:8] = [[0.05, -0.03], [-0.04, 0.02]]
@@ -50,9 +55,8 @@ def _centroidal(robot, steps=60):
     return f, tn.log_theta(base, ["r_xy", "r_z", "kv"])
 
 
-def test_centroidal_gradient_matches_finite_differences(x64):
-    robot = solo12_constants()
-    f, theta = _centroidal(robot)
+def test_centroidal_gradient_matches_finite_differences(centroidal):
+    f, theta = centroidal
     rows = tn.gradient_check(f, theta, ["r_xy", "r_z", "kv"], step=STEP)
     for r in rows:
         assert abs(r.autodiff) > 1e-9, r  # a real dependence, not 0 == 0
@@ -84,9 +88,8 @@ def test_valuenet_direction_gradient(x64):
     assert abs(row.autodiff) > 1e-9 and row.rel_err < RTOL, row
 
 
-def test_tuning_step_reduces_objective(x64):
-    robot = solo12_constants()
-    f, theta = _centroidal(robot)
+def test_tuning_step_reduces_objective(centroidal):
+    f, theta = centroidal
     res = tn.tune(f, theta, steps=2, learning_rate=0.05)
     assert res.objective.shape == (3,)
     assert res.objective[-1] < res.objective[0]
