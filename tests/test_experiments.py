@@ -105,11 +105,12 @@ def test_force_stats_against_hand_computed():
     f[0, :, 2] = [10.0, 11.0, 11.0, 0.0]  # FL fz; lifts off at step 3
     f[0, :, 5] = [5.0, 5.0, -1.0, -1.0]  # FR fz goes negative
     f[0, :, 3] = [0.0, 0.0, 1.0, 1.0]  # FR fx: |fx| 1 > 0.6 * fz once fz < 0
+    f[0, 0, 1] = 6.0 + 0.005  # FL fy at step 0: 0.005 N outside 0.6 * 10, within tolerance
     c = np.zeros((1, 4, 4), bool)
     c[0, :3, 0] = True
     c[0, :, 1] = True
     s = ex.force_stats(f, c, dt)
-    d1 = 1.0
+    d1 = np.sqrt(1.0 + 6.005**2)
     d2 = np.sqrt(6.0**2 + 1.0**2)
     d3 = 11.0
     assert s["mean_abs_dF"] == pytest.approx((d1 + d2 + d3) / 3)
@@ -135,9 +136,16 @@ def test_push_table_and_lowest_stable_rate():
 def test_recovered():
     log = type("L", (), {})()
     x = np.zeros((2, 100, 12))
+    x[0, -20:, 6] = 0.5 * np.where(np.arange(20) % 2, 1.0, -1.0)  # oscillates, mean 0
     x[1, -20:, 6] = 0.5  # robot 1 still moving at the end
+    x[1, -20:-10, 6] = 0.0
     log.x, log.v_cmd = x, np.zeros((2, 100, 2))
+    # window 0.2 s = 10 samples at 10 x 2 ms: robot 1's last 10 samples average 0.5 m/s
     np.testing.assert_array_equal(ex.recovered(log, 0.002, 10, window=0.2), [True, False])
+    # window 0.4 s = 20 samples: robot 1 averages 0.25 m/s, still above 0.1
+    np.testing.assert_array_equal(ex.recovered(log, 0.002, 10, window=0.4), [True, False])
+    np.testing.assert_array_equal(ex.recovered(log, 0.002, 10, window=0.4, tol=0.3),
+                                  [True, True])
 
 
 # ----------------------------------------------------------------------------- tiny runs

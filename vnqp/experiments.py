@@ -22,7 +22,7 @@ from vnqp.robot import FOOT_NAMES
 
 ANALYSES = ("tracking", "push", "obstacles", "force_smoothness", "constraints",
             "prediction_rate", "vs_boxddp", "learning_ablations", "noise_latency")
-MU = 0.6  # friction coefficient of the QP's cone (ocp.f_xy_max / ocp.fz_max)
+MU = 0.6  # friction coefficient of the QP's pyramid (vnqp.qp.ForceQPParams.mu)
 
 
 # ----------------------------------------------------------------------------- per run
@@ -46,9 +46,11 @@ def force_stats(forces, contact, dt: float, seconds: float | None = None,
     12-vector norm, as :func:`vnqp.evaluate.compute_metrics`); ``mean_abs_dF_no_switch``:
     the same over steps where no foot's scheduled contact changes (a lift-off or
     touch-down is a jump by design); ``mean_abs_F``: mean |F| over steps. Per stance
-    foot-step: ``min_fz``, ``neg_fz_fraction`` (F_z < 0) and ``cone_violation_fraction``
-    (|F_xy| > μ F_z + 1e-6 N).
+    foot-step: ``min_fz``, ``neg_fz_fraction`` (F_z < -tol) and ``cone_violation_fraction``
+    (outside the QP's friction pyramid: max(|F_x|, |F_y|) > μ F_z + tol), ``tol`` = 0.01 N
+    (the QP solver's residuals are far below it).
     """
+    tol = 0.01
     f = np.asarray(forces, np.float64)
     c = np.asarray(contact, bool)
     if seconds is not None:
@@ -57,7 +59,7 @@ def force_stats(forces, contact, dt: float, seconds: float | None = None,
     df = np.linalg.norm(np.diff(f, axis=1), axis=-1)  # [b, T-1]
     switch = np.any(c[:, 1:] != c[:, :-1], axis=-1)
     f4 = f.reshape(*f.shape[:2], 4, 3)
-    fz, fxy = f4[..., 2], np.linalg.norm(f4[..., :2], axis=-1)
+    fz, fxy = f4[..., 2], np.abs(f4[..., :2]).max(axis=-1)
     st = c
     per_foot = np.linalg.norm(np.diff(f4, axis=1), axis=-1)  # [b, T-1, 4]
     return {
@@ -70,23 +72,25 @@ def force_stats(forces, contact, dt: float, seconds: float | None = None,
                                  for i, k in enumerate(FOOT_NAMES)},
         "mean_abs_F": float(np.linalg.norm(f, axis=-1).mean()),
         "min_fz": float(fz[st].min()) if st.any() else None,
-        "neg_fz_fraction": float((fz[st] < 0).mean()) if st.any() else None,
-        "cone_violation_fraction": float((fxy[st] > mu * fz[st] + 1e-6).mean())
+        "neg_fz_fraction": float((fz[st] < -tol).mean()) if st.any() else None,
+        "cone_violation_fraction": float((fxy[st] > mu * fz[st] + tol).mean())
         if st.any() else None,
     }
 
 
-RECOVER_WINDOW = 0.5  # [s] at the end of a push run
-RECOVER_TOL = 0.15  # [m/s] mean |v - v_cmd| over that window
+RECOVER_WINDOW = 0.8  # [s] at the end of a push run: two 0.4 s gait cycles
+RECOVER_TOL = 0.1  # [m/s] |mean (v - v_cmd)| over that window
 
 
 def recovered(log, control_dt: float, log_every: int, window: float = RECOVER_WINDOW,
               tol: float = RECOVER_TOL) -> np.ndarray:
-    """[b] bool: the mean horizontal velocity error |ċ_xy − v_cmd| over the last ``window``
-    seconds of the logs (x [b, T, 12], v_cmd [b, T, 2]) is below ``tol``."""
+    """[b] bool: the horizontal velocity error ċ_xy − v_cmd averaged over the last
+    ``window`` seconds of the logs (x [b, T, 12], v_cmd [b, T, 2]) is below ``tol`` in norm.
+    The average is over whole gait cycles, so the gait's own oscillation within a cycle
+    (large in bounding) cancels and a drift or a run-away after a push does not."""
     k = max(1, int(round(window / (control_dt * log_every))))
-    err = np.linalg.norm(np.asarray(log.x)[:, -k:, 6:8] - np.asarray(log.v_cmd)[:, -k:], axis=-1)
-    return err.mean(axis=1) < tol
+    err = np.asarray(log.x)[:, -k:, 6:8] - np.asarray(log.v_cmd)[:, -k:]
+    return np.linalg.norm(err.mean(axis=1), axis=-1) < tol
 
 
 def push_table(rows: list[dict], impulses, directions: int, recovered=None) -> dict:
@@ -100,7 +104,7 @@ def push_table(rows: list[dict], impulses, directions: int, recovered=None) -> d
         ok = ok & np.asarray(recovered, bool)[:n]
     grid = ok.reshape(len(impulses), directions)
     return {"criterion": "not fallen" + ("" if recovered is None else
-                                         f" and mean |v - v_cmd| < {RECOVER_TOL} m/s over "
+                                         f" and |mean(v - v_cmd)| < {RECOVER_TOL} m/s over "
                                          f"the last {RECOVER_WINDOW} s"),
             "fall_rate": fell[:n].reshape(len(impulses), directions).mean(axis=1).tolist(),
             "impulses": [float(v) for v in impulses], "directions": directions,

@@ -10,11 +10,11 @@ eval:
   settle: 0.5
   commands: [[0.0, 0.0]]
   push_grid:
-    impulses: [0.25, 0.5, 1.0, 1.5, 2.0, 3.0]   # [N s]; Solo12 is 2.5 kg: 1 N s ~ 0.4 m/s
+    impulses: [0.0, 0.25, 0.5, 1.0, 1.5, 2.0, 3.0]  # [N s], 0: unpushed; 1 N s ~ 0.4 m/s
     directions: 8
     time: 1.0
     duration: 0.1
-  plot_robots: 48          # every robot's log (decimated) for the recovery test
+  plot_robots: 56          # every robot's log (decimated) for the recovery test
   log_every: 10
 hydra:
   sweeper:
