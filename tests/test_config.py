@@ -53,6 +53,7 @@ def test_unknown_key_and_wrong_type_fail_at_compose():
     ("gait.name=gallop", "gait.name"), ("gait.cycle=-1", "gait.cycle"),
     ("commands=[[0.9,0.0]]", "commands"), ("ocp.hessian=newton", "ocp.hessian"),
     ("ocp.fz_max=0", "ocp.fz_max"),
+    ("reference_gaits=[pace]", "reference_gaits: no committed ValueNet for 'pace'"),
 ])
 def test_bad_values_fail_naming_the_field(override, field):
     with pytest.raises(ValueError, match=field):
@@ -63,7 +64,7 @@ TINY_JOB = ["ocp.horizon_cycles=0.5", "commands=[[0.2,0.0],[0.0,-0.2]]", "data.n
             "data.long_cycles=1", "data.short_cycles=0.5", "data.sample_cycles=0.5",
             "data.cold_start_probe=8", "valuenet.epochs=3", "valuenet.model.width=16",
             "valuenet.batch_size=32", "valuenet.val_fraction=0.25", "eval_seconds=0.4",
-            "eval_exact_seconds=0.2"]
+            "eval_exact_seconds=0.2", "reference_gaits=[]"]
 
 
 def test_main_job_runs_tiny(tmp_path):

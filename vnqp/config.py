@@ -222,6 +222,9 @@ class Config:
     # Closed loop on the centroidal model after training, one robot per command:
     eval_seconds: float = 2.0  # ValueNet-fed QP at 500 Hz
     eval_exact_seconds: float = 1.0  # BoxDDP-fed QP (the reference) at 250 Hz; 0: skip
+    # Committed paper-scale ValueNets (vnqp/assets/valuenet/<gait>) the main job also runs
+    # on Solo12 in MJX for eval_seconds per command; []: skip.
+    reference_gaits: list[str] = field(default_factory=lambda: ["trot", "bound"])
     seed: int = 0
     # Commanded velocities [m/s] of the demo solves, one [vx, vy] each.
     commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0], [0.6, 0.0],
@@ -255,6 +258,12 @@ class Config:
             if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
                 raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
         self.data.validate()
+        nets = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "valuenet")
+        for g in self.reference_gaits:
+            if not os.path.isdir(os.path.join(nets, g)):
+                have = sorted(os.listdir(nets)) if os.path.isdir(nets) else []
+                raise ValueError(f"reference_gaits: no committed ValueNet for {g!r} "
+                                 f"(committed: {have})")
         if self.eval_seconds < 0 or self.eval_exact_seconds < 0:
             raise ValueError("eval_seconds and eval_exact_seconds must be >= 0, got "
                              f"{self.eval_seconds}, {self.eval_exact_seconds}")

@@ -78,9 +78,8 @@ def plot_solution(ocp, sol, v_cmd, path: str, title: str) -> None:
 
 def run(cfg: Config) -> dict:
     """The whole main job (module docstring); writes into ``cfg.out_dir``."""
-    from vnqp.data import generate
-
     from vnqp.benchmarking import environment
+    from vnqp.data import generate
 
     cfg.validate()
     timings = {}
@@ -97,6 +96,10 @@ def run(cfg: Config) -> dict:
     t0 = time.perf_counter()
     metrics["closed_loop"] = closed_loop_eval(cfg, params)
     timings["closed_loop_s"] = time.perf_counter() - t0
+    if cfg.reference_gaits:
+        t0 = time.perf_counter()
+        metrics["reference_nets"] = reference_eval(cfg)
+        timings["reference_nets_s"] = time.perf_counter() - t0
     metrics["timings"] = timings
     stats = jax.local_devices()[0].memory_stats() or {}  # (another process's: no stats)
     metrics["peak_device_bytes"] = stats.get("peak_bytes_in_use")
@@ -176,6 +179,40 @@ def closed_loop_eval(cfg: Config, params) -> dict:
 
         out["boxddp"] = table(jax.jit(jax.vmap(exact))(cmds))
     out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+COMMITTED_NETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "valuenet")
+
+
+def reference_eval(cfg: Config) -> dict:
+    """The committed paper-scale ValueNets (``vnqp/assets/valuenet/<gait>``, trained on a
+    GPU) closing the loop on Solo12 in MJX, one robot per command, ``cfg.eval_seconds`` at
+    500 Hz: the whole-body result a CPU-sized dataset cannot give. Writes each gait's
+    ``vnqp-eval`` outputs into ``<out_dir>/mjx_<gait>`` and returns their metrics."""
+    import dataclasses
+
+    from vnqp import evaluate
+    from vnqp.config import GaitConfig
+    from vnqp.valuenet import load_checkpoint
+
+    out = {}
+    for name in cfg.reference_gaits:
+        path = os.path.join(COMMITTED_NETS, name)
+        problem = load_checkpoint(path).problem or {}
+        gait = GaitConfig(name=name, cycle=problem.get("cycle", cfg.gait.cycle),
+                          stance_fraction=problem.get("stance_fraction",
+                                                      cfg.gait.stance_fraction))
+        ev = dataclasses.replace(cfg.eval, checkpoint=path, source="valuenet", sim="mjx",
+                                 seconds=cfg.eval_seconds,
+                                 commands=[list(c) for c in cfg.commands])
+        sub = dataclasses.replace(cfg, gait=gait, eval=ev,
+                                  out_dir=os.path.join(cfg.out_dir, f"mjx_{name}"))
+        m = evaluate.run(sub)
+        out[name] = {"checkpoint": path, "out_dir": sub.out_dir, "aggregate": m["aggregate"],
+                     "robots": [{k: r.get(k) for k in ("v_cmd", "velocity_rmse", "fell",
+                                                       "min_fz", "slip", "qp_failures")}
+                                for r in m["robots"]]}
     return out
 
 
@@ -268,6 +305,11 @@ def summary(metrics: dict) -> str:
                          f"{r['v_cmd'][1]:+.2f}): velocity RMSE {r['velocity_rmse']:.3f} m/s, "
                          f"CoM z [{r['height_min']:.3f}, {r['height_max']:.3f}], "
                          f"{'FELL' if r['fell'] else 'no fall'}")
+    for gait, ref in metrics.get("reference_nets", {}).items():
+        a = ref["aggregate"]
+        rmse = ", ".join(f"{r['velocity_rmse']:.3f}" for r in ref["robots"])
+        lines.append(f"MJX Solo12, committed paper-scale {gait} ValueNet: falls {a['falls']}/"
+                     f"{a['robots']}, velocity RMSE per command [{rmse}] m/s")
     return "\n".join(lines)
 
 
