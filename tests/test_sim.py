@@ -65,3 +65,30 @@ def test_closed_loop_with_exact_value_tracks_the_command(exact_loop):
     fs = f[log.contact]
     assert np.all(fs[:, 2] >= -1e-9) and np.all(fs[:, 2] <= 30 + 1e-9)
     assert np.all(np.abs(fs[:, :2]) <= 0.6 * fs[:, 2:3] + 1e-6)
+
+
+def test_committed_trot_valuenet_tracks_on_the_centroidal_model():
+    """The committed paper-scale trot ValueNet (trained and saved on a GPU, restored here on
+    the CPU) closes the loop: 3 s at 500 Hz per command, velocity RMSE after 0.5 s below
+    0.05 m/s and no fall (measured on the H200 over 10 s: 0.016-0.065 m/s; README)."""
+    import os
+
+    from vnqp.pipeline import COMMITTED_NETS
+    from vnqp.sim import valuenet_source
+    from vnqp.valuenet import load_checkpoint
+
+    ck = load_checkpoint(os.path.join(COMMITTED_NETS, "trot"))
+    assert ck.problem["gait_name"] == "trot" and ck.config.model.targets == "velocity"
+    gait = trot(cycle=ck.problem["cycle"])
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004, r=1e-3)
+    x0 = jnp.zeros(12).at[2].set(0.21)
+
+    def one(v):
+        log = rollout(gait, x0, v, valuenet_source(ck.params), qp, shoulders=SHOULDERS,
+                      mass=ROBOT.mass, inertia=ROBOT.inertia, steps=1500, control_dt=0.002)
+        return tracking_metrics(log, v, 0.002, settle=0.5)
+
+    cmds = jnp.array([[0.3, 0.0], [-0.6, 0.0], [0.0, 0.3]])
+    m = jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(cmds))
+    assert not m["fell"].any(), m
+    assert (m["velocity_rmse"] < 0.05).all(), m["velocity_rmse"]
