@@ -125,8 +125,12 @@ def test_push_table_and_lowest_stable_rate():
     rows = [{"fell": f} for f in [False, False, False, True, True, True]]
     t = ex.push_table(rows, [0.5, 1.0, 2.0], 2)
     assert t["success_rate"] == [1.0, 0.5, 0.0]
-    t = ex.push_table(rows, [0.5, 1.0, 2.0], 2, recovered=[True, False, True, True, True, True])
-    assert t["success_rate"] == [0.5, 0.5, 0.0]
+    t = ex.push_table(rows, [0.5, 1.0, 2.0], 2, errors=[0.05, 0.2, 0.0, 0.0, 0.0, 0.0])
+    assert t["success_rate"] == [0.5, 0.5, 0.0]  # 0.2 m/s > tol 0.1 (no control row)
+    # with an unpushed control row drifting 0.15 m/s, errors below 0.25 count as recovered
+    t = ex.push_table(rows, [0.0, 1.0, 2.0], 2, errors=[0.15, 0.1, 0.2, 0.3, 0.0, 0.0])
+    assert t["control_error"] == pytest.approx(0.15)
+    assert t["success_rate"] == [1.0, 0.5, 0.0]
     runs = [{"gait": "bound", "experiment": {"value_hz": hz, "falls": f}}
             for hz, f in [(500, 0), (250, 0), (125, 0), (62.5, 1), (31.25, 0)]]
     s = ex.lowest_stable_rate(runs)["bound"]

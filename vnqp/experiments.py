@@ -82,31 +82,44 @@ RECOVER_WINDOW = 0.8  # [s] at the end of a push run: two 0.4 s gait cycles
 RECOVER_TOL = 0.1  # [m/s] |mean (v - v_cmd)| over that window
 
 
-def recovered(log, control_dt: float, log_every: int, window: float = RECOVER_WINDOW,
-              tol: float = RECOVER_TOL) -> np.ndarray:
-    """[b] bool: the horizontal velocity error ċ_xy − v_cmd averaged over the last
-    ``window`` seconds of the logs (x [b, T, 12], v_cmd [b, T, 2]) is below ``tol`` in norm.
-    The average is over whole gait cycles, so the gait's own oscillation within a cycle
-    (large in bounding) cancels and a drift or a run-away after a push does not."""
+def velocity_error(log, control_dt: float, log_every: int,
+                   window: float = RECOVER_WINDOW) -> np.ndarray:
+    """[b] |mean (ċ_xy − v_cmd)| over the last ``window`` seconds of the logs (x [b, T, 12],
+    v_cmd [b, T, 2]). The average is over whole gait cycles, so the gait's own oscillation
+    within a cycle (large in bounding) cancels and a drift or a run-away does not."""
     k = max(1, int(round(window / (control_dt * log_every))))
     err = np.asarray(log.x)[:, -k:, 6:8] - np.asarray(log.v_cmd)[:, -k:]
-    return np.linalg.norm(err.mean(axis=1), axis=-1) < tol
+    return np.linalg.norm(err.mean(axis=1), axis=-1)
 
 
-def push_table(rows: list[dict], impulses, directions: int, recovered=None) -> dict:
+def recovered(log, control_dt: float, log_every: int, window: float = RECOVER_WINDOW,
+              tol: float = RECOVER_TOL) -> np.ndarray:
+    """[b] bool: :func:`velocity_error` below ``tol``."""
+    return velocity_error(log, control_dt, log_every, window) < tol
+
+
+def push_table(rows: list[dict], impulses, directions: int, errors=None,
+               tol: float = RECOVER_TOL) -> dict:
     """Success per impulse from the rows of a ``push_grid`` batch (robot i: impulse
-    ``i // directions``, direction ``i % directions``): not fallen and, where
-    ``recovered`` [B] is given, back at the command by the end (:func:`recovered`)."""
+    ``i // directions``, direction ``i % directions``): not fallen and, where ``errors``
+    [B] (:func:`velocity_error`) are given, back at the command by the end: an error below
+    ``tol`` plus the largest error of the unpushed robots (impulse 0, when in the grid), so
+    a gait that drifts on its own is judged against its own drift."""
     fell = np.asarray([bool(r["fell"]) for r in rows])
-    n = len(impulses) * directions
+    n, shape = len(impulses) * directions, (len(impulses), directions)
     ok = ~fell[:n]
-    if recovered is not None:
-        ok = ok & np.asarray(recovered, bool)[:n]
-    grid = ok.reshape(len(impulses), directions)
-    return {"criterion": "not fallen" + ("" if recovered is None else
-                                         f" and |mean(v - v_cmd)| < {RECOVER_TOL} m/s over "
-                                         f"the last {RECOVER_WINDOW} s"),
-            "fall_rate": fell[:n].reshape(len(impulses), directions).mean(axis=1).tolist(),
+    out = {"criterion": "not fallen"}
+    if errors is not None:
+        e = np.asarray(errors, np.float64)[:n]
+        ctrl = [i for i, v in enumerate(impulses) if v == 0]
+        base = float(e.reshape(shape)[ctrl].max()) if ctrl else 0.0
+        ok = ok & (e < base + tol)
+        out["criterion"] = (f"not fallen and |mean(v - v_cmd)| over the last {RECOVER_WINDOW}"
+                            f" s below {tol} m/s + the unpushed robots' {base:.3f} m/s")
+        out["velocity_error"] = e.reshape(shape).tolist()
+        out["control_error"] = base
+    grid = ok.reshape(shape)
+    return {**out, "fall_rate": fell[:n].reshape(shape).mean(axis=1).tolist(),
             "impulses": [float(v) for v in impulses], "directions": directions,
             "direction_deg": [360.0 * k / directions for k in range(directions)],
             "success_rate": grid.mean(axis=1).tolist(),
@@ -145,10 +158,10 @@ def _push(res, cfg, rows):
     if not pg.impulses:
         return {"note": "no eval.push_grid"}, {}
     ev = cfg.eval
-    rec = None
+    err = None
     if res.log.x.shape[0] >= len(rows):
-        rec = recovered(res.log, 1.0 / ev.control_hz, ev.log_every)
-    out = push_table(rows, pg.impulses, pg.directions, rec)
+        err = velocity_error(res.log, 1.0 / ev.control_hz, ev.log_every)
+    out = push_table(rows, pg.impulses, pg.directions, err)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 3))
     ax.plot(out["impulses"], out["success_rate"], "o-")
@@ -214,9 +227,9 @@ def _vs_boxddp(res, cfg, rows):
     pg = cfg.eval.push_grid
     if pg.impulses:
         ev = cfg.eval
-        rec = (recovered(res.log, 1.0 / ev.control_hz, ev.log_every)
+        err = (velocity_error(res.log, 1.0 / ev.control_hz, ev.log_every)
                if res.log.x.shape[0] >= len(rows) else None)
-        out["push"] = push_table(rows, pg.impulses, pg.directions, rec)
+        out["push"] = push_table(rows, pg.impulses, pg.directions, err)
     return out, {}
 
 
@@ -228,8 +241,9 @@ def _noise_latency(res, cfg, rows):
 
 def training_run_info(checkpoint: str | None) -> dict:
     """What a checkpoint's training run (the directory holding ``checkpoints/``) records:
-    its Hydra overrides, ``train_data`` and ValueNet model config (``.hydra/config.yaml``)
-    and validation metrics (``valuenet/summary.json``); empty where absent."""
+    its Hydra overrides, ``train_data`` and ValueNet model config (``.hydra/config.yaml``),
+    the dataset's value Hessian (its manifest) and validation metrics
+    (``valuenet/summary.json``); empty where absent."""
     import yaml
 
     if not checkpoint:
@@ -244,6 +258,11 @@ def training_run_info(checkpoint: str | None) -> dict:
         c = yaml.safe_load(open(cf))
         out["model"] = c.get("valuenet", {}).get("model")
         out["train_data"] = c.get("train_data")
+        man = os.path.join(str(out["train_data"]), "manifest.json")
+        if out["train_data"] and os.path.exists(man):
+            d = json.load(open(man))["config"]
+            out["hessian"] = d.get("data", {}).get("hessian")
+            out["gait"] = d.get("problem", {}).get("gait_name")
     sm = os.path.join(run, "valuenet", "summary.json")
     if os.path.exists(sm):
         s = json.load(open(sm))
@@ -438,12 +457,19 @@ def claims(groups: dict[str, list[dict]]) -> list[dict]:
         small = [sr for imp, sr in zip(s["impulses"], s["success_rate"], strict=True)
                  if imp <= PUSH_TEST_IMPULSE + 1e-9]
         ok = bool(small) and min(small) == 1.0
+        nofall = None
+        for imp, fr in zip(s["impulses"], s["fall_rate"], strict=True):
+            if fr > 0:
+                break
+            nofall = imp
         add(f"2 push ({g})", "robot stays stable under random manual pushes (real robot, "
-            "qualitative)", f"all {s['directions']} directions survived up to "
+            "qualitative)", f"no fall in any of {s['directions']} directions up to "
+            f"{_fmt(nofall, 'g')} N s; success (recovered) up to "
             f"{_fmt(s['max_full_success'], 'g')} N s; success at "
             + ", ".join(f"{i:g}: {sr:.0%}" for i, sr in zip(s["impulses"], s["success_rate"],
                                                               strict=True)),
-            ("yes" if ok else "no") + f" (criterion: every push <= {PUSH_TEST_IMPULSE:g} N s)")
+            ("yes" if ok else "no") + f" (criterion: every push <= {PUSH_TEST_IMPULSE:g} N s "
+            "survived and recovered)")
     if "obstacles" in groups:
         for r in groups["obstacles"]:
             add(f"3 obstacles ({r['gait']})", "stable over 2.5 cm obstacles",
@@ -504,4 +530,34 @@ def claims(groups: dict[str, list[dict]]) -> list[dict]:
             f"{r['aggregate']['falls']}/{r['aggregate']['robots']}, "
             f"{_fmt(t.get('ms_per_control_step'), '.2f')} ms per control step "
             f"({t.get('robots')} robots batched)", "-")
+    abl = groups.get("learning_ablations", [])
+    for hess in sorted({str(r["experiment"].get("training", {}).get("hessian")) for r in abl}):
+        by = {}
+        for r in abl:
+            t = r["experiment"].get("training", {})
+            m = t.get("model") or {}
+            if str(t.get("hessian")) == hess and not m.get("drop_foot_positions"):
+                by[bool(m.get("normalize_targets", True))] = (t.get("qp_force_mean_abs_N"),
+                                                              r["aggregate"]["falls"],
+                                                              r["aggregate"]["robots"])
+        if True in by and False in by and by[True][0] is not None and by[False][0] is not None:
+            (e1, f1, n1), (e0, f0, n0) = by[True], by[False]
+            add(f"8 target normalisation ({hess} Hessian)", "normalising the predicted "
+                "gradient and Hessian (zero mean, unit variance) mediates the QP's "
+                "sensitivity to small prediction errors",
+                f"QP force error vs true targets {e1:.2f} N normalised vs {e0:.2f} N not; "
+                f"closed loop falls {f1}/{n1} vs {f0}/{n0}",
+                ("yes (offline QP forces)" if e1 < e0 else "no")
+                + ("; closed loop inconclusive (both fail at this data scale)"
+                   if f1 == n1 and f0 == n0 else ""))
+    for r in abl:
+        t = r["experiment"].get("training", {})
+        m = t.get("model") or {}
+        if m.get("normalize_targets", True):
+            add(f"8 ablation ({t.get('hessian')} Hessian, foot positions "
+                f"{'dropped' if m.get('drop_foot_positions') else 'kept'})",
+                "(beyond the paper)", f"QP force error {_fmt(t.get('qp_force_mean_abs_N'), '.2f')}"
+                f" N, val L1 {_fmt(t.get('val_l1'))}, closed-loop falls "
+                f"{r['aggregate']['falls']}/{r['aggregate']['robots']} ({t.get('samples')} "
+                "training samples)", "-")
     return rows
