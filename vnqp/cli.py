@@ -109,10 +109,6 @@ def datagen() -> None:
     _datagen()
 
 
-if __name__ == "__main__":
-    main()
-
-
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _train(cfg: DictConfig) -> None:
     from vnqp import pipeline
@@ -148,3 +144,7 @@ def evaluate() -> None:
     if not any(a.startswith("hydra.job.name=") for a in sys.argv[1:]):
         sys.argv.append("hydra.job.name=vnqp-eval")
     _evaluate()
+
+
+if __name__ == "__main__":  # python -m vnqp.cli (the main job)
+    main()
