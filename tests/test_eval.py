@@ -279,6 +279,29 @@ def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
                                np.mean(np.asarray(m["velocity_rmse"])[[0, 2]]), rtol=1e-6)
 
 
+def test_cycle_averaged_velocity_error_closed_form():
+    """A velocity that oscillates within each cycle around command + offset: the per-cycle
+    RMSE is |offset| (the oscillation averages out over a whole cycle), the plain RMSE is
+    sqrt(offset² + A²/2); a run shorter than settle + one cycle gives NaN."""
+    dt, cycle, T = 0.002, 0.2, 600  # three cycles of 100 steps
+    t = np.arange(T) * dt
+    off, A = np.array([0.03, -0.04]), 0.2
+    x = np.zeros((1, T, 12))
+    x[0, :, 2] = 0.21
+    x[0, :, 6:8] = 0.3 + off + A * np.sin(2 * np.pi * t / cycle)[:, None] * np.array([1, 0])
+    with jax.enable_x64(True):
+        log = evaluate.EvalLog(x=jnp.asarray(x), v_cmd=jnp.full((1, T, 2), 0.3),
+                               forces=jnp.zeros((1, T, 12)),
+                               contact=jnp.ones((1, T, 4), bool),
+                               qp_status=jnp.zeros((1, T), jnp.int32))
+        m = evaluate.compute_metrics(log, dt, 0.2, cycle)
+    assert float(m["velocity_rmse_cycle"][0]) == pytest.approx(np.linalg.norm(off), rel=1e-9)
+    assert float(m["velocity_rmse"][0]) == pytest.approx(
+        np.sqrt(off @ off + A**2 / 2), rel=1e-9)
+    m = evaluate.compute_metrics(log, dt, 1.1, cycle)
+    assert np.isnan(np.asarray(m["velocity_rmse_cycle"][0]))
+
+
 # ----------------------------------------------------------------------------- rendering
 
 

@@ -34,7 +34,8 @@ res = {}
 for x64 in (False, True):
     with jax.enable_x64(x64):
         for d in (1, 2):
-            cfg = TrainConfig(model=ValueNetConfig(targets="g", width=16, depth=2), epochs=6, batch_size=32,
+            cfg = TrainConfig(model=ValueNetConfig(targets="g", width=16, depth=2), epochs=6,
+                              batch_size=32,
                               learning_rate=1e-3, log_every=0, devices=d)
             r = train(cfg, ds)
             tag = f"{'f64' if x64 else 'f32'}_d{d}"

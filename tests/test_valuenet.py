@@ -165,7 +165,8 @@ def test_velocity_targets_round_trip_and_reject_indefinite_vvv():
 def learned(tmp_path_factory):
     ds = synthetic_dataset(200, 50, feature_dim=8, seed=0)
     log = tmp_path_factory.mktemp("learned") / "log"
-    cfg = TrainConfig(model=ValueNetConfig(targets="g", width=64, depth=2), epochs=40, learning_rate=1e-3,
+    cfg = TrainConfig(model=ValueNetConfig(targets="g", width=64, depth=2), epochs=40,
+                      learning_rate=1e-3,
                       val_fraction=0.2, log_every=0, log_dir=str(log))
     return ds, cfg, train(cfg, ds)
 

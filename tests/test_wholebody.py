@@ -363,3 +363,16 @@ def test_estimate_latency_and_noise(sim):
     err = noisy - true
     assert abs(err.mean()) < 3 * sigma / np.sqrt(err.size)
     assert err.std() == pytest.approx(sigma, rel=0.1)
+
+
+def test_cycle_averaged_tracking_matches_the_log(closed_loop):
+    """velocity_rmse_cycle: RMS over windows of one gait cycle (from the settling time) of
+    the window-mean velocity error; with 1 s, settle 0.5 s and a 0.4 s cycle there is one
+    window, [0.5, 0.9) s. Reference: the same mean from the log (every 5th step)."""
+    log, m, _ = closed_loop
+    win = (log.t >= 0.5 - 1e-9) & (log.t < 0.9 - 1e-9)
+    for i in (0, 1):
+        e = (log.x[i, win, 6:8] - log.v_cmd[i, win]).mean(axis=0)
+        assert m["velocity_rmse_cycle"][i] == pytest.approx(np.linalg.norm(e), rel=0.1,
+                                                            abs=2e-3)
+    assert m["velocity_rmse_cycle"][1] <= m["velocity_rmse"][1] + 1e-6  # a mean's error

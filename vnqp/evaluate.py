@@ -262,11 +262,23 @@ def simulate_centroidal(spec: LoopSpec, scenario: Scenario, source, qp: ForceQPP
 # ----------------------------------------------------------------------------- metrics
 
 
-def compute_metrics(log: EvalLog, control_dt: float, settle: float) -> dict:
-    """Per-robot metrics [B] from full-rate logs [B, T, ...] (module docstring)."""
+def compute_metrics(log: EvalLog, control_dt: float, settle: float,
+                    cycle: float | None = None) -> dict:
+    """Per-robot metrics [B] from full-rate logs [B, T, ...] (module docstring).
+
+    ``cycle`` [s]: the gait cycle; adds ``velocity_rmse_cycle``, the RMS over windows of one
+    cycle from ``settle`` on of the window-mean velocity error (NaN without a whole window),
+    as :func:`vnqp.sim.mjx_loop.metrics` does."""
     x, T = log.x, log.x.shape[1]
     k = min(int(round(settle / control_dt)), T - 1)
     err = x[:, k:, 6:8] - log.v_cmd[:, k:]
+    cyc = jnp.full(x.shape[0], jnp.nan, x.dtype)
+    if cycle:
+        w = int(round(cycle / control_dt))
+        n_w = err.shape[1] // w
+        if n_w:
+            e = err[:, :n_w * w].reshape(err.shape[0], n_w, w, 2).mean(axis=2)
+            cyc = jnp.sqrt(jnp.mean(jnp.sum(e**2, axis=-1), axis=-1))
     finite = jnp.all(jnp.isfinite(x), axis=-1)  # [B, T]
     down = (x[..., 2] < FALL_HEIGHT) | (jnp.abs(x[..., 3]) > FALL_TILT) | (
         jnp.abs(x[..., 4]) > FALL_TILT) | ~finite
@@ -275,6 +287,7 @@ def compute_metrics(log: EvalLog, control_dt: float, settle: float) -> dict:
     df = jnp.linalg.norm(jnp.diff(log.forces, axis=1), axis=-1)
     m = {
         "velocity_rmse": jnp.sqrt(jnp.mean(jnp.sum(err**2, axis=-1), axis=-1)),
+        "velocity_rmse_cycle": cyc,
         "fell": jnp.any(down, axis=1),
         "fall_time": jnp.min(jnp.where(down, t, jnp.inf), axis=1),
         "height_min": jnp.min(x[..., 2], axis=1),
@@ -287,7 +300,8 @@ def compute_metrics(log: EvalLog, control_dt: float, settle: float) -> dict:
     return m
 
 
-PER_ROBOT_KEYS = ("velocity_rmse", "fell", "fall_time", "height_min", "height_max", "min_fz",
+PER_ROBOT_KEYS = ("velocity_rmse", "velocity_rmse_cycle", "fell", "fall_time", "height_min",
+                  "height_max", "min_fz",
                   "mean_force_change", "qp_failures", "nonfinite", "slip",
                   "torque_saturation")
 
@@ -328,6 +342,9 @@ def tabulate(per_robot: dict, ev: EvalConfig, steps: int) -> tuple[list[dict], d
            "velocity_rmse_mean": _finite(np.mean, rmse),
            "velocity_rmse_max": _finite(np.max, rmse),
            "velocity_rmse_mean_standing": _finite(np.mean, rmse[up]),
+           "velocity_rmse_cycle_mean_standing": _finite(
+               np.mean, np.asarray(m["velocity_rmse_cycle"], float)[up])
+           if "velocity_rmse_cycle" in m else None,
            "min_fz": _finite(np.min, m["min_fz"]),
            "mean_force_change": _finite(np.mean, m["mean_force_change"])
            if "mean_force_change" in m else None,
@@ -509,7 +526,7 @@ def make_runner(cfg: Config):
         log = simulate_centroidal(spec, sc, source, qp, aux0, shoulders=robot.nominal_feet,
                                   mass=robot.mass, inertia=robot.inertia)
         sub = jax.tree.map(lambda a: a[:ev.plot_robots, ::ev.log_every], log)
-        return compute_metrics(log, spec.control_dt, ev.settle), sub
+        return compute_metrics(log, spec.control_dt, ev.settle, float(spec.gait.cycle)), sub
 
     return jax.jit(run)
 
@@ -606,7 +623,8 @@ def run_mjx(cfg: Config, spec: LoopSpec, sc: Scenario, source, warm, qp, n_plot:
     res = jax.block_until_ready(fn(msc, aux0))
     timing = _time_repeats(lambda: fn(msc, aux0), ev)
     m = mjx_loop.metrics(res)
-    out = {"velocity_rmse": m["velocity_rmse"], "fell": m["fell"] | m["failed"],
+    out = {"velocity_rmse": m["velocity_rmse"], "velocity_rmse_cycle": m["velocity_rmse_cycle"],
+           "fell": m["fell"] | m["failed"],
            "height_min": m["height_min"], "height_max": m["height_max"],
            "min_fz": m["min_fz_stance"], "qp_failures": m["qp_failures"],
            "nonfinite": m["failed"], "slip": m["slip_distance"],
@@ -740,13 +758,15 @@ def summary(metrics: dict) -> str:
     lines = [f"{metrics['gait']} / {metrics['source']} on {metrics['sim']}: {a['robots']} "
              f"robots, {metrics['seconds']} s at {metrics['control_hz']:g} Hz (value "
              f"{metrics['value_hz']:g} Hz), seed {metrics['seed']}",
-             f"{'robot':>5} {'v_cmd':>14} {'vel RMSE':>9} {'fell':>5} {'min Fz':>8} "
+             f"{'robot':>5} {'v_cmd':>14} {'vel RMSE':>9} {'per cycle':>9} {'fell':>5} "
+             f"{'min Fz':>8} "
              f"{'QP fail':>7} {'slip':>7} {'τ sat':>6}"]
     for r in metrics["robots"][:16]:
         v = r["v_cmd"]
         cmd = (f"schedule ({len(v)})" if isinstance(v[0], list)
                else f"({v[0]:+.2f}, {v[1]:+.2f})")
         lines.append(f"{r['robot']:>5} {cmd:>14} {fmt(r['velocity_rmse']):>9} "
+                     f"{fmt(r.get('velocity_rmse_cycle')):>9} "
                      f"{'yes' if r['fell'] else 'no':>5} {fmt(r['min_fz'], '.2f'):>8} "
                      f"{r['qp_failures']:>7} {fmt(r['slip']):>7} "
                      f"{fmt(r['torque_saturation'], '.2f'):>6}")

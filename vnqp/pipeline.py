@@ -210,7 +210,8 @@ def reference_eval(cfg: Config) -> dict:
                                   out_dir=os.path.join(cfg.out_dir, f"mjx_{name}"))
         m = evaluate.run(sub)
         out[name] = {"checkpoint": path, "out_dir": sub.out_dir, "aggregate": m["aggregate"],
-                     "robots": [{k: r.get(k) for k in ("v_cmd", "velocity_rmse", "fell",
+                     "robots": [{k: r.get(k) for k in ("v_cmd", "velocity_rmse",
+                                                       "velocity_rmse_cycle", "fell",
                                                        "min_fz", "slip", "qp_failures")}
                                 for r in m["robots"]]}
     return out
@@ -307,9 +308,12 @@ def summary(metrics: dict) -> str:
                          f"{'FELL' if r['fell'] else 'no fall'}")
     for gait, ref in metrics.get("reference_nets", {}).items():
         a = ref["aggregate"]
-        rmse = ", ".join(f"{r['velocity_rmse']:.3f}" for r in ref["robots"])
+        fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
+        rmse = ", ".join(fmt(r["velocity_rmse"]) for r in ref["robots"])
+        cyc = ", ".join(fmt(r["velocity_rmse_cycle"]) for r in ref["robots"])
         lines.append(f"MJX Solo12, committed paper-scale {gait} ValueNet: falls {a['falls']}/"
-                     f"{a['robots']}, velocity RMSE per command [{rmse}] m/s")
+                     f"{a['robots']}, velocity RMSE per command [{rmse}] m/s, per-cycle "
+                     f"mean [{cyc}] m/s")
     return "\n".join(lines)
 
 

@@ -151,7 +151,9 @@ class Accumulators(NamedTuple):
     stance [m] (∫ |sole velocity_xy| dt, rolling excluded); saturated: count of clipped
     joint torques; steps: control steps;
     qp_failures: steps with a non-accurate QP status; height_min / height_max: CoM z;
-    prev_contact [4]: last step's contact flags.
+    prev_contact [4]: last step's contact flags; cyc_err [2], cyc_n: the velocity error
+    summed over the current window of one gait cycle after ``settle``, and its steps;
+    cyc_sq, cyc_count: Σ |window-mean error|² over completed windows, and their count.
     """
 
     sq_err: jax.Array
@@ -166,6 +168,10 @@ class Accumulators(NamedTuple):
     height_min: jax.Array
     height_max: jax.Array
     prev_contact: jax.Array
+    cyc_err: jax.Array
+    cyc_n: jax.Array
+    cyc_sq: jax.Array
+    cyc_count: jax.Array
 
 
 class RolloutResult(NamedTuple):
@@ -214,6 +220,7 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
         raise ValueError(f"control_dt {params.control_dt} must be a multiple of the physics "
                          f"step {sim.timestep}")
     n_log = int(round(config.duration / params.control_dt)) // config.log_every
+    cycle_steps = int(round(float(gait.cycle) / params.control_dt))  # velocity-window length
     if n_log < 1:
         raise ValueError("duration shorter than one log interval")
     if shoulders is None:
@@ -235,7 +242,8 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
         inf = jnp.asarray(jnp.inf, dtype)
         zero = jnp.zeros((), dtype)
         acc = Accumulators(zero, zero, jnp.zeros((), bool), ~finite, inf, jnp.zeros(4, dtype),
-                           zero, zero, zero, inf, -inf, ws.cl.contact)
+                           zero, zero, zero, inf, -inf, ws.cl.contact, jnp.zeros(2, dtype),
+                           zero, zero, zero)
         return d, ws, acc
 
     def robot_step(d: mjx.Data, ws: WholeBodyState, acc: Accumulators, sc: Scenario, step):
@@ -261,7 +269,14 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
         # Accumulators (from the state the controller saw and the command it followed).
         x = kin.x
         track = (t >= config.settle) & ~failed
-        err = jnp.sum((x[6:8] - v_cmd) ** 2)
+        e = x[6:8] - v_cmd
+        err = jnp.sum(e**2)
+        cyc_err = acc.cyc_err + jnp.where(track, e, 0.0)
+        cyc_n = acc.cyc_n + track.astype(dtype)
+        close = cyc_n >= cycle_steps
+        cyc_sq = acc.cyc_sq + jnp.where(close, jnp.sum((cyc_err / cycle_steps) ** 2), 0.0)
+        cyc_count = acc.cyc_count + close.astype(dtype)
+        cyc_err, cyc_n = jnp.where(close, 0.0, cyc_err), jnp.where(close, 0.0, cyc_n)
         fell = acc.fell | ~failed & ((x[2] < config.fall_height)
                                      | jnp.any(jnp.abs(x[3:5]) > config.fall_tilt))
         fz = jnp.where(info.contact, info.forces[:, 2], jnp.inf)
@@ -277,7 +292,7 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
             acc.steps + 1, acc.qp_failures + (~QPStatus.accurate(info.qp_status)).astype(dtype),
             jnp.minimum(acc.height_min, jnp.where(live, x[2], jnp.inf)),
             jnp.maximum(acc.height_max, jnp.where(live, x[2], -jnp.inf)),
-            info.contact)
+            info.contact, cyc_err, cyc_n, cyc_sq, cyc_count)
         rec = dict(x=x, com=x[:3], base_vel=kin.base_vel, v_cmd=v_cmd, forces_cmd=info.forces,
                    forces_meas=f_meas, contact=info.contact, contact_meas=f_meas[:, 2] > 0,
                    foot_pos=kin.foot_pos, foot_des=info.foot_des, tau=tau,
@@ -332,10 +347,15 @@ def metrics(result: RolloutResult) -> dict:
     feet), slip_distance [m] (∫ |horizontal velocity of the sole point| dt over the control
     steps a foot is in scheduled stance (this step and the last), summed over feet),
     torque_saturation (fraction of joint-steps clipped), qp_failures (count),
-    height_min, height_max [m]."""
+    height_min, height_max [m], velocity_rmse_cycle [m/s] (RMS over windows of one gait
+    cycle, from the settling time on, of the window-mean velocity error: the tracking
+    measure for gaits that oscillate within a cycle, like bounding; NaN before the first
+    complete window)."""
     a = jax.tree.map(np.asarray, result.acc)
     return {
         "velocity_rmse": np.sqrt(a.sq_err / np.maximum(a.n_err, 1)),
+        "velocity_rmse_cycle": np.where(a.cyc_count > 0,
+                                        np.sqrt(a.cyc_sq / np.maximum(a.cyc_count, 1)), np.nan),
         "fell": a.fell,
         "failed": a.failed,
         "min_fz_stance": a.min_fz,
