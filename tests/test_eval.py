@@ -295,11 +295,11 @@ def test_cycle_averaged_velocity_error_closed_form():
                                contact=jnp.ones((1, T, 4), bool),
                                qp_status=jnp.zeros((1, T), jnp.int32))
         m = evaluate.compute_metrics(log, dt, 0.2, cycle)
+        short = evaluate.compute_metrics(log, dt, 1.1, cycle)
     assert float(m["velocity_rmse_cycle"][0]) == pytest.approx(np.linalg.norm(off), rel=1e-9)
     assert float(m["velocity_rmse"][0]) == pytest.approx(
         np.sqrt(off @ off + A**2 / 2), rel=1e-9)
-    m = evaluate.compute_metrics(log, dt, 1.1, cycle)
-    assert np.isnan(np.asarray(m["velocity_rmse_cycle"][0]))
+    assert np.isnan(np.asarray(short["velocity_rmse_cycle"][0]))
 
 
 # ----------------------------------------------------------------------------- rendering
