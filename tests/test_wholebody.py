@@ -376,3 +376,56 @@ def test_cycle_averaged_tracking_matches_the_log(closed_loop):
         assert m["velocity_rmse_cycle"][i] == pytest.approx(np.linalg.norm(e), rel=0.1,
                                                             abs=2e-3)
     assert m["velocity_rmse_cycle"][1] <= m["velocity_rmse"][1] + 1e-6  # a mean's error
+
+
+@pytest.mark.slow  # ~2 min: a second model's collision layout and a float64 mjx.forward
+def test_feet_on_obstacles_measure_the_terrain_force_like_mujoco_c():
+    """With a box under the FL foot (top level with the floor) and one far away, every foot
+    keeps all its terrain contacts, and the measured force on each foot (summed over the
+    floor and the box, sign by geom order) equals MuJoCo C's contact forces once the robot
+    has settled under a joint PD hold (float64, 1e-6 of the weight)."""
+    from mujoco import mjx
+
+    from vnqp.robot import MJCF_PATH
+    from vnqp.sim.mjx_loop import measured_foot_forces
+
+    mj0 = load_model()
+    d0 = mujoco.MjData(mj0)
+    mujoco.mj_resetDataKeyframe(mj0, d0, mj0.key("standing").id)
+    mujoco.mj_forward(mj0, d0)
+    fl = d0.site_xpos[mj0.site(FOOT_SITES[0]).id].copy()
+    spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    floor = spec.geom("floor")
+    for name, pos in (("under_fl", [fl[0], fl[1], -0.01]), ("far", [1.0, 0.0, 0.0125])):
+        spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos,
+                                size=[0.03, 0.03, 0.01 if name == "under_fl" else 0.0125],
+                                contype=floor.contype, conaffinity=floor.conaffinity,
+                                condim=floor.condim, friction=floor.friction)
+    mj = spec.compile()
+    with jax.enable_x64(True):
+        sim_o = load_mjx_model(mj)
+        assert all(len(c) == 3 for c in sim_o.foot_contacts)  # floor and both boxes
+        d = mujoco.MjData(mj)
+        mujoco.mj_resetDataKeyframe(mj, d, mj.key("standing").id)
+        q_des = d.qpos[7:].copy()
+        for _ in range(300):  # settle onto the terrain under a joint PD hold (0.3 s)
+            d.ctrl[:] = 5.0 * (q_des - d.qpos[7:]) - 0.1 * d.qvel[6:]
+            mujoco.mj_step(mj, d)
+        mujoco.mj_forward(mj, d)
+        dx = mjx.forward(sim_o.mx, mjx.put_data(mj, d))
+        got = np.asarray(measured_foot_forces(sim_o, dx))
+    ref = np.zeros((4, 3))
+    for i in range(d.ncon):
+        c = d.contact[i]
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(mj, d, i, f6)
+        world = c.frame.reshape(3, 3).T @ f6[:3]  # on geom2, from geom1
+        for k, leg in enumerate(("FL", "FR", "HL", "HR")):
+            gid = mj.geom(f"{leg}_foot").id
+            if c.geom2 == gid:
+                ref[k] += world
+            elif c.geom1 == gid:
+                ref[k] -= world
+    weight = float(mj.body_mass.sum()) * 9.81
+    assert ref[0, 2] > 0.01 * weight  # the FL foot does press on the floor and the box
+    np.testing.assert_allclose(got, ref, atol=1e-6 * weight)

@@ -192,10 +192,12 @@ def push_at(start, duration, force, t):
 
 
 def measured_foot_forces(sim: SimModel, d: mjx.Data):
-    """[4, 3] world contact force of the floor on each foot sphere (from ``d``'s last
-    constraint solve). MuJoCo's contact force acts on geom2 from geom1, its normal pointing
-    from geom1 to geom2; the floor (geom 0) is geom1 here."""
-    rows = [contact_force(sim.mx, d, i, to_world_frame=True)[:3] for i in sim.foot_contacts]
+    """[4, 3] world contact force of the terrain (floor and obstacles) on each foot sphere,
+    from ``d``'s last constraint solve: the sum over the foot's terrain contacts. MuJoCo's
+    contact force acts on geom2 from geom1 (normal from geom1 to geom2), hence the sign
+    stored with each contact (:class:`vnqp.sim.wholebody.SimModel`)."""
+    rows = [sum(sign * contact_force(sim.mx, d, i, to_world_frame=True)[:3]
+                for i, sign in foot) for foot in sim.foot_contacts]
     return jnp.stack(rows)
 
 

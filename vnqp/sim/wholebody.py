@@ -50,9 +50,11 @@ class SimModel:
     Attributes:
       mx: ``mjx.Model``. mj: the ``mujoco.MjModel`` it was put from (static).
       base_body: base body id. foot_bodies: [4] body ids holding the foot sites.
-      foot_sites: [4] site ids. foot_contacts: [4] indices of the foot-floor contacts in
-        MJX's contact list. foot_radius: foot sphere radius [m]. substeps: none here; the
-        physics step is ``mj.opt.timestep``.
+      foot_sites: [4] site ids. foot_contacts: per foot, the (index in MJX's contact list,
+        sign) of every contact between that foot and the terrain (the floor, and any
+        obstacle boxes); sign +1 where the foot is the contact's geom2 (MuJoCo's force acts
+        on geom2), −1 where it is geom1. foot_radius: foot sphere radius [m]. substeps: none
+        here; the physics step is ``mj.opt.timestep``.
     """
 
     mx: mjx.Model
@@ -84,12 +86,20 @@ def load_mjx_model(mj: mujoco.MjModel | None = None, *, iterations: int | None =
     geom = np.asarray(jax.jit(lambda d: mjx.collision(mx, d)._impl.contact.geom)(
         mjx.make_data(mx)))
     contacts = []
+    terrain = {int(g) for g in range(mj.ngeom) if mj.geom_bodyid[g] == 0}  # static geoms
     for leg in FOOT_NAMES:
         gid = mj.geom(f"{leg}_foot").id
         rows = np.nonzero((geom == gid).any(axis=1))[0]
-        if len(rows) != 1 or geom[rows[0], 1] != gid:
-            raise ValueError(f"expected one contact (floor, {leg}_foot), got {geom[rows]}")
-        contacts.append(int(rows[0]))
+        pairs = []
+        for r in rows:
+            other = int(geom[r, 0] if geom[r, 1] == gid else geom[r, 1])
+            if other not in terrain:
+                raise ValueError(f"{leg}_foot has a contact with geom {other} "
+                                 f"({mj.geom(other).name!r}), which is not terrain")
+            pairs.append((int(r), 1.0 if geom[r, 1] == gid else -1.0))
+        if mj.geom("floor").id not in {int(geom[r].sum() - gid) for r in rows}:
+            raise ValueError(f"no contact between the floor and {leg}_foot in the model")
+        contacts.append(tuple(pairs))
     sites = tuple(mj.site(s).id for s in FOOT_SITES)
     return SimModel(
         mx=mx, mj=mj, base_body=mj.body("base_link").id,
