@@ -35,6 +35,20 @@ from vnqp.valuenet import load_checkpoint  # noqa: E402
 ASSETS = Path(__file__).resolve().parents[1] / "vnqp" / "assets" / "valuenet"
 
 
+
+def _tuning_record(a, checks, t_check, res, t_tune, theta0, f_held, before, after) -> dict:
+    """The gradient-check, tuning-curve and held-out parts of a section's JSON record."""
+    return {
+        "gradient_check": checks, "check_seconds": t_check,
+        "tuning": {"objective": res.objective.tolist(), "grad_norm": res.grad_norm.tolist(),
+                   "theta_before": tn.physical(theta0), "theta_after": tn.physical(res.theta),
+                   "seconds": t_tune},
+        "held_out": {"objective_before": float(f_held(theta0)),
+                     "objective_after": float(f_held(res.theta)),
+                     "eval_duration_s": a.eval_duration, "eval_settle_s": a.eval_settle,
+                     "before": before, "after": after},
+    }
+
 def commands(n, seed, vmax):
     """n commands [n, 2] uniform in the disk of radius vmax, and initial CoM-velocity
     perturbations [n, 3] (±0.1 m/s horizontal, ±0.05 vertical)."""
@@ -104,14 +118,7 @@ def run_centroidal(a, robot, params, base, train, held):
         "task": {"gait": a.gait, "horizon_s": a.horizon, "settle_s": a.settle,
                  "smooth_weight": a.smooth_weight, "parameters": names + (
                      ["net"] if a.tune_net else [])},
-        "gradient_check": checks, "check_seconds": t_check,
-        "tuning": {"objective": res.objective.tolist(), "grad_norm": res.grad_norm.tolist(),
-                   "theta_before": tn.physical(theta0), "theta_after": tn.physical(res.theta),
-                   "seconds": t_tune},
-        "held_out": {"objective_before": float(f_held(theta0)),
-                     "objective_after": float(f_held(res.theta)),
-                     "eval_duration_s": a.eval_duration, "eval_settle_s": a.eval_settle,
-                     "before": before, "after": after},
+        **_tuning_record(a, checks, t_check, res, t_tune, theta0, f_held, before, after),
     }
 
 
@@ -150,14 +157,8 @@ def run_mjx(a, robot, params, base, train, held):
                  "mjx_solver": {"iterations": int(sim.mj.opt.iterations),
                                 "ls_iterations": int(sim.mj.opt.ls_iterations),
                                 "timestep": sim.timestep}},
-        "gradient_check": checks, "check_seconds": t_check,
-        "tuning": {"objective": res.objective.tolist(), "grad_norm": res.grad_norm.tolist(),
-                   "theta_before": tn.physical(theta0), "theta_after": tn.physical(res.theta),
-                   "seconds": t_tune},
-        "held_out": {"objective_before": float(f_held(theta0)),
-                     "objective_after": float(f_held(res.theta)),
-                     "eval_duration_s": a.eval_duration, "eval_settle_s": a.eval_settle,
-                     "before": metrics_of(theta0), "after": metrics_of(res.theta)},
+        **_tuning_record(a, checks, t_check, res, t_tune, theta0, f_held,
+                         metrics_of(theta0), metrics_of(res.theta)),
     }
 
 
