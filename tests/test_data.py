@@ -65,13 +65,17 @@ def test_warm_start_reduces_iterations(tiny):
 
 def test_targets_match_direct_solve(tiny):
     """Rebuild sampled short problems from the public API, solve cold, recompute targets."""
+    _check_against_direct_solves(tiny, TINY, 4)
+
+
+def _check_against_direct_solves(tiny, cfg, n):
     rng = np.random.default_rng(0)
-    Tl, Ts = PROBLEM.knots(TINY.long_cycles), PROBLEM.knots(TINY.short_cycles)
+    Tl, Ts = PROBLEM.knots(cfg.long_cycles), PROBLEM.knots(cfg.short_cycles)
     from vnqp.data import sample_long
 
-    x0_long, v_long = sample_long(TINY, PROBLEM)
+    x0_long, v_long = sample_long(cfg, PROBLEM)
     with jax.enable_x64(True):
-        for i in rng.choice(len(tiny), 4, replace=False):
+        for i in rng.choice(len(tiny), n, replace=False):
             j, t = int(tiny.traj_id[i]), int(tiny.knot[i])
             long = make_problem(trot(), jnp.asarray(x0_long[j]), jnp.asarray(v_long[j]), Tl)
             sched = contact_schedule(trot(), 0.0, Tl, 0.004)
@@ -101,6 +105,41 @@ def test_deterministic_for_fixed_seed(tiny):
         np.testing.assert_array_equal(a, getattr(again, name), err_msg=name)
     other = generate(dataclasses.replace(TINY, seed=8), PROBLEM, log=_quiet)
     assert not np.allclose(other.x0[:5], tiny.x0[:5])
+
+
+def test_perturbed_starts(tiny):
+    """perturb_*: short problems start at the long state plus a bounded offset (a different
+    one per knot); their targets are still those of a direct solve from that start."""
+    lim = np.repeat([0.01, 0.05, 0.1, 0.2], 3)
+    cfg = dataclasses.replace(TINY, perturb_pos=0.01, perturb_angle=0.05, perturb_vel=0.1,
+                              perturb_omega=0.2, cold_start_probe=0)
+    pert = generate(cfg, PROBLEM, log=_quiet)
+    assert pert.manifest["config_hash"] != tiny.manifest["config_hash"]
+    ref = {(int(j), int(t)): x for j, t, x in zip(tiny.traj_id, tiny.knot, tiny.x0, strict=True)}
+    d = np.array([x - ref[(int(j), int(t))]
+                  for j, t, x in zip(pert.traj_id, pert.knot, pert.x0, strict=True)
+                  if (int(j), int(t)) in ref])
+    assert len(d) >= 0.9 * len(pert)
+    assert np.all(np.abs(d) <= lim + 1e-12)
+    assert np.all(np.abs(d).max(axis=0) > 0.5 * lim)  # every component is perturbed
+    assert len(np.unique(d[:, 0])) == len(d)  # a different offset per problem
+    _check_against_direct_solves(pert, cfg, 2)
+
+
+def test_hash_of_existing_datasets_unchanged():
+    """Fields added at their neutral default leave the hash of older datasets as it was
+    (so they resume): recomputed from a committed paper-scale manifest."""
+    from vnqp.data.generate import config_hash
+
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "results",
+                        "paper_h200", "dataset_manifest_trot.json")
+    with open(path) as f:
+        m = json.load(f)
+    known = {f.name for f in dataclasses.fields(DataConfig)}
+    data = DataConfig(**{k: v for k, v in m["config"]["data"].items() if k in known})
+    problem = Problem(**{k: tuple(v) if isinstance(v, list) else v
+                         for k, v in m["config"]["problem"].items()})
+    assert config_hash(data, problem) == m["config_hash"]
 
 
 class _Kill(Exception):

@@ -9,6 +9,10 @@ init_pos: 0.02
 init_angle: 0.1
 init_vel: 0.3
 init_omega: 0.5
+perturb_pos: 0.0
+perturb_angle: 0.0
+perturb_vel: 0.0
+perturb_omega: 0.0
 hessian: full
 x64: true
 max_iterations_long: 200

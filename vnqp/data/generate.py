@@ -43,6 +43,7 @@ from vnqp.ocp import (
 from vnqp.ocp.centroidal import reference_state
 from vnqp.robot import solo12_constants
 
+PERTURB_FIELDS = ("perturb_pos", "perturb_angle", "perturb_vel", "perturb_omega")
 SAMPLE_FIELDS = ("features", "g", "Vvv", "x0", "foot_pos", "contact", "v_cmd", "traj_id",
                  "knot", "iterations", "cost")
 
@@ -61,6 +62,12 @@ class DataConfig:
     init_angle: float = 0.1  # [rad]
     init_vel: float = 0.3  # [m/s]
     init_omega: float = 0.5  # [rad/s]
+    # Offsets (±, uniform) added to the short problems' start states x_long[t]; 0: on the
+    # long optimum. Covers the states a closed loop visits next to it.
+    perturb_pos: float = 0.0  # [m]
+    perturb_angle: float = 0.0  # [rad]
+    perturb_vel: float = 0.0  # [m/s]
+    perturb_omega: float = 0.0  # [rad/s]
     hessian: str = "full"  # value Hessian of the targets: "full" | "gauss_newton"
     x64: bool = True  # float64 solves (the targets are differences of large numbers)
     max_iterations_long: int = 200
@@ -89,7 +96,8 @@ class DataConfig:
                 f"data.sample_cycles + data.short_cycles ({self.sample_cycles} + "
                 f"{self.short_cycles}) must not exceed data.long_cycles ({self.long_cycles}): "
                 "short problems reuse the long problem's footholds")
-        for name in ("v_max", "init_pos", "init_angle", "init_vel", "init_omega"):
+        for name in ("v_max", "init_pos", "init_angle", "init_vel", "init_omega",
+                     *PERTURB_FIELDS):
             if getattr(self, name) < 0:
                 raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
         if self.hessian not in ("full", "gauss_newton"):
@@ -137,6 +145,9 @@ def config_hash(data: DataConfig, problem: Problem) -> str:
     d = dataclasses.asdict(data)
     for k in ("batch_long", "batch_short", "cold_start_probe"):
         d.pop(k)
+    for k in PERTURB_FIELDS:  # left out at 0, so datasets made before they existed resume
+        if d[k] == 0.0:
+            d.pop(k)
     blob = json.dumps({"data": d, "problem": dataclasses.asdict(problem)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -269,6 +280,16 @@ def _long_fn(st: _Statics, max_iterations: int):
     return one
 
 
+def perturbation(data: DataConfig, j, t, dtype):
+    """The offset [12] added to the start state of short problem (j, t); zeros when off."""
+    lim = np.repeat([data.perturb_pos, data.perturb_angle, data.perturb_vel,
+                     data.perturb_omega], 3)
+    if not lim.any():
+        return jnp.zeros(12, dtype)
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(data.seed + 7919), j), t)
+    return jax.random.uniform(key, (12,), dtype, -1.0, 1.0) * jnp.asarray(lim, dtype)
+
+
 def _short_problem(p: Problem, long, j, t, Ts):
     """The short OCP from knot t of long trajectory j (footholds sliced from the long plan)."""
     dtype = long["xs"].dtype
@@ -301,6 +322,7 @@ def _short_fn(st: _Statics, max_iterations: int):
     def one(inp, long):
         j, t, us_given, mode = inp
         ocp, x0, us_warm = _short_problem(p, long, j, t, Ts)
+        x0 = x0 + perturbation(d, j, t, x0.dtype)
         cold = gravity_compensation(ocp.contact, ocp.mass).astype(x0.dtype)
         us_init = jnp.where(mode == 0, us_warm, jnp.where(mode == 1, cold, us_given))
         sol = solve(ocp, x0, us_init, max_iterations=max_iterations,
