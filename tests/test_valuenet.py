@@ -237,6 +237,27 @@ def test_resume_after_kill_equals_uninterrupted(tiny_data, tmp_path):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
+def test_fine_tune_from_checkpoint(tiny_data, tmp_path):
+    """init_from: the base net's weights and normalisers are the start (0 epochs: the same
+    predictions); training on other data starts from a lower loss than a fresh net."""
+    base = train(_tiny_cfg(tmp_path, ckpt_dir=str(tmp_path / "base")), tiny_data)
+    other = synthetic_dataset(40, 20, feature_dim=6, seed=4)
+    zero = train(_tiny_cfg(tmp_path, ckpt_dir=None, epochs=0, init_from=str(tmp_path / "base")),
+                 other)
+    phi = other.features[:16]
+    for a, b in zip(predict(zero.params, phi), predict(base.params, phi), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    tuned = train(_tiny_cfg(tmp_path, ckpt_dir=None, epochs=1, init_from=str(tmp_path / "base")),
+                  other)
+    fresh = train(_tiny_cfg(tmp_path, ckpt_dir=None, epochs=1), other)
+    np.testing.assert_array_equal(tuned.params.targets.mean, base.params.targets.mean)
+    assert not np.array_equal(fresh.params.targets.mean, base.params.targets.mean)
+    assert tuned.metrics[0]["val_l1"] < fresh.metrics[0]["val_l1"]
+    with pytest.raises(CheckpointMismatchError, match="width"):
+        train(_tiny_cfg(tmp_path, ckpt_dir=None, init_from=str(tmp_path / "base"),
+                        model=dataclasses.replace(SMALL, width=8)), other)
+
+
 def test_checkpoint_mismatch_errors(tiny_data, tmp_path):
     cfg = _tiny_cfg(tmp_path, epochs=2)
     train(cfg, tiny_data)

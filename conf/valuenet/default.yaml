@@ -18,3 +18,4 @@ restart: false
 log_every: 16
 scan_unroll: 1
 devices: 0  # data-parallel over this many devices (0: all); the result changes only by rounding
+init_from: null  # fine-tune: a checkpoint dir whose weights and normalisers training starts from

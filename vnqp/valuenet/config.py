@@ -76,6 +76,9 @@ class TrainConfig:
     log_every: int = 1
     scan_unroll: int = 1
     devices: int = 0
+    # Fine-tuning: start from this checkpoint's weights and keep its normalisers (a ckpt_dir;
+    # its latest epoch), instead of a fresh network with normalisers fitted to this data.
+    init_from: str | None = None
 
     def validate(self) -> "TrainConfig":
         self.model.validate()
@@ -108,4 +111,6 @@ class TrainConfig:
         for k, default in (("normalize_targets", True), ("drop_foot_positions", False)):
             if d["model"][k] == default:
                 d["model"].pop(k)
+        if d["init_from"] is None:
+            d.pop("init_from")
         return d

@@ -502,10 +502,15 @@ def train(cfg: TrainConfig, dataset, *,
                          f"({cfg.batch_size})")
     data = data._replace(features=input_features(cfg.model, np.asarray(data.features)))
     n_y = data.targets.shape[1]
-    t_norm = (fit_normalizer(data.targets[train_idx]) if cfg.model.normalize_targets
-              else Normalizer(np.zeros(n_y), np.ones(n_y)))
-    f_norm = (fit_normalizer(data.features[train_idx]) if cfg.model.normalize_features
-              else Normalizer(np.zeros(F), np.ones(F)))
+    base = None
+    if cfg.init_from:  # fine-tune: the base network's weights and normalisers
+        base = load_checkpoint(cfg.init_from, model=cfg.model, feature_dim=F)
+        t_norm, f_norm = base.params.targets, base.params.features
+    else:
+        t_norm = (fit_normalizer(data.targets[train_idx]) if cfg.model.normalize_targets
+                  else Normalizer(np.zeros(n_y), np.ones(n_y)))
+        f_norm = (fit_normalizer(data.features[train_idx]) if cfg.model.normalize_features
+                  else Normalizer(np.zeros(F), np.ones(F)))
     x_tr = jnp.asarray(f_norm.normalize(data.features[train_idx].astype(np.float64)), dtype)
     y_tr = jnp.asarray(t_norm.normalize(data.targets[train_idx].astype(np.float64)), dtype)
     if len(val_idx):
@@ -525,6 +530,8 @@ def train(cfg: TrainConfig, dataset, *,
 
     init_key, shuffle_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
     net = init_net(cfg.model, F, init_key, dtype)
+    if base is not None:
+        net = jax.tree.map(lambda a, b: jnp.asarray(b, a.dtype), net, base.params.net)
     opt_state = _init_opt_state(net, lr)
     history: list[dict] = []
     start_epoch = 0
