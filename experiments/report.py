@@ -88,6 +88,13 @@ def _section(name, runs, out):
                                  _f(fs["mean_abs_F"], ".2f")))
         lines += _table(["gait", "window", "mean |ΔF| [N/step]", "off switches",
                          "max off switches", "mean |F| [N]"], rows)
+    elif name == "obstacles":
+        summary = ex.obstacles_summary(runs)
+        rows = [(g, f"{100 * row['height']:g}", f"{row['robots'] - row['falls']}/{row['robots']}",
+                 _f(row["rmse_standing"])) for g, s in sorted(summary.items())
+                for row in s["rows"]]
+        lines += _table(["gait", "height [cm]", "no fall", "RMSE standing [m/s]"], rows)
+        lines += ["", _obstacles_plot(summary, out)]
     elif name == "constraints":
         rows = []
         for g, s in sorted(ex.constraints_summary(runs).items()):
@@ -150,6 +157,26 @@ def _section(name, runs, out):
     return lines
 
 
+def _obstacles_plot(summary, out):
+    """Success rate vs obstacle height per gait, as figures/obstacles_success.png."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.5, 3))
+    for g, s in sorted(summary.items()):
+        ax.plot([100 * r["height"] for r in s["rows"]], [r["success_rate"] for r in s["rows"]],
+                "o-", label=g)
+    ax.axvline(100 * ex.OBSTACLE_CLAIM_HEIGHT, color="0.7", ls="--", lw=1)
+    ax.set(xlabel="obstacle height [cm]", ylabel="success (no fall)", ylim=(-0.05, 1.05))
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(os.path.join(out, "figures", "obstacles_success.png"), dpi=120)
+    plt.close(fig)
+    return "![obstacles: success vs height](figures/obstacles_success.png)"
+
+
 def scale_rows(runs):
     """One row per run: experiment, overrides, simulator, robots, seconds, rates, seed."""
     return [(ex.experiment_of(r), _label(r), r.get("sim", "-"),
@@ -198,6 +225,7 @@ def build(roots, out: str, title: str = "vnqp: the paper's experiments",
     summaries = {"claims": rows,
                  "tracking": ex.tracking_summary(groups.get("tracking", [])),
                  "push": ex.push_summary(groups.get("push", [])),
+                 "obstacles": ex.obstacles_summary(groups.get("obstacles", [])),
                  "prediction_rate": ex.lowest_stable_rate(groups.get("prediction_rate", []))}
     with open(os.path.join(out, "report.md"), "w") as f:
         f.write("\n".join(md) + "\n")

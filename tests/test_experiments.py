@@ -152,6 +152,26 @@ def test_recovered():
                                   [True, True])
 
 
+def test_obstacles_summary_and_claim():
+    """Per gait and height: success = 1 - fall rate; the claim row judges 2.5 cm."""
+    def run(gait, h, falls):
+        return {"gait": gait, "sim": "mjx", "seconds": 4.0,
+                "aggregate": {"robots": 4, "falls": falls, "fall_rate": falls / 4,
+                              "velocity_rmse_mean_standing": 0.1},
+                "config": {"eval": {"obstacle_height": h, "commands": [[0.2, 0.0], [0.3, 0.0]]}}}
+
+    runs = [run("trot", 0.04, 3), run("trot", 0.01, 0), run("trot", 0.025, 0),
+            run("bound", 0.025, 1), run("bound", 0.01, 4)]
+    s = ex.obstacles_summary(runs)
+    assert [r["height"] for r in s["trot"]["rows"]] == [0.01, 0.025, 0.04]
+    assert [r["success_rate"] for r in s["trot"]["rows"]] == [1.0, 1.0, 0.25]
+    assert s["bound"]["rows"][1]["speeds"] == [0.2, 0.3]
+    rows = {r["experiment"]: r for r in ex.claims({"obstacles": runs})}
+    assert rows["3 obstacles (trot)"]["reproduced"] == "yes"
+    assert rows["3 obstacles (bound)"]["reproduced"] == "partly"
+    assert "2.5 cm 3/4" in rows["3 obstacles (bound)"]["ours"]
+
+
 # ----------------------------------------------------------------------------- tiny runs
 
 TINY = ["eval.seconds=0.3", "eval.settle=0.1", "eval.log_every=1"]

@@ -365,6 +365,7 @@ def lowest_stable_rate(runs: list[dict]) -> dict[str, dict]:
 TRACK_TOL = 0.05  # [m/s] |mean velocity - command| below which a command is "tracked well"
 PUSH_TEST_IMPULSE = 1.0  # [N s] pushes up to this (~0.4 m/s on Solo12) must all be survived
 SMOOTH_TOL = 0.05  # mean |ΔF| per step off contact switches, relative to mean |F|
+OBSTACLE_CLAIM_HEIGHT = 0.025  # [m] the paper's obstacle height
 
 
 def _gait_runs(runs, gait):
@@ -419,6 +420,24 @@ def push_summary(runs: list[dict]) -> dict[str, dict]:
     return out
 
 
+def obstacles_summary(runs: list[dict]) -> dict[str, dict]:
+    """Per gait: obstacle heights [m] (sorted) with robots, falls, success rate (no fall) and
+    the standing robots' velocity RMSE."""
+    out: dict[str, dict] = {}
+    for r in runs:
+        a = r["aggregate"]
+        out.setdefault(r["gait"], {"rows": [], "sim": r["sim"], "seconds": r["seconds"]})
+        out[r["gait"]]["rows"].append({
+            "height": float(r["config"]["eval"]["obstacle_height"]), "robots": a["robots"],
+            "falls": a["falls"], "success_rate": 1.0 - a["fall_rate"],
+            "rmse_standing": a["velocity_rmse_mean_standing"],
+            "speeds": sorted({round(float(np.hypot(*c)), 3)
+                              for c in r["config"]["eval"]["commands"]})})
+    for s in out.values():
+        s["rows"].sort(key=lambda row: row["height"])
+    return out
+
+
 def constraints_summary(runs: list[dict]) -> dict[str, dict]:
     """Per gait and ``constrained`` (True/False): falls, min Fz, negative-Fz and cone
     violation fractions, mean slip (MJX)."""
@@ -470,15 +489,21 @@ def claims(groups: dict[str, list[dict]]) -> list[dict]:
                                                               strict=True)),
             ("yes" if ok else "no") + f" (criterion: every push <= {PUSH_TEST_IMPULSE:g} N s "
             "survived and recovered)")
-    if "obstacles" in groups:
-        for r in groups["obstacles"]:
-            add(f"3 obstacles ({r['gait']})", "stable over 2.5 cm obstacles",
-                f"height {r['config']['eval']['obstacle_height']} m: falls "
-                f"{r['aggregate']['falls']}/{r['aggregate']['robots']}",
-                "yes" if r["aggregate"]["falls"] == 0 else "no")
-    else:
+    obs = obstacles_summary(groups.get("obstacles", []))
+    for g, s in sorted(obs.items()):
+        at = [row for row in s["rows"] if abs(row["height"] - OBSTACLE_CLAIM_HEIGHT) < 1e-9]
+        sr = at[0]["success_rate"] if at else None
+        add(f"3 obstacles ({g})", f"stable over {100 * OBSTACLE_CLAIM_HEIGHT:g} cm obstacles "
+            "(real robot, trot and bound)",
+            f"walking at {', '.join(f'{v:g}' for v in s['rows'][0]['speeds'])} m/s over a "
+            "box across the path (" + s["sim"] + "), no fall: " + ", ".join(
+                f"{100 * row['height']:g} cm {row['robots'] - row['falls']}/{row['robots']}"
+                for row in s["rows"]),
+            "not run at that height" if sr is None else
+            "yes" if sr == 1.0 else "partly" if sr > 0 else "no")
+    if not obs:
         add("3 obstacles", "stable over 2.5 cm obstacles (real robot)",
-            "not run: needs eval.sim=mjx with obstacle geoms (not supported yet)", "not run")
+            "not run (vnqp-eval -m experiment=obstacles, MJX)", "not run")
     for r in groups.get("force_smoothness", []):
         fs = r["experiment"].get("first_second")
         if not fs:

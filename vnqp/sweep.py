@@ -40,7 +40,9 @@ MARKDOWN_COLUMNS = (
     "dataset.samples", "dataset.convergence_rate", "valuenet.epochs", "valuenet.val_l1",
     "valuenet.val_rel_l1_g", "valuenet.val_rel_l1_Vvv", "valuenet.val_r2_g",
     "valuenet.val_r2_Vvv", "qp_force.mean_abs_N", "closed_loop.*.*.velocity_rmse",
-    "closed_loop.*.*.fell", "timings.*",
+    "closed_loop.*.*.fell", "aggregate.robots", "aggregate.falls",
+    "aggregate.velocity_rmse_mean_standing", "aggregate.velocity_rmse_cycle_mean_standing",
+    "aggregate.qp_failures", "timings.*",
 )
 _INDEX = re.compile(r"(?<=\.)\d+(?=\.|$)")
 
