@@ -1,6 +1,7 @@
 """Benchmark of the one-step force QP (DESIGN §6): accuracy against a KKT-certified float64
-reference, single-solve CPU latency (with and without a stand-in ValueNet forward pass in the
-same jitted call) beside OSQP and ProxQP on the same instances, and batched throughput.
+reference, single-solve CPU latency (with and without the committed trot ValueNet's forward
+pass in the same jitted call, its weights bound into the compiled function as a controller
+binds them) beside OSQP and ProxQP on the same instances, and batched throughput.
 
     python experiments/bench_qp.py --n 300 --batch 4096 65536 --out experiments/results/x.json
 """
@@ -10,7 +11,6 @@ import json
 import os
 import time
 
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,18 +18,9 @@ import numpy as np
 from vnqp.benchmarking import environment
 from vnqp.qp import ForceQPParams, solve_force_qp
 from vnqp.qp import testing as T
+from vnqp.valuenet import load_checkpoint, make_predict, predict
 
 FIELDS = T.Instances._fields
-
-
-class StandInValueNet(nn.Module):
-    """3×256 tanh MLP, φ [35] -> [g (6), vec(V^vv) (36)] (random weights)."""
-
-    @nn.compact
-    def __call__(self, x):
-        for _ in range(3):
-            x = jnp.tanh(nn.Dense(256)(x))
-        return nn.Dense(42)(x)
 
 
 def _median_us(fn, reps):
@@ -64,17 +55,20 @@ def main():
     }
 
     # ---- accuracy + single-solve latency, our solvers
-    net = StandInValueNet()
-    net_params = net.init(jax.random.PRNGKey(0), jnp.zeros(35, dtype))
-    phi = jnp.asarray(np.random.default_rng(0).normal(size=(a.n, 35)), dtype)
+    net = load_checkpoint(os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets",
+                                       "valuenet", "trot")).params
+    # one device array per instance: slicing a batch inside the timed call would time an
+    # eager gather too
+    phi = [jnp.asarray(p, dtype) for p in np.random.default_rng(0).normal(
+        size=(a.n, net.feature_dim))]
     # ipm_lapack: the same algorithm on jnp.linalg (LAPACK) calls, the previous default
     for solver in ("ipm", "ipm_lapack", "jaxopt"):
         f = jax.jit(lambda *x, s=solver: solve_force_qp(*x, params, solver=s))
 
         def with_net(phi, g, H, v, com, feet, contact, s=solver):
-            y = net.apply(net_params, phi)  # same call: ValueNet forward + QP
-            g = g + 0.0 * y[:6]
-            H = H + 0.0 * y[6:].reshape(6, 6)
+            g_net, vvv = predict(net, phi)  # same call: ValueNet forward + QP
+            g = g + 0.0 * g_net  # (the instance's g, H keep the accuracy check)
+            H = H + 0.0 * vvv
             return solve_force_qp(g, H, v, com, feet, contact, params, solver=s)
 
         fn = jax.jit(with_net)
@@ -97,10 +91,18 @@ def main():
                            float(np.quantile(err, 0.99)),
                        "iterations_median": float(np.median(iters)),
                        "iterations_max": int(np.max(iters))}
-    jnet = jax.jit(lambda p: net.apply(net_params, p))
+    jnet = make_predict(net)
     jax.block_until_ready(jnet(phi[0]))
     out["valuenet_alone_us_median"] = _median_us(lambda: jax.block_until_ready(jnet(phi[0])),
                                                  200)
+    # the same forward pass with the weights as arguments: Python-side dispatch of the
+    # parameter pytree on every call
+    jarg = jax.jit(predict)
+    jax.block_until_ready(jarg(net, phi[0]))
+    out["valuenet_params_as_arguments_us_median"] = _median_us(
+        lambda: jax.block_until_ready(jarg(net, phi[0])), 200)
+    out["valuenet"] = (f"committed trot ValueNet {net.config.depth}x{net.config.width} "
+                       f"{net.config.activation}, φ [{net.feature_dim}]")
 
     # ---- OSQP / ProxQP, re-used objects (update q and the bounds per instance)
     data = [T.qp_data_np(inst, i) for i in range(a.n)]

@@ -20,6 +20,7 @@ from vnqp.valuenet import (
     fit_normalizer,
     init_net,
     load_checkpoint,
+    make_predict,
     predict,
     split_by_trajectory,
     train,
@@ -124,6 +125,9 @@ def test_predict_symmetric_matches_numpy_and_vmaps():
     scale_v = (np.abs(params.targets.std[6:]) + np.abs(params.targets.mean[6:])).reshape(6, 6)
     assert (np.abs(np.asarray(g) - g_ref) <= 1e-5 * scale_g).all()
     assert (np.abs(np.asarray(v) - v_ref) <= 1e-5 * np.maximum(scale_v, scale_v.T)).all()
+    gb, vb = make_predict(params)(phi)  # weights bound as constants: the same numbers
+    assert (np.abs(np.asarray(gb) - g_ref) <= 1e-5 * scale_g).all()
+    assert (np.abs(np.asarray(vb) - v_ref) <= 1e-5 * np.maximum(scale_v, scale_v.T)).all()
     g1, v1 = jax.vmap(predict, in_axes=(None, 0))(params, phi)
     g0, v0 = predict(params, phi[0])
     assert g0.shape == (6,) and v0.shape == (6, 6)
