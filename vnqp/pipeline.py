@@ -282,13 +282,18 @@ def run_ocp_demo(cfg: Config) -> dict:
             "solve_seconds_incl_compile": seconds, "solves": per_cmd}
 
 
+def _num(x, fmt: str) -> str:
+    """A metric for the summary; '-' where there is none (e.g. 0 epochs trained)."""
+    return "-" if x is None else format(x, fmt)
+
+
 def summary_train(m: dict) -> str:
     d, v, q = m["dataset"], m["valuenet"], m["qp_force"]
     lines = [f"dataset: {d['samples']} samples"
              + (f" ({d['failed']} failed solves not stored)" if "failed" in d else ""),
-             f"valuenet: {v['epochs']} epochs, train L1 {v['train_l1']:.4f}, val L1 "
-             f"{v['val_l1']:.4f} (normalised), val rel. L1 g {v['val_rel_l1_g']:.3f}, "
-             f"Vvv {v['val_rel_l1_Vvv']:.3f}"]
+             f"valuenet: {v['epochs']} epochs, train L1 {_num(v['train_l1'], '.4f')}, val L1 "
+             f"{_num(v['val_l1'], '.4f')} (normalised), val rel. L1 g "
+             f"{_num(v['val_rel_l1_g'], '.3f')}, Vvv {_num(v['val_rel_l1_Vvv'], '.3f')}"]
     if q:
         lines.append(f"QP forces, predicted vs true targets on {q['samples']} validation "
                      f"samples: mean |dF| {q['mean_abs_N']:.3f} N (p95 {q['p95_abs_N']:.3f} N, "

@@ -10,6 +10,10 @@ ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "elu", "softplus")
 TARGET_KINDS = ("g", "velocity")
 
 
+# Model switches added after the first checkpoints: older checkpoints were trained at these.
+LEGACY_MODEL_DEFAULTS = {"normalize_targets": True, "drop_foot_positions": False}
+
+
 @dataclass(unsafe_hash=True)
 class ValueNetConfig:
     """Architecture: ``depth`` hidden Dense layers of ``width`` units, then a linear head.
@@ -108,7 +112,7 @@ class TrainConfig:
             d.pop(k)
         # Ablation switches at their defaults are left out, so runs from before they
         # existed keep their fingerprint (and resume).
-        for k, default in (("normalize_targets", True), ("drop_foot_positions", False)):
+        for k, default in LEGACY_MODEL_DEFAULTS.items():
             if d["model"][k] == default:
                 d["model"].pop(k)
         if d["init_from"] is None:

@@ -45,7 +45,7 @@ import orbax.checkpoint as ocp
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from vnqp.valuenet.config import TrainConfig, ValueNetConfig
+from vnqp.valuenet.config import LEGACY_MODEL_DEFAULTS, TrainConfig, ValueNetConfig
 from vnqp.valuenet.model import (
     N_G,
     N_TARGETS,
@@ -299,7 +299,9 @@ def _check_meta(meta: dict, path: str, *, fingerprint: dict | None = None,
         diffs.append(f"target_layout: checkpoint {meta.get('target_layout')!r}, expected "
                      f"{TARGET_LAYOUT!r}")
     if model is not None:
-        diffs += _diff(meta["config"]["model"], dataclasses.asdict(model), "model.")
+        # Checkpoints from before an ablation switch existed were trained at its default.
+        stored = {**LEGACY_MODEL_DEFAULTS, **meta["config"]["model"]}
+        diffs += _diff(stored, dataclasses.asdict(model), "model.")
     if fingerprint is not None:
         diffs += [d for d in _diff(meta["fingerprint"], fingerprint)
                   if model is None or not d.startswith("model.")]
