@@ -327,3 +327,13 @@ def test_paper_architecture_learns_paper_shaped_data():
     assert np.abs(g - g_true).sum() / np.abs(g_true).sum() < 0.13
     assert np.abs(v - v_true).sum() / np.abs(v_true).sum() < 0.02
     assert res.metrics[-1]["val_r2_g"] > 0.97 and res.metrics[-1]["val_r2_vvv"] > 0.9
+
+
+def test_checkpoint_from_before_the_ablation_switches_loads():
+    """The committed trot net predates normalize_targets / drop_foot_positions: it matches a
+    config at their defaults and is refused, naming the field, for another value."""
+    path = os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets", "valuenet", "trot")
+    ck = load_checkpoint(path, model=ValueNetConfig())
+    assert ck.params.config.drop_foot_positions is False
+    with pytest.raises(CheckpointMismatchError, match="drop_foot_positions"):
+        load_checkpoint(path, model=ValueNetConfig(drop_foot_positions=True))
