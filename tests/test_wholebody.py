@@ -220,7 +220,8 @@ def closed_loop(sim):
     state, a source that turns NaN at 0.3 s, a lateral push at 0.5 s."""
     params = WholeBodyParams(qp=ForceQPParams(mass=ROBOT.mass,
                                               inertia=jnp.asarray(ROBOT.inertia)))
-    cfg = RolloutConfig(duration=1.0, log_every=5, settle=0.5, log_value=True)
+    cfg = RolloutConfig(duration=1.0, log_every=5, settle=0.5, log_value=True,
+                        log_source_inputs=True)
     fn = make_rollout(sim, trot(), _nan_guard(tracking_source()), params, cfg)
     n = 5
     cmd_t = np.zeros((n, 2))
@@ -429,3 +430,49 @@ def test_feet_on_obstacles_measure_the_terrain_force_like_mujoco_c():
     weight = float(mj.body_mass.sum()) * 9.81
     assert ref[0, 2] > 0.01 * weight  # the FL foot does press on the floor and the box
     np.testing.assert_allclose(got, ref, atol=1e-6 * weight)
+
+
+def test_visited_states_labelled_like_the_boxddp_source(closed_loop):
+    """DAgger data: the logged source inputs of robots before they fail re-pose the problem
+    that the receding-horizon BoxDDP source solves there — same φ as the controller
+    computed, same (g, V^vv) as ``ddp_source`` solved to convergence from the same start."""
+    from vnqp.data import DataConfig, Problem
+    from vnqp.data.dagger import label_states, merge_datasets, visited_states
+    from vnqp.ocp import gravity_compensation
+    from vnqp.sim.centroidal_loop import ControllerState, ddp_source
+
+    log, m, _ = closed_loop
+    states = visited_states(log)
+    n_log = log.x.shape[1]
+    per_robot = np.bincount(states["traj_id"], minlength=5)
+    assert list(per_robot[[0, 1, 4]]) == [n_log] * 3  # standing robots: every step
+    assert per_robot[2] == 0  # NaN initial state: failed from the start
+    assert per_robot[3] < n_log and per_robot[3] > 0  # its source turns NaN at 0.3 s
+    pick = np.flatnonzero(states["traj_id"] == 1)[[3, 40, 90]]
+    sub = {k: v[pick] for k, v in states.items()}
+    data = DataConfig(short_cycles=0.5, tolerance=1e-10)
+    problem = Problem()
+    ds = label_states(sub, problem, data, log=lambda *_: None)
+    assert len(ds) == 3 and ds.manifest["counts"]["failed"] == 0
+    np.testing.assert_allclose(ds.features, sub["phi"], rtol=1e-5, atol=1e-5)
+    Ts = problem.knots(data.short_cycles)
+    with jax.enable_x64(True):
+        src = ddp_source(trot(), jnp.asarray(ROBOT.nominal_feet), Ts, max_iterations=200,
+                         q=jnp.asarray(problem.q), r=problem.r, fz_max=problem.fz_max,
+                         f_xy_max=problem.f_xy_max, com_height=problem.com_height)
+        for i in range(3):
+            x = jnp.asarray(sub["x"][i], jnp.float64)
+            contact = jnp.asarray(sub["contact"][i])
+            us0 = jnp.broadcast_to(gravity_compensation(contact, ROBOT.mass), (Ts, 12))
+            cs = ControllerState(jnp.asarray(sub["clock"][i], jnp.float64),
+                                 jnp.asarray(sub["vel_plan"][i], jnp.float64),
+                                 jnp.asarray(sub["plan_feet"][i], jnp.float64), contact,
+                                 jnp.asarray(sub["v_cmd"][i], jnp.float64), us0)
+            g, Vvv, _ = src(x, jnp.asarray(sub["phi"][i]), cs)
+            np.testing.assert_allclose(ds.g[i], g, rtol=1e-6, atol=1e-6 * np.abs(g).max())
+            np.testing.assert_allclose(ds.Vvv[i], Vvv, rtol=1e-6,
+                                       atol=1e-6 * np.abs(Vvv).max())
+    both = merge_datasets(ds, ds)
+    assert len(both) == 6 and len(np.unique(both.traj_id)) == 2
+    with pytest.raises(ValueError, match="log_source_inputs"):
+        visited_states(log._replace(phi=None))

@@ -107,6 +107,8 @@ class RolloutConfig:
       fall_tilt: |roll| or |pitch| beyond which it has fallen [rad].
       log_value: also log the value source's g [6] and V^vv [6, 6].
       log_qpos: log qpos [19] (rendering).
+      log_source_inputs: log what the value source saw (x_seen, phi, clock, vel_plan,
+        plan_feet), for labelling visited states with BoxDDP (:mod:`vnqp.data.dagger`).
     """
 
     duration: float = 2.0
@@ -116,6 +118,7 @@ class RolloutConfig:
     fall_tilt: float = 0.8
     log_value: bool = False
     log_qpos: bool = True
+    log_source_inputs: bool = False
 
 
 class MJXLog(NamedTuple):
@@ -141,6 +144,14 @@ class MJXLog(NamedTuple):
     qpos: jax.Array | None
     g: jax.Array | None
     Vvv: jax.Array | None
+    x_seen: jax.Array | None = None  # the (noisy, delayed) estimate the source saw
+    phi: jax.Array | None = None
+    clock: jax.Array | None = None
+    vel_plan: jax.Array | None = None
+    plan_feet: jax.Array | None = None
+
+
+_OPTIONAL = ("qpos", "g", "Vvv", "x_seen", "phi", "clock", "vel_plan", "plan_feet")
 
 
 class Accumulators(NamedTuple):
@@ -303,6 +314,9 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
             rec["qpos"] = d.qpos
         if config.log_value:
             rec["g"], rec["Vvv"] = info.g, info.Vvv
+        if config.log_source_inputs:
+            rec.update(x_seen=info.x, phi=info.phi, clock=info.clock,
+                       vel_plan=info.vel_plan, plan_feet=info.plan_feet)
         rec = {k: (v if k in ("failed", "qp_status") else _zero_if(
             ~jnp.all(jnp.isfinite(v)) if v.dtype.kind == "f" else False, v))
             for k, v in rec.items()}
@@ -329,8 +343,7 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
         (_, _, acc, _), recs = jax.lax.scan(chunk, (d, ws, acc, rec0), jnp.arange(n_log))
         recs = jax.tree.map(lambda a: jnp.swapaxes(a, 0, 1), recs)
         t = (jnp.arange(n_log) * config.log_every + config.log_every - 1) * dt_c
-        log = MJXLog(t=t, qpos=recs.pop("qpos", None), g=recs.pop("g", None),
-                     Vvv=recs.pop("Vvv", None), **recs)
+        log = MJXLog(t=t, **{k: recs.pop(k, None) for k in _OPTIONAL}, **recs)
         return RolloutResult(log, acc)
 
     return jax.jit(run)

@@ -291,7 +291,10 @@ class WholeBodyState(NamedTuple):
 
 class StepInfo(NamedTuple):
     """One control step's outputs: tau [12], saturated [12], forces [4, 3] (QP), qp_status
-    [], contact [4], foot_des [4, 3], g [6], Vvv [6, 6], x [12] (the estimate used)."""
+    [], contact [4], foot_des [4, 3], g [6], Vvv [6, 6], x [12] (the estimate used); and
+    what the value source saw besides x: phi [F], clock [] (gait time), vel_plan [3],
+    plan_feet [4, 3] (stance contact points / next footholds) — enough to re-pose its
+    BoxDDP problem (:func:`vnqp.data.dagger.label_states`)."""
 
     tau: jax.Array
     saturated: jax.Array
@@ -302,6 +305,10 @@ class StepInfo(NamedTuple):
     g: jax.Array
     Vvv: jax.Array
     x: jax.Array
+    phi: jax.Array
+    clock: jax.Array
+    vel_plan: jax.Array
+    plan_feet: jax.Array
 
 
 def _unwrap(yaw, prev):
@@ -383,7 +390,8 @@ def controller_step(sim: SimModel, gait: Gait, shoulders, source: ValueSource,
                                         params.control_dt),
                          feet, contact, cs.v_cmd, aux)
     new = WholeBodyState(cl, liftoff, anchor, g, Vvv, history, yaw, key)
-    return new, StepInfo(tau, lt.saturated, forces, res.status, contact, des_pos, g, Vvv, x)
+    return new, StepInfo(tau, lt.saturated, forces, res.status, contact, des_pos, g, Vvv, x,
+                         phi, cs.t, cs.vel_plan, feet)
 
 
 # --- a value source that needs no trained net -----------------------------------------------
