@@ -104,3 +104,20 @@ def test_run_directory_names_fit_the_filesystem():
     name = run_name(long)
     assert len(name) <= 120 and name.startswith(long[:100])
     assert run_name(long) == name and run_name(long + "x") != name  # stable and distinct
+
+
+def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):
+    import jax
+
+    from vnqp.cli import compilation_cache
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.setenv("VNQP_JAX_CACHE", str(tmp_path / "c"))
+        assert compilation_cache() == str(tmp_path / "c")
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
+        monkeypatch.setenv("VNQP_JAX_CACHE", "")
+        assert compilation_cache() is None  # off: the setting is left as it was
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)

@@ -65,10 +65,29 @@ def to_config(cfg: DictConfig) -> Config:
     return obj.validate()
 
 
+def compilation_cache() -> str | None:
+    """Turn on JAX's persistent compilation cache for the apps: ``$VNQP_JAX_CACHE``, else
+    ``~/.cache/vnqp/jax`` (an empty ``VNQP_JAX_CACHE`` turns it off). Compiles of the same
+    program (a rerun, the runs of a sweep that vary only runtime arrays) are then read back
+    instead of redone. Returns the directory (None: off)."""
+    import jax
+
+    path = os.environ.get("VNQP_JAX_CACHE",
+                          os.path.join(os.path.expanduser("~"), ".cache", "vnqp", "jax"))
+    if not path:
+        return None
+    jax.config.update("jax_compilation_cache_dir", os.path.abspath(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
 def _processes(job: str, split_ok: bool = False):
     """``jax.distributed.initialize`` when the environment says so (:mod:`vnqp.distributed`,
-    README "Scaling"); independent processes (no coordinator) only for ``split_ok`` jobs."""
+    README "Scaling"); independent processes (no coordinator) only for ``split_ok`` jobs.
+    Also turns on the persistent compilation cache (:func:`compilation_cache`)."""
     from vnqp.distributed import initialize_from_env
+
+    compilation_cache()
 
     info = initialize_from_env()
     if info.mode == "independent" and not split_ok:
