@@ -166,9 +166,14 @@ def main():
         print(f"N={n:6d}  controlled {row['controlled_steps_per_s']:.3g} steps/s  bare "
               f"{row['bare_mjx_steps_per_s']:.3g} steps/s  ratio "
               f"{row['ratio_controlled_to_bare']:.2f}  (compile {compile_ctl:.0f} s)", flush=True)
-        # Estimated cost of a size: compiles again, runs scale at most linearly in N.
+        # Estimated cost of a size: compiles again; on a CPU the runs scale linearly in N,
+        # on a GPU far less until it saturates (the JSON is rewritten after every size, so a
+        # size that overruns the command's time limit loses only itself).
+        cpu = jax.default_backend() == "cpu"
         last = (lambda m, c=compile_ctl + compile_bare, r=(t_ctl + t_bare) * (a.repeats + 2),
-                k=n: c + r * max(m / k, 1.0))
+                k=n, cpu=cpu: c + (r * max(m / k, 1.0) if cpu else r))
+        record["wall_s"] = time.perf_counter() - start
+        write_json(a.out, record)
     record["breakdown"] = {}
     for n in a.breakdown:
         if time.perf_counter() - start > a.time_limit:

@@ -40,19 +40,30 @@ def main():
     ap.add_argument("--jaxopt-batch-max", type=int, default=4096,
                     help="skip jaxopt in batches larger than this")
     ap.add_argument("--x64", action="store_true", help="float64 instead of float32")
+    ap.add_argument("--batched-only", action="store_true",
+                    help="only the batched throughput (no OSQP/ProxQP needed: GPU machines)")
     ap.add_argument("--out", default="experiments/results/bench_qp_cpu.json")
     a = ap.parse_args()
     jax.config.update("jax_enable_x64", a.x64)
     dtype = np.float64 if a.x64 else np.float32
     inst = T.random_instances(a.n, seed=123, dtype=dtype)
-    x_ref, certified, _ = T.reference_batch(inst)
     params = ForceQPParams()
-    out = {
-        **environment(),
-        "dtype": np.dtype(dtype).name, "n_instances": a.n, "reference_certified":
-            int(certified.sum()),
-        "instances": "testing.random_instances(seed=123): cond(H) ≤ 1e4, 2–4 feet in contact",
-    }
+    out = {**environment(), "dtype": np.dtype(dtype).name, "n_instances": a.n,
+           "instances": "testing.random_instances(seed=123): cond(H) ≤ 1e4, 2–4 feet in "
+                        "contact"}
+    if not a.batched_only:
+        single(a, inst, params, dtype, out)
+    batched(a, inst, params, out)
+    with open(a.out, "w") as fh:
+        json.dump(out, fh, indent=1)
+    print(json.dumps(out, indent=1))
+
+
+def single(a, inst, params, dtype, out):
+    """Accuracy against certified references and single-solve latency, ours beside OSQP and
+    ProxQP (re-used objects), into ``out``."""
+    x_ref, certified, _ = T.reference_batch(inst)
+    out["reference_certified"] = int(certified.sum())
 
     # ---- accuracy + single-solve latency, our solvers
     net = load_checkpoint(os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets",
@@ -140,7 +151,10 @@ def main():
                                       / out["ipm_lapack"]["latency_us_median"])
     out["xla_flags"] = os.environ.get("XLA_FLAGS", "")
 
-    # ---- batched throughput (device 0)
+
+
+def batched(a, inst, params, out):
+    """Batched (vmap) solves per second at the ``--batch`` sizes on device 0, into ``out``."""
     out["batched"] = {}
     for n in a.batch:
         big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
@@ -155,9 +169,6 @@ def main():
                 jax.block_until_ready(fb(*bargs))
             dt = (time.perf_counter() - t) / reps
             out["batched"][f"{solver}_{n}"] = {"seconds": dt, "solves_per_s": n / dt}
-    with open(a.out, "w") as fh:
-        json.dump(out, fh, indent=1)
-    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One device command: the closed-loop benchmark (controlled vs bare MJX steps/s, 1 to 32768
-# robots, committed trot ValueNet) and the force-QP benchmark (batched 4096 / 65536). Run
+# robots, committed trot ValueNet) and the force-QP benchmark (batched 4096 / 65536; OSQP and
+# ProxQP, the CPU references, are not on the device image). Run
 # from the repo root on the GPU machine after installing the carried wheels:
 #   bash experiments/gpu_final.sh "$OUT"
 set -u
@@ -9,9 +10,9 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 quiet() { grep -v -i -E "warp|polishing|libtpu|default device"; }
 echo "=== bench_closed_loop"
-timeout 300 python3 experiments/bench_closed_loop.py --robots 1 1024 4096 32768 --time-limit 280 \
+timeout 330 python3 experiments/bench_closed_loop.py --robots 1 1024 4096 32768 --time-limit 300 \
     --breakdown 4096 --checkpoint vnqp/assets/valuenet/trot --out "$out/bench_closed_loop_gpu.json" 2>&1 | quiet | tail -40
 echo "=== bench_qp"
-timeout 150 python3 experiments/bench_qp.py --n 20 --reps 3 --batch 4096 65536 \
+timeout 150 python3 experiments/bench_qp.py --n 64 --batched-only --batch 4096 65536 \
     --out "$out/bench_qp_gpu.json" 2>&1 | quiet | tail -30
 ls -la "$out"
