@@ -73,11 +73,11 @@ def test_committed_trot_valuenet_tracks_on_the_centroidal_model():
     0.05 m/s and no fall (measured on the H200 over 10 s: 0.016-0.065 m/s; README)."""
     import os
 
-    from vnqp.pipeline import COMMITTED_NETS
+    from vnqp.config import COMMITTED_VALUENETS
     from vnqp.sim import valuenet_source
     from vnqp.valuenet import load_checkpoint
 
-    ck = load_checkpoint(os.path.join(COMMITTED_NETS, "trot"))
+    ck = load_checkpoint(os.path.join(COMMITTED_VALUENETS, "trot"))
     assert ck.problem["gait_name"] == "trot" and ck.config.model.targets == "velocity"
     gait = trot(cycle=ck.problem["cycle"])
     qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004, r=1e-3)

@@ -12,6 +12,17 @@ from vnqp.data import DataConfig, Problem
 from vnqp.gait import GAITS
 from vnqp.valuenet.config import TrainConfig
 
+COMMITTED_VALUENETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets",
+                                   "valuenet")
+
+
+def committed_valuenets() -> list[str]:
+    """Gaits with a committed ValueNet (``vnqp/assets/valuenet/<gait>/``)."""
+    root = COMMITTED_VALUENETS
+    if not os.path.isdir(root):
+        return []
+    return sorted(d for d in os.listdir(root) if os.path.isdir(os.path.join(root, d)))
+
 
 @dataclass
 class GaitConfig:
@@ -258,12 +269,10 @@ class Config:
             if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
                 raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
         self.data.validate()
-        nets = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "valuenet")
         for g in self.reference_gaits:
-            if not os.path.isdir(os.path.join(nets, g)):
-                have = sorted(os.listdir(nets)) if os.path.isdir(nets) else []
+            if g not in committed_valuenets():
                 raise ValueError(f"reference_gaits: no committed ValueNet for {g!r} "
-                                 f"(committed: {have})")
+                                 f"(committed: {committed_valuenets()})")
         if self.eval_seconds < 0 or self.eval_exact_seconds < 0:
             raise ValueError("eval_seconds and eval_exact_seconds must be >= 0, got "
                              f"{self.eval_seconds}, {self.eval_exact_seconds}")

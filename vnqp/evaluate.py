@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vnqp.config import Config, EvalConfig
+from vnqp.config import COMMITTED_VALUENETS, Config, EvalConfig, committed_valuenets
 from vnqp.data.features import NUM_FEATURES
 from vnqp.dynamics import CentroidalParams, centroidal_dynamics
 from vnqp.gait import Gait, get_gait
@@ -359,7 +359,7 @@ def tabulate(per_robot: dict, ev: EvalConfig, steps: int) -> tuple[list[dict], d
 # ----------------------------------------------------------------------------- checkpoint
 
 
-ASSET_VALUENETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "valuenet")
+ASSET_VALUENETS = COMMITTED_VALUENETS
 
 
 def resolve_checkpoint(cfg: Config) -> str | None:
@@ -372,9 +372,9 @@ def resolve_checkpoint(cfg: Config) -> str | None:
     if os.path.isdir(path):
         return path
     if cfg.eval.source == "valuenet":
-        have = sorted(os.listdir(ASSET_VALUENETS)) if os.path.isdir(ASSET_VALUENETS) else []
         raise EvalSetupError(f"eval.checkpoint=auto: no committed ValueNet for gait="
-                             f"{cfg.gait.name} (committed: {have}); pass a checkpoint directory")
+                             f"{cfg.gait.name} (committed: {committed_valuenets()}); pass a "
+                             "checkpoint directory")
     return None
 
 

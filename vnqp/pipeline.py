@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vnqp.config import Config
+from vnqp.config import COMMITTED_VALUENETS, Config
 from vnqp.gait import get_gait
 from vnqp.ocp import make_problem, solve
 from vnqp.robot import FOOT_NAMES
@@ -182,9 +182,6 @@ def closed_loop_eval(cfg: Config, params) -> dict:
     return out
 
 
-COMMITTED_NETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets", "valuenet")
-
-
 def reference_eval(cfg: Config) -> dict:
     """The committed paper-scale ValueNets (``vnqp/assets/valuenet/<gait>``, trained on a
     GPU) closing the loop on Solo12 in MJX, one robot per command, ``cfg.eval_seconds`` at
@@ -198,7 +195,7 @@ def reference_eval(cfg: Config) -> dict:
 
     out = {}
     for name in cfg.reference_gaits:
-        path = os.path.join(COMMITTED_NETS, name)
+        path = os.path.join(COMMITTED_VALUENETS, name)
         problem = load_checkpoint(path).problem or {}
         gait = GaitConfig(name=name, cycle=problem.get("cycle", cfg.gait.cycle),
                           stance_fraction=problem.get("stance_fraction",
