@@ -121,3 +121,25 @@ def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+def test_main_job_summary_says_which_net_walks():
+    """The printed summary names the falls of the run's own net and, when it falls, says
+    that the MJX lines come from the committed nets."""
+    from vnqp.pipeline import summary
+
+    ocp = {"gait": "trot", "solves": [], "horizon": 250, "dtype": "float32",
+           "solve_seconds_incl_compile": 1.0}
+    row = {"v_cmd": [0.3, 0.0], "velocity_rmse": 2.0, "height_min": 0.1, "height_max": 0.3}
+    m = {"ocp": ocp, "dataset": {"samples": 2400},
+         "valuenet": {"epochs": 1, "train_l1": 0.1, "val_l1": 0.2, "val_rel_l1_g": 0.3,
+                      "val_rel_l1_Vvv": 0.4}, "qp_force": {},
+         "closed_loop": {"valuenet": [{**row, "fell": True}, {**row, "fell": False}]},
+         "reference_nets": {"bound": {"aggregate": {"falls": 0, "robots": 2}, "robots": [
+             {"velocity_rmse": 0.14, "velocity_rmse_cycle": 0.04},
+             {"velocity_rmse": 0.15, "velocity_rmse_cycle": None}]}}}
+    text = summary(m)
+    assert "own ValueNet (2400 samples) falls on 1/2 commands" in text
+    assert "MJX Solo12, committed bound ValueNet: falls 0/2" in text and "[0.040, -]" in text
+    m["closed_loop"]["valuenet"][0]["fell"] = False
+    assert "own ValueNet" not in summary(m)

@@ -183,7 +183,7 @@ def closed_loop_eval(cfg: Config, params) -> dict:
 
 
 def reference_eval(cfg: Config) -> dict:
-    """The committed paper-scale ValueNets (``vnqp/assets/valuenet/<gait>``, trained on a
+    """The committed ValueNets (``vnqp/assets/valuenet/<gait>``, trained at paper scale on a
     GPU) closing the loop on Solo12 in MJX, one robot per command, ``cfg.eval_seconds`` at
     500 Hz: the whole-body result a CPU-sized dataset cannot give. Writes each gait's
     ``vnqp-eval`` outputs into ``<out_dir>/mjx_<gait>`` and returns their metrics."""
@@ -308,12 +308,19 @@ def summary(metrics: dict) -> str:
                          f"{r['v_cmd'][1]:+.2f}): velocity RMSE {r['velocity_rmse']:.3f} m/s, "
                          f"CoM z [{r['height_min']:.3f}, {r['height_max']:.3f}], "
                          f"{'FELL' if r['fell'] else 'no fall'}")
+    own = loop.get("valuenet", [])
+    falls = sum(bool(r["fell"]) for r in own)
+    if falls and metrics.get("reference_nets"):
+        lines.append(f"note: this run's own ValueNet ({metrics['dataset']['samples']} samples) "
+                     f"falls on {falls}/{len(own)} commands: a CPU-sized dataset is too small "
+                     "to walk; the MJX lines below use the committed nets trained at larger "
+                     "scale (vnqp/assets/valuenet/README.md)")
     for gait, ref in metrics.get("reference_nets", {}).items():
         a = ref["aggregate"]
         fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
         rmse = ", ".join(fmt(r["velocity_rmse"]) for r in ref["robots"])
         cyc = ", ".join(fmt(r["velocity_rmse_cycle"]) for r in ref["robots"])
-        lines.append(f"MJX Solo12, committed paper-scale {gait} ValueNet: falls {a['falls']}/"
+        lines.append(f"MJX Solo12, committed {gait} ValueNet: falls {a['falls']}/"
                      f"{a['robots']}, velocity RMSE per command [{rmse}] m/s, per-cycle "
                      f"mean [{cyc}] m/s")
     return "\n".join(lines)
