@@ -238,3 +238,36 @@ def test_straggler_compaction_gives_the_same_targets(tiny):
     np.testing.assert_allclose(two.cost, tiny.cost, rtol=1e-9)
     np.testing.assert_allclose(two.g, tiny.g, rtol=1e-5, atol=1e-6 * np.abs(tiny.g).max())
     np.testing.assert_allclose(two.Vvv, tiny.Vvv, rtol=1e-5, atol=1e-6 * np.abs(tiny.Vvv).max())
+
+
+def test_full_expansion_targets_reduce_to_g_and_vvv(tmp_path):
+    """data.store_expansion keeps (V^x₁, V^xx₁, x̂₁); the "full" targets built from them
+    reduce, at the sample's own state (s₁ = s₀ + dt v₀), to the stored (g, V^vv) — the
+    paper's reduction — and survive a save/load; training on them round-trips through a
+    checkpoint; a dataset without them is refused by name."""
+    from vnqp.valuenet import TrainConfig, ValueNetConfig, load_checkpoint, predict, train
+    from vnqp.valuenet.model import full_targets, reduce_full
+
+    cfg = dataclasses.replace(TINY, store_expansion=True, cold_start_probe=0)
+    ds = generate(cfg, PROBLEM, out_dir=str(tmp_path / "ds"), log=_quiet)
+    assert ds.extra["Vx1"].shape == (len(ds), 12) and ds.extra["Vxx1"].shape == (len(ds), 12, 12)
+    again = load_dataset(str(tmp_path / "ds"))
+    np.testing.assert_array_equal(again.extra["Vxx1"], ds.extra["Vxx1"])
+    y = full_targets(ds.extra["Vx1"], ds.extra["Vxx1"], ds.extra["x1"], ds.x0)
+    with jax.enable_x64(True):
+        g, vvv = reduce_full(jnp.asarray(ds.features), jnp.asarray(y))
+    np.testing.assert_allclose(g, ds.g, rtol=1e-8, atol=1e-8 * np.abs(ds.g).max())
+    np.testing.assert_allclose(vvv, ds.Vvv, rtol=1e-12, atol=1e-12 * np.abs(ds.Vvv).max())
+    model = ValueNetConfig(targets="full", width=16, depth=1)
+    tc = TrainConfig(model=model, epochs=2, batch_size=8, log_every=0,
+                     ckpt_dir=str(tmp_path / "ck"))
+    res = train(tc, ds)
+    ck = load_checkpoint(tc.ckpt_dir, model=model)
+    for a, b in zip(predict(ck.params, ds.features[:4]), predict(res.params, ds.features[:4]),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.asarray(predict(ck.params, ds.features[0])[1]).shape == (6, 6)
+    plain = generate(dataclasses.replace(TINY, cold_start_probe=0), PROBLEM,
+                     log=_quiet)
+    with pytest.raises(ValueError, match="store_expansion"):
+        train(dataclasses.replace(tc, ckpt_dir=None), plain)

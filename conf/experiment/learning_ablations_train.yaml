@@ -5,7 +5,9 @@
 # data.hessian=gauss_newton`). Grid: target normalisation on/off × φ with/without foot
 # positions. Then judge each in closed loop with
 # `vnqp-eval -m experiment=learning_ablations eval.checkpoint=RUN1/checkpoints,RUN2/...`.
-# Not implemented: full (Vx, Vxx) targets (the dataset stores only (g, V^vv)).
+# Reduced (g, V^vv) vs the full (V^x, V^xx) targets: `vnqp-train -m
+# experiment=learning_ablations_train valuenet.model.targets=velocity,full train_data=DIR`
+# with DIR from `vnqp-datagen data.store_expansion=true` (the full targets need it).
 valuenet:
   epochs: 256
   log_every: 64

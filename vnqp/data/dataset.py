@@ -75,6 +75,8 @@ class Dataset:
     iterations: np.ndarray
     cost: np.ndarray
     manifest: dict = field(default_factory=dict)
+    # Optional per-sample arrays beyond SAMPLE_FIELDS (data.store_expansion: Vx1, Vxx1, x1).
+    extra: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.features.shape[0])
@@ -86,7 +88,7 @@ class Dataset:
         return manifest_hash(self.manifest, len(self))
 
     def arrays(self) -> dict:
-        return {k: getattr(self, k) for k in SAMPLE_FIELDS}
+        return {**{k: getattr(self, k) for k in SAMPLE_FIELDS}, **self.extra}
 
 
 def _sha256(path: str) -> str:
@@ -163,7 +165,9 @@ def _concat(parts: list[dict], manifest: dict) -> Dataset:
     if not parts:
         raise ValueError("the dataset has no samples (every solve failed?)")
     arrays = {k: np.concatenate([p[k] for p in parts]) for k in SAMPLE_FIELDS}
-    return Dataset(**arrays, manifest=manifest)
+    extra = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]
+             if k not in SAMPLE_FIELDS and all(k in p for p in parts)}
+    return Dataset(**arrays, manifest=manifest, extra=extra)
 
 
 def _summarise(manifest: dict) -> None:

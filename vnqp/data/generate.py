@@ -44,6 +44,8 @@ from vnqp.ocp.centroidal import reference_state
 from vnqp.robot import solo12_constants
 
 PERTURB_FIELDS = ("perturb_pos", "perturb_angle", "perturb_vel", "perturb_omega")
+# Stored with data.store_expansion: the value expansion at knot 1 and its point x̂_1.
+EXPANSION_FIELDS = ("Vx1", "Vxx1", "x1")
 SAMPLE_FIELDS = ("features", "g", "Vvv", "x0", "foot_pos", "contact", "v_cmd", "traj_id",
                  "knot", "iterations", "cost")
 
@@ -69,6 +71,9 @@ class DataConfig:
     perturb_vel: float = 0.0  # [m/s]
     perturb_omega: float = 0.0  # [rad/s]
     hessian: str = "full"  # value Hessian of the targets: "full" | "gauss_newton"
+    # Also store the full expansion at knot 1 (Vx1 [12], Vxx1 [12, 12], x1 [12]): the
+    # targets of valuenet.model.targets=full (the learning ablation of (g, V^vv) vs them).
+    store_expansion: bool = False
     x64: bool = True  # float64 solves (the targets are differences of large numbers)
     max_iterations_long: int = 200
     max_iterations_short: int = 100
@@ -148,6 +153,8 @@ def config_hash(data: DataConfig, problem: Problem) -> str:
     for k in PERTURB_FIELDS:  # left out at 0, so datasets made before they existed resume
         if d[k] == 0.0:
             d.pop(k)
+    if not d["store_expansion"]:
+        d.pop("store_expansion")
     blob = json.dumps({"data": d, "problem": dataclasses.asdict(problem)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
@@ -333,6 +340,8 @@ def _short_fn(st: _Statics, max_iterations: int):
         sample = {"features": phi, "g": g, "Vvv": Vvv, "x0": x0, "foot_pos": ocp.foot_pos[0],
                   "contact": ocp.contact[0], "v_cmd": v_cmd, "iterations": sol.iterations,
                   "cost": sol.cost}
+        if d.store_expansion:
+            sample.update(Vx1=sol.Vx[1], Vxx1=sol.Vxx[1], x1=sol.xs[1])
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for k, v in sample.items()
                                     if k not in ("contact", "iterations")]))
         return {"sample": sample, "ok": sol.converged & finite, "status": sol.status,

@@ -7,7 +7,7 @@ schemas without pulling in Flax/optax/orbax.
 from dataclasses import asdict, dataclass, field
 
 ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "elu", "softplus")
-TARGET_KINDS = ("g", "velocity")
+TARGET_KINDS = ("g", "velocity", "full")
 
 
 # Model switches added after the first checkpoints: older checkpoints were trained at these.
@@ -31,9 +31,12 @@ class ValueNetConfig:
     depth: int = 3
     activation: str = "tanh"
     normalize_features: bool = True
-    # What the first six outputs are: "g" (the paper's linear coefficient) or "velocity"
+    # What the net regresses: "g" (the paper's linear coefficient) or "velocity"
     # (Δv = −V^vv⁻¹ g − v, the value's preferred next velocity minus the current one;
-    # predict() turns it back into g = −V^vv (v + Δv)). See vnqp.valuenet.model.
+    # predict() turns it back into g = −V^vv (v + Δv)), both with V^vv (42 outputs); or
+    # "full": the paper's unreduced QP coefficients, V^x − V^xx x̂ [12] and V^xx [12, 12]
+    # at knot 1 (156 outputs; needs a dataset made with data.store_expansion=true), reduced
+    # to (g, V^vv) at the current state by predict(). See vnqp.valuenet.model.
     targets: str = "velocity"
     normalize_targets: bool = True
     drop_foot_positions: bool = False

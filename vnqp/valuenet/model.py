@@ -31,6 +31,43 @@ from vnqp.valuenet.normalizer import Normalizer
 N_G = 6
 N_TARGETS = N_G + N_G * N_G  # 42
 TARGET_LAYOUT = "g[6] + V^vv[6,6] row-major (42)"
+N_X = 12
+N_FULL = N_X + N_X * N_X  # 156
+FULL_LAYOUT = "V^x - V^xx x_hat [12] + V^xx[12,12] row-major (156), CoM x/y relative to x0"
+FULL_DT = 0.004  # [s] the OCP knot interval the "full" reduction assumes (s_1 = s_0 + dt v_0)
+
+
+def n_targets(config: ValueNetConfig) -> int:
+    """Network outputs for ``config.targets``: 42, or 156 for "full"."""
+    return N_FULL if config.targets == "full" else N_TARGETS
+
+
+def target_layout(config: ValueNetConfig) -> str:
+    return FULL_LAYOUT if config.targets == "full" else TARGET_LAYOUT
+
+
+def full_targets(Vx1, Vxx1, x1, x0) -> np.ndarray:
+    """Targets [N, 156] of ``targets="full"`` (host, float64): a = V^x₁ − V^xx₁ x̂₁ and V^xx₁,
+    with the CoM's x/y in x̂₁ taken relative to x₀'s (the value does not see them)."""
+    Vx1, Vxx1 = np.asarray(Vx1, np.float64), np.asarray(Vxx1, np.float64)
+    x1 = np.array(x1, np.float64)
+    x1[..., :2] -= np.asarray(x0, np.float64)[..., :2]
+    a = Vx1 - np.einsum("...ij,...j->...i", Vxx1, x1)
+    return np.concatenate([a, Vxx1.reshape(*Vxx1.shape[:-2], N_X * N_X)], axis=-1)
+
+
+def reduce_full(phi, y):
+    """(g [..., 6], V^vv [..., 6, 6]) from "full" outputs y [..., 156] at features φ: the QP's
+    terms in v₁ of aᵀx₁ + ½ x₁ᵀ V^xx x₁ with s₁ = s₀ + dt v₀ (relative x/y: 0 + dt ċ_xy),
+    i.e. g = a_v + V^xx_vs s₁, V^vv = V^xx_vv (DESIGN §5 with the expansion point in a)."""
+    a, m = y[..., :N_X], y[..., N_X:].reshape(*y.shape[:-1], N_X, N_X)
+    m = 0.5 * (m + jnp.swapaxes(m, -1, -2))
+    phi = jnp.asarray(phi, y.dtype)
+    z_ang, vel = phi[..., 0:4], phi[..., 4:10]  # z, roll, pitch, yaw; ċ, ω
+    s0 = jnp.concatenate([jnp.zeros_like(z_ang[..., :2]), z_ang], axis=-1)
+    s1 = s0 + FULL_DT * vel
+    g = a[..., 6:] + jnp.einsum("...ij,...j->...i", m[..., 6:, :6], s1)
+    return g, m[..., 6:, 6:]
 
 ACTIVATIONS = {
     "tanh": jnp.tanh,
@@ -43,13 +80,13 @@ ACTIVATIONS = {
 
 
 class ValueNetModel(nn.Module):
-    """MLP: ``config.depth`` × Dense(``config.width``) + activation, then Dense(42).
+    """MLP: ``config.depth`` × Dense(``config.width``) + activation, then a linear head of
+    :func:`n_targets` outputs (42; 156 for ``targets="full"``).
 
-    Input [..., F] (normalised features), output [..., 42] (normalised targets).
+    Input [..., F] (normalised features), output (normalised targets).
     """
 
     config: ValueNetConfig
-    n_out: int = N_TARGETS
     param_dtype: jnp.dtype = jnp.float32
 
     @nn.compact
@@ -58,7 +95,7 @@ class ValueNetModel(nn.Module):
         for i in range(self.config.depth):
             x = act(nn.Dense(self.config.width, param_dtype=self.param_dtype,
                              name=f"hidden_{i}")(x))
-        return nn.Dense(self.n_out, param_dtype=self.param_dtype, name="head")(x)
+        return nn.Dense(n_targets(self.config), param_dtype=self.param_dtype, name="head")(x)
 
 
 @struct.dataclass
@@ -121,7 +158,10 @@ def encode_targets(config: ValueNetConfig, phi: np.ndarray, g: np.ndarray,
 
 
 def decode_targets(config: ValueNetConfig, phi, y):
-    """(g [..., 6], V^vv [..., 6, 6] symmetric) from outputs y [..., 42] in physical units."""
+    """(g [..., 6], V^vv [..., 6, 6] symmetric) from outputs y [..., 42] (or [..., 156] for
+    "full") in physical units."""
+    if config.targets == "full":
+        return reduce_full(phi, y)
     a, m = unpack_targets(y)
     vvv = 0.5 * (m + jnp.swapaxes(m, -1, -2))
     if config.targets == "velocity":

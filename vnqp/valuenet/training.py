@@ -47,20 +47,32 @@ from jax.sharding import PartitionSpec as P
 
 from vnqp.valuenet.config import LEGACY_MODEL_DEFAULTS, TrainConfig, ValueNetConfig
 from vnqp.valuenet.model import (
+    FULL_DT,
+    FULL_LAYOUT,
     N_G,
-    N_TARGETS,
+    N_X,
     TARGET_LAYOUT,
     ValueNetModel,
     ValueNetParams,
     encode_targets,
+    full_targets,
     init_net,
     input_features,
+    n_targets,
+    target_layout,
 )
 from vnqp.valuenet.normalizer import Normalizer, fit_normalizer
 
 CHECKPOINT_FORMAT = "vnqp.valuenet/1"
 TARGET_NAMES = ([f"g{i}" for i in range(N_G)]
                 + [f"V{i}{j}" for i in range(N_G) for j in range(N_G)])
+FULL_NAMES = ([f"a{i}" for i in range(N_X)]
+              + [f"X{i}_{j}" for i in range(N_X) for j in range(N_X)])
+
+
+def _first_block(config: ValueNetConfig) -> int:
+    """Outputs before the Hessian block: 6, or 12 for "full" (reported as the "g" metrics)."""
+    return N_X if config.targets == "full" else N_G
 
 
 class CheckpointMismatchError(ValueError):
@@ -295,9 +307,11 @@ def _check_meta(meta: dict, path: str, *, fingerprint: dict | None = None,
     if meta.get("format") != CHECKPOINT_FORMAT:
         diffs.append(f"format: checkpoint {meta.get('format')!r}, expected "
                      f"{CHECKPOINT_FORMAT!r}")
-    if meta.get("target_layout") != TARGET_LAYOUT:
+    stored_kind = meta.get("config", {}).get("model", {}).get("targets", "g")
+    want_layout = FULL_LAYOUT if stored_kind == "full" else TARGET_LAYOUT
+    if meta.get("target_layout") != want_layout:
         diffs.append(f"target_layout: checkpoint {meta.get('target_layout')!r}, expected "
-                     f"{TARGET_LAYOUT!r}")
+                     f"{want_layout!r}")
     if model is not None:
         # Checkpoints from before an ablation switch existed were trained at its default.
         stored = {**LEGACY_MODEL_DEFAULTS, **meta["config"]["model"]}
@@ -392,9 +406,10 @@ def load_checkpoint(path: str, step: int | None = None, *, model: ValueNetConfig
         cfg = _config_from_dict(meta["config"])
         stored_t = Normalizer.from_json(meta["targets"])
         stored_f = Normalizer.from_json(meta["features"])
-        if stored_t.dim != N_TARGETS:
+        if stored_t.dim != n_targets(cfg.model):
             raise CheckpointMismatchError(f"checkpoint {path}: target normaliser has "
-                                          f"dimension {stored_t.dim}, expected {N_TARGETS}")
+                                          f"dimension {stored_t.dim}, expected "
+                                          f"{n_targets(cfg.model)}")
         if stored_f.dim != meta["feature_dim"]:
             raise CheckpointMismatchError(f"checkpoint {path}: feature normaliser has "
                                           f"dimension {stored_f.dim}, expected "
@@ -415,7 +430,10 @@ def load_checkpoint(path: str, step: int | None = None, *, model: ValueNetConfig
 # ----------------------------------------------------------------------------- metrics
 
 
-def _epoch_metrics(epoch, step, train_l1, mae, mse, val_var, val_abs_mean, t_std):
+def _epoch_metrics(epoch, step, train_l1, mae, mse, val_var, val_abs_mean, t_std,
+                   config: ValueNetConfig | None = None):
+    k = N_G if config is None else _first_block(config)
+    names = FULL_NAMES if k == N_X else TARGET_NAMES
     m = {"epoch": epoch, "step": step, "train_l1": float(train_l1)}
     if mae is None:
         m.update(val_l1=float("nan"), val_rel_l1_g=float("nan"), val_rel_l1_vvv=float("nan"),
@@ -425,13 +443,13 @@ def _epoch_metrics(epoch, step, train_l1, mae, mse, val_var, val_abs_mean, t_std
     with np.errstate(divide="ignore", invalid="ignore"):
         r2 = np.where(val_var > 0, 1.0 - mse / val_var, np.nan)
         phys = mae * t_std  # mean |error| per component, physical units
-        rel_g = phys[:N_G].sum() / val_abs_mean[:N_G].sum()
-        rel_v = phys[N_G:].sum() / val_abs_mean[N_G:].sum()
+        rel_g = phys[:k].sum() / val_abs_mean[:k].sum()
+        rel_v = phys[k:].sum() / val_abs_mean[k:].sum()
     m.update(val_l1=float(mae.mean()), val_rel_l1_g=float(rel_g), val_rel_l1_vvv=float(rel_v),
-             val_r2_g=float(np.nanmean(r2[:N_G])) if np.isfinite(r2[:N_G]).any() else np.nan,
-             val_r2_vvv=(float(np.nanmean(r2[N_G:])) if np.isfinite(r2[N_G:]).any()
+             val_r2_g=float(np.nanmean(r2[:k])) if np.isfinite(r2[:k]).any() else np.nan,
+             val_r2_vvv=(float(np.nanmean(r2[k:])) if np.isfinite(r2[k:]).any()
                          else float("nan")))
-    m.update({f"r2_{n}": float(v) for n, v in zip(TARGET_NAMES, r2, strict=True)})
+    m.update({f"r2_{n}": float(v) for n, v in zip(names, r2, strict=True)})
     return m
 
 
@@ -478,6 +496,24 @@ def _fmt_time(s: float) -> str:
 # ----------------------------------------------------------------------------- training
 
 
+def _full_targets_of(dataset) -> np.ndarray:
+    """The "full" targets [N, 156] from a dataset generated with data.store_expansion."""
+    extra = getattr(dataset, "extra", None) or {}
+    missing = [k for k in ("Vx1", "Vxx1", "x1") if k not in extra]
+    if missing:
+        raise ValueError(f"valuenet.model.targets=full needs a dataset generated with "
+                         f"data.store_expansion=true (missing {missing})")
+    dt = ((getattr(dataset, "manifest", None) or {}).get("config", {}).get("problem", {})
+          .get("dt", FULL_DT))
+    if abs(dt - FULL_DT) > 1e-12:
+        raise ValueError(f"valuenet.model.targets=full assumes the knot interval {FULL_DT} s; "
+                         f"the dataset's is {dt}")
+    y = full_targets(extra["Vx1"], extra["Vxx1"], extra["x1"], dataset.x0)
+    if not np.isfinite(y).all():
+        raise ValueError("dataset expansion (Vx1, Vxx1, x1) contains non-finite values")
+    return y
+
+
 def train(cfg: TrainConfig, dataset, *,
           callback: Callable[[dict], None] | None = None) -> TrainResult:
     """Train a ValueNet on ``dataset`` (in memory; see module docstring for its fields).
@@ -493,9 +529,12 @@ def train(cfg: TrainConfig, dataset, *,
     t_start = time.perf_counter()
     data = as_arrays(dataset)
     data_hash = dataset_hash(data)
-    data = data._replace(targets=encode_targets(
-        cfg.model, data.features, data.targets[:, :N_G],
-        data.targets[:, N_G:].reshape(-1, N_G, N_G)))
+    if cfg.model.targets == "full":
+        data = data._replace(targets=_full_targets_of(dataset))
+    else:
+        data = data._replace(targets=encode_targets(
+            cfg.model, data.features, data.targets[:, :N_G],
+            data.targets[:, N_G:].reshape(-1, N_G, N_G)))
     F = data.features.shape[1]
     dtype = jnp.asarray(0.0).dtype
     train_idx, val_idx = split_by_trajectory(data.traj_id, cfg.val_fraction, cfg.seed)
@@ -581,7 +620,7 @@ def train(cfg: TrainConfig, dataset, *,
 
         def save(epoch: int) -> None:
             meta = {
-                "format": CHECKPOINT_FORMAT, "target_layout": TARGET_LAYOUT,
+                "format": CHECKPOINT_FORMAT, "target_layout": target_layout(cfg.model),
                 "config": dataclasses.asdict(cfg), "fingerprint": cfg.fingerprint(),
                 "dataset_hash": data_hash, "feature_dim": F, "dtype": jnp.dtype(dtype).name,
                 "epoch": epoch, "step": epoch * steps_per_epoch,
@@ -614,7 +653,8 @@ def train(cfg: TrainConfig, dataset, *,
             run_times.append(dt)
             m = _epoch_metrics(epoch, epoch * steps_per_epoch, loss, mae, mse,
                                val_var if len(val_idx) else None,
-                               val_abs_mean if len(val_idx) else None, t_norm.std)
+                               val_abs_mean if len(val_idx) else None, t_norm.std,
+                               cfg.model)
             m["epoch_time_s"] = dt
             history.append(m)
             if mngr is not None and (epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs):
