@@ -298,3 +298,18 @@ def test_ablation_defaults_keep_old_fingerprints():
     off = TrainConfig()
     off.model = dataclasses.replace(off.model, normalize_targets=False)
     assert off.fingerprint()["model"]["normalize_targets"] is False
+
+
+def test_reduced_vs_full_targets_claim():
+    def run(kind, err, falls):
+        return {"experiment": {"training": {"hessian": "full", "qp_force_mean_abs_N": err,
+                                            "model": {"targets": kind}, "samples": 2400,
+                                            "val_l1": 0.3}},
+                "aggregate": {"falls": falls, "robots": 4}}
+
+    rows = {r["experiment"]: r for r in ex.claims(
+        {"learning_ablations": [run("full", 21.0, 4), run("velocity", 7.0, 3)]})}
+    row = rows["8 reduced vs full targets (full Hessian)"]
+    assert row["reproduced"] == "yes (offline QP forces)"
+    assert "7.00 N reduced vs 21.00 N full" in row["ours"]
+    assert "8 ablation (full Hessian, foot positions kept, full targets)" in rows

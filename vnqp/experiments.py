@@ -575,12 +575,31 @@ def claims(groups: dict[str, list[dict]]) -> list[dict]:
                 ("yes (offline QP forces)" if e1 < e0 else "no")
                 + ("; closed loop inconclusive (both fail at this data scale)"
                    if f1 == n1 and f0 == n0 else ""))
+    kinds = {}
+    for r in abl:
+        t = r["experiment"].get("training", {})
+        m = t.get("model") or {}
+        if m.get("normalize_targets", True) and not m.get("drop_foot_positions"):
+            kinds[(str(t.get("hessian")), m.get("targets", "g"))] = (
+                t.get("qp_force_mean_abs_N"), r["aggregate"]["falls"], r["aggregate"]["robots"])
+    for (hess, kind), (e_full, f_full, n_full) in sorted(kinds.items()):
+        red = kinds.get((hess, "velocity")) or kinds.get((hess, "g"))
+        if kind != "full" or red is None or e_full is None or red[0] is None:
+            continue
+        add(f"8 reduced vs full targets ({hess} Hessian)", "learning the reduced "
+            "(g, V^vv) instead of the full (V^x, V^xx) is 'very important to yield good "
+            "results'", f"QP force error vs true targets {red[0]:.2f} N reduced vs "
+            f"{e_full:.2f} N full; closed loop falls {red[1]}/{red[2]} vs {f_full}/{n_full}",
+            ("yes (offline QP forces)" if red[0] < e_full else "no")
+            + ("; closed loop inconclusive (both fail at this data scale)"
+               if red[1] == red[2] and f_full == n_full else ""))
     for r in abl:
         t = r["experiment"].get("training", {})
         m = t.get("model") or {}
         if m.get("normalize_targets", True):
             add(f"8 ablation ({t.get('hessian')} Hessian, foot positions "
-                f"{'dropped' if m.get('drop_foot_positions') else 'kept'})",
+                f"{'dropped' if m.get('drop_foot_positions') else 'kept'}, "
+                f"{m.get('targets', 'g')} targets)",
                 "(beyond the paper)", f"QP force error {_fmt(t.get('qp_force_mean_abs_N'), '.2f')}"
                 f" N, val L1 {_fmt(t.get('val_l1'))}, closed-loop falls "
                 f"{r['aggregate']['falls']}/{r['aggregate']['robots']} ({t.get('samples')} "
