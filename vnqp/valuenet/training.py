@@ -628,7 +628,7 @@ def train(cfg: TrainConfig, dataset, *,
                 "targets": t_norm.to_json(), "features": f_norm.to_json(),
                 "n_train": len(train_idx), "n_val": len(val_idx),
                 "val_traj": [int(t) for t in np.unique(data.traj_id[val_idx])],
-                "metrics": history,
+                "metrics": [dict(m) for m in history],  # a copy: the save may be async
                 # The dataset's gait/OCP settings (vnqp-eval checks the gait against them).
                 "problem": (getattr(dataset, "manifest", None) or {}).get(
                     "config", {}).get("problem"),
