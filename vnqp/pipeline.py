@@ -280,7 +280,7 @@ def run_ocp_demo(cfg: Config) -> dict:
 
 
 def _num(x, fmt: str) -> str:
-    """A metric for the summary; '-' where there is none (e.g. 0 epochs trained)."""
+    """A metric for the summary; '-' where there is none (0 epochs trained, no full cycle)."""
     return "-" if x is None else format(x, fmt)
 
 
@@ -317,9 +317,8 @@ def summary(metrics: dict) -> str:
                      "scale (vnqp/assets/valuenet/README.md)")
     for gait, ref in metrics.get("reference_nets", {}).items():
         a = ref["aggregate"]
-        fmt = lambda v: "-" if v is None else f"{v:.3f}"  # noqa: E731
-        rmse = ", ".join(fmt(r["velocity_rmse"]) for r in ref["robots"])
-        cyc = ", ".join(fmt(r["velocity_rmse_cycle"]) for r in ref["robots"])
+        rmse = ", ".join(_num(r["velocity_rmse"], ".3f") for r in ref["robots"])
+        cyc = ", ".join(_num(r["velocity_rmse_cycle"], ".3f") for r in ref["robots"])
         lines.append(f"MJX Solo12, committed {gait} ValueNet: falls {a['falls']}/"
                      f"{a['robots']}, velocity RMSE per command [{rmse}] m/s, per-cycle "
                      f"mean [{cyc}] m/s")

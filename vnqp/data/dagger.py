@@ -54,7 +54,10 @@ def visited_states(log, fall_height: float = 0.12, fall_tilt: float = 0.6,
     first_bad = np.where(bad.any(axis=1), bad.argmax(axis=1), t)
     keep = np.arange(t)[None, :] < first_bad[:, None]
     robot, knot = np.nonzero(keep)
-    take = lambda a: np.asarray(a)[robot, knot]  # noqa: E731
+
+    def take(a):
+        return np.asarray(a)[robot, knot]
+
     return {"x": take(log.x_seen), "phi": take(log.phi), "clock": take(log.clock),
             "vel_plan": take(log.vel_plan), "plan_feet": take(log.plan_feet),
             "contact": take(log.contact).astype(bool), "v_cmd": take(log.v_cmd),
