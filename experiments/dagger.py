@@ -59,7 +59,8 @@ def collect(cfg, params, n: int, seconds: float, every: int, seed: int, offset: 
 
     sim = load_mjx_model()
     spec = ev.loop_spec(cfg)
-    wb = WholeBodyParams(qp=ev.qp_params(cfg), control_dt=spec.control_dt)
+    wb = WholeBodyParams(qp=ev.qp_params(cfg), control_dt=spec.control_dt,
+                         command_accel=spec.command_accel)
     rc = mjx_loop.RolloutConfig(duration=seconds, log_every=every, settle=0.5,
                                 fall_height=ev.FALL_HEIGHT, fall_tilt=ev.FALL_TILT,
                                 log_qpos=False, log_source_inputs=True)

@@ -81,6 +81,7 @@ def test_eval_config_composes_with_defaults():
     ("eval.pushes=[{robots:[3]}]", r"eval.pushes\[0\].robots"),
     ("eval.noise_std=[0.1]", "eval.noise_std"), ("eval.latency=-0.01", "eval.latency"),
     ("eval.obstacle_height=0.5", "eval.obstacle_height"), ("eval.settle=5", "eval.settle"),
+    ("eval.command_accel=-1.0", "eval.command_accel"),
     ("eval.checkpoint=/nonexistent/ckpt", "eval.checkpoint='/nonexistent/ckpt'"),
 ])
 def test_bad_eval_values_fail_naming_the_field(override, field):
@@ -107,7 +108,8 @@ def _reference(params, steps):
 
     def one(v):
         log = rollout(gait, x0, v, valuenet_source(params), qp, shoulders=shoulders,
-                      mass=ROBOT.mass, inertia=ROBOT.inertia, steps=steps, control_dt=0.002)
+                      mass=ROBOT.mass, inertia=ROBOT.inertia, steps=steps, control_dt=0.002,
+                      command_accel=EvalConfig().command_accel)
         return log, tracking_metrics(log, v, 0.002, settle=0.1)
 
     return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(jnp.asarray(CMDS)))
@@ -385,7 +387,8 @@ def test_mjx_eval_equals_a_direct_mjx_rollout(ckpt):
                        fz_max=30.0, r=1e-3)
     sc = mjx_loop.make_scenario(2, jnp.asarray(CMDS))
     ref = mjx_loop.metrics(mjx_loop.rollout(
-        sim, trot(), valuenet_source(params), WholeBodyParams(qp=qp), sc,
+        sim, trot(), valuenet_source(params),
+        WholeBodyParams(qp=qp, command_accel=EvalConfig().command_accel), sc,
         mjx_loop.RolloutConfig(duration=0.06, log_every=5, settle=0.02, log_qpos=False)))
     for k, r in (("velocity_rmse", "velocity_rmse"), ("min_fz", "min_fz_stance"),
                  ("slip", "slip_distance"), ("torque_saturation", "torque_saturation"),

@@ -476,3 +476,80 @@ def test_visited_states_labelled_like_the_boxddp_source(closed_loop):
     assert len(both) == 6 and len(np.unique(both.traj_id)) == 2
     with pytest.raises(ValueError, match="log_source_inputs"):
         visited_states(log._replace(phi=None))
+
+
+def test_stance_anchor_follows_rolling_not_slip(sim):
+    """A stance foot whose centre moves at v while its sole is still (rolling) keeps a
+    zero impedance force: the target moves with it (anchor + k dt v, target velocity v).
+    A sliding foot (sole moving with the centre) keeps its touchdown target; so does every
+    foot with ``rolling_anchor=False``."""
+    from vnqp.sim.wholebody import controller_step, init_wholebody
+
+    gait, steps, dt = trot(), 40, 0.002  # within the first stance (0.2 s)
+    d = refresh(sim, mjx_data(sim, jnp.asarray(ROBOT.qpos_standing, jnp.float32),
+                              jnp.zeros(18)))
+    kin0 = estimate(sim, d)
+    shoulders = jnp.asarray(ROBOT.nominal_feet, jnp.float32)
+    v = jnp.asarray([0.1, -0.05, 0.0], jnp.float32)
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
+
+    def run(params, slide):
+        ws = init_wholebody(sim, gait, kin0, jnp.zeros(2), shoulders, params,
+                            jax.random.PRNGKey(0))
+
+        def step(ws, k):
+            feet_vel = jnp.broadcast_to(v, (4, 3))
+            kin = kin0._replace(foot_pos=kin0.foot_pos + k * dt * v, foot_vel=feet_vel,
+                                sole_vel=feet_vel if slide else jnp.zeros((4, 3)))
+            ws, info = controller_step(sim, gait, shoulders, tracking_source(), params, kin,
+                                       ws, jnp.zeros(2), k)
+            return ws, (info.foot_des, info.contact)
+
+        return jax.lax.scan(step, ws, jnp.arange(steps))[1]
+
+    p_roll, p_fixed = WholeBodyParams(qp=qp), WholeBodyParams(qp=qp, rolling_anchor=False)
+    k = np.arange(steps)[:, None, None]
+    rolled = np.asarray(kin0.foot_pos)[None] + k * dt * np.asarray(v)
+    for params, slide, expect in ((p_roll, False, rolled), (p_roll, True, None),
+                                  (p_fixed, False, None)):
+        des, contact = jax.tree.map(np.asarray, jax.jit(lambda p=params, s=slide: run(p, s))())
+        stance = contact[0]
+        assert stance.any() and (contact == stance).all()
+        want = np.broadcast_to(np.asarray(kin0.foot_pos), des.shape) if expect is None \
+            else expect
+        np.testing.assert_allclose(des[:, stance], want[:, stance], atol=1e-6)
+
+
+def test_command_ramp_closed_form(sim):
+    """``command_accel`` a: from rest the followed command is min(|v|, a dt (k+1)) along v
+    after step k, then exactly v; with a = 0 it is v from the first step."""
+    from vnqp.sim import ramp_command
+    from vnqp.sim.wholebody import controller_step, init_wholebody
+
+    gait, steps, dt, a = trot(), 120, 0.002, 1.5
+    d = refresh(sim, mjx_data(sim, jnp.asarray(ROBOT.qpos_standing, jnp.float32),
+                              jnp.zeros(18)))
+    kin0 = estimate(sim, d)
+    shoulders = jnp.asarray(ROBOT.nominal_feet, jnp.float32)
+    cmd = jnp.asarray([0.3, -0.2], jnp.float32)
+    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
+
+    def run(params):
+        ws = init_wholebody(sim, gait, kin0, cmd, shoulders, params, jax.random.PRNGKey(0))
+
+        def step(ws, k):
+            ws, _ = controller_step(sim, gait, shoulders, tracking_source(), params, kin0, ws,
+                                    cmd, k)
+            return ws, ws.cl.v_cmd
+
+        return np.asarray(jax.jit(lambda: jax.lax.scan(step, ws, jnp.arange(steps))[1])())
+
+    ramp = run(WholeBodyParams(qp=qp, command_accel=a))
+    speed = np.minimum(np.linalg.norm(cmd), a * dt * (np.arange(steps) + 1))
+    want = speed[:, None] * np.asarray(cmd) / np.linalg.norm(cmd)
+    np.testing.assert_allclose(ramp, want, atol=1e-6)
+    np.testing.assert_array_equal(run(WholeBodyParams(qp=qp)),
+                                  np.broadcast_to(np.asarray(cmd), (steps, 2)))
+    # Smooth at the target: a finite gradient once the ramp has arrived.
+    grad = jax.grad(lambda t: ramp_command(t, t, a, dt).sum())(cmd)
+    assert np.all(np.isfinite(np.asarray(grad)))

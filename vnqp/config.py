@@ -97,8 +97,11 @@ class EvalConfig:
     to control steps; ``latency_buffer``: its ring-buffer length in steps (at least the
     latency; set it to a sweep's largest latency so the sweep shares one compiled loop).
     ``constrained``: the QP's friction/unilateral/fz bounds. ``settle`` [s]: the velocity
-    RMSE is measured after it. ``obstacle_height`` [m] (0: none): a box across the path at
-    ``obstacle_distance`` [m] ahead of the start (MJX only). ``require_gait``: refuse a
+    RMSE is measured after it (against the scenario's command). ``command_accel`` [m/s²]:
+    the command the controller follows ramps from the initial velocity towards the
+    scenario's at this rate (:func:`vnqp.sim.ramp_command`; 0: steps).
+    ``obstacle_height`` [m] (0: none): a box across the path at ``obstacle_distance`` [m]
+    ahead of the start (MJX only). ``require_gait``: refuse a
     checkpoint that does not record its gait. ``log_every``: decimation of the logs kept for
     plots and rendering (metrics use every step); ``plot_robots``: how many robots' logs.
     ``render``: write ``rollout.gif`` of robot ``render_robot``. ``push_grid``: a batch of
@@ -127,6 +130,7 @@ class EvalConfig:
     constrained: bool = True
     seed: int = 0
     settle: float = 0.5
+    command_accel: float = 1.5
     ddp_iterations: int = 30
     require_gait: bool = True
     log_every: int = 1
@@ -168,6 +172,9 @@ class EvalConfig:
                              f"{self.seconds}, {self.control_hz}")
         if self.steps() < 1:
             raise ValueError(f"eval.seconds={self.seconds} is shorter than one control step")
+        if not self.command_accel >= 0:
+            raise ValueError(f"eval.command_accel must be >= 0 (0: steps), got "
+                             f"{self.command_accel}")
         for name in ("value_divisor", "ddp_iterations", "log_every", "render_fps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"eval.{name} must be >= 1, got {getattr(self, name)}")

@@ -49,7 +49,7 @@ from vnqp.dynamics import CentroidalParams, centroidal_dynamics
 from vnqp.gait import Gait, get_gait
 from vnqp.qp import ForceQPParams, QPStatus
 from vnqp.robot import FOOT_NAMES, solo12_constants
-from vnqp.sim import controller_step, init_controller
+from vnqp.sim import controller_step, init_controller, ramp_command
 
 FALL_HEIGHT = 0.1  # [m] CoM below: fallen (as vnqp.sim.tracking_metrics)
 FALL_TILT = 0.8  # [rad] |roll| or |pitch| above: fallen
@@ -211,6 +211,7 @@ class LoopSpec:
     control_dt: float
     value_divisor: int
     max_delay: int
+    command_accel: float = 0.0
 
 
 def simulate_centroidal(spec: LoopSpec, scenario: Scenario, source, qp: ForceQPParams,
@@ -230,7 +231,7 @@ def simulate_centroidal(spec: LoopSpec, scenario: Scenario, source, qp: ForceQPP
         sh = jnp.asarray(shoulders, dtype)
         inertia_inv = jnp.linalg.inv(jnp.asarray(inertia, dtype))
         m = jnp.asarray(mass, dtype)
-        v0 = command_at(sc.cmd_time, sc.cmd, 0.0)
+        v0 = sc.x0[6:8] if spec.command_accel else command_at(sc.cmd_time, sc.cmd, 0.0)
         cs0 = init_controller(spec.gait, sc.x0, v0, sh, held_aux0(
             jnp.zeros(()) if aux is None else aux, dtype))
         hist0 = jnp.broadcast_to(sc.x0, (D + 1, 12))
@@ -243,8 +244,9 @@ def simulate_centroidal(spec: LoopSpec, scenario: Scenario, source, qp: ForceQPP
             noise = sc.noise_std * jax.random.normal(jax.random.fold_in(sc.key, i), (12,),
                                                      dtype)
             x_seen = hist[jnp.minimum(sc.delay, D)] + noise
+            followed = ramp_command(cs.v_cmd, v_cmd, spec.command_accel, dt)
             forces, cs, _, res = controller_step(spec.gait, sh, x_seen,
-                                                 cs._replace(v_cmd=v_cmd), src, qp, dt,
+                                                 cs._replace(v_cmd=followed), src, qp, dt,
                                                  plan_knots)
             p = CentroidalParams(m, inertia_inv, cs.feet, dt)
             x = centroidal_dynamics(x, forces.astype(dtype), p)
@@ -471,7 +473,7 @@ def loop_spec(cfg: Config) -> LoopSpec:
     ev = cfg.eval
     gait = get_gait(cfg.gait.name, cycle=cfg.gait.cycle, stance_fraction=cfg.gait.stance_fraction)
     return LoopSpec(gait, ev.steps(), 1.0 / ev.control_hz, ev.value_divisor,
-                    max(ev.latency_steps(), ev.latency_buffer))
+                    max(ev.latency_steps(), ev.latency_buffer), ev.command_accel)
 
 
 def qp_params(cfg: Config) -> ForceQPParams:
@@ -608,6 +610,7 @@ def run_mjx(cfg: Config, spec: LoopSpec, sc: Scenario, source, warm, qp, n_plot:
     noise = tuple(float(v) for v in np.asarray(sc.noise_std[0]))
     params = WholeBodyParams(qp=qp, control_dt=spec.control_dt,
                              value_every=spec.value_divisor,
+                             command_accel=spec.command_accel,
                              noise_std=noise if any(noise) else 0.0,
                              latency=ev.latency_steps())
     rc = mjx_loop.RolloutConfig(duration=spec.steps * spec.control_dt, log_every=ev.log_every,

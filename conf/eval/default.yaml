@@ -19,6 +19,7 @@ latency_buffer: 0         # delay buffer [control steps] (>= latency; fix it ove
 constrained: true         # QP friction / unilateral / fz bounds
 seed: 0
 settle: 0.5               # [s] before the velocity RMSE counts
+command_accel: 1.5        # [m/s^2] the followed command ramps to the commanded one (0: steps)
 ddp_iterations: 30        # per receding-horizon BoxDDP solve (source=boxddp)
 require_gait: true        # refuse a checkpoint that does not record its gait
 log_every: 1              # log decimation for plots / rendering (metrics use every step)

@@ -41,7 +41,8 @@ def visited_states(log, fall_height: float = 0.12, fall_tilt: float = 0.6,
                    traj_offset: int = 0) -> dict:
     """The logged source inputs of every robot up to (not including) its first failed or
     fallen step, flattened: dict of numpy arrays [M, ...] (``STATE_FIELDS``; ``traj_id`` =
-    robot index + ``traj_offset``, ``knot`` = log index). Thresholds are stricter than a
+    robot index + ``traj_offset``, ``knot`` = log index; ``v_cmd`` = the command the
+    controller followed, ramped, where logged). Thresholds are stricter than a
     fall's so that states of a robot already going down are left out."""
     if log.phi is None:
         raise ValueError("the rollout did not log the value source's inputs; build it with "
@@ -60,7 +61,8 @@ def visited_states(log, fall_height: float = 0.12, fall_tilt: float = 0.6,
 
     return {"x": take(log.x_seen), "phi": take(log.phi), "clock": take(log.clock),
             "vel_plan": take(log.vel_plan), "plan_feet": take(log.plan_feet),
-            "contact": take(log.contact).astype(bool), "v_cmd": take(log.v_cmd),
+            "contact": take(log.contact).astype(bool),
+            "v_cmd": take(log.v_cmd if log.v_follow is None else log.v_follow),
             "traj_id": (robot + traj_offset).astype(np.int32), "knot": knot.astype(np.int32)}
 
 

@@ -81,6 +81,22 @@ def init_controller(gait: Gait, x0, v_cmd, shoulders, aux=None) -> ControllerSta
                            jnp.zeros(()) if aux is None else aux)
 
 
+def ramp_command(prev, target, accel: float, dt: float):
+    """The command a controller follows: ``prev`` [2] moved towards ``target`` [2] by at most
+    ``accel · dt`` (norm of the change) [m/s², s]; ``accel = 0``: ``target`` (a step).
+
+    From rest, a step to 0.6 m/s makes the first half cycle of trot surge sideways
+    (exact BoxDDP does it too: the OCP starts far from its command); on Solo12 in MJX a
+    lateral 0.6 m/s step could then fall. A ramp of 1.5 m/s² reaches 0.6 m/s in one trot
+    cycle."""
+    if not accel:
+        return target
+    dv = target - prev
+    norm = jnp.sqrt(jnp.sum(dv * dv) + 1e-18)  # smooth at dv = 0 (gradients stay finite)
+    scale = jnp.minimum(1.0, accel * dt / norm)
+    return prev + scale * dv
+
+
 def controller_step(gait: Gait, shoulders, x, cs: ControllerState, source: ValueSource,
                     qp: ForceQPParams, control_dt: float, plan_knots: int):
     """One control step: (forces [12], new ControllerState, φ [32], QP result)."""
@@ -131,20 +147,25 @@ def ddp_source(gait: Gait, shoulders, horizon: int, *, max_iterations: int = 50,
 
 
 def rollout(gait: Gait, x0, v_cmd, source: ValueSource, qp: ForceQPParams, *, shoulders,
-            mass, inertia, steps: int, control_dt: float = 0.002, aux0=None) -> StepLog:
+            mass, inertia, steps: int, control_dt: float = 0.002, aux0=None,
+            command_accel: float = 0.0) -> StepLog:
     """Closed loop of one robot for ``steps`` control steps (``vmap`` for many robots).
 
-    x0 [12], v_cmd [2]; ``aux0``: the source's initial state (BoxDDP: a warm start).
+    x0 [12], v_cmd [2]; ``aux0``: the source's initial state (BoxDDP: a warm start);
+    ``command_accel`` [m/s²]: the followed command ramps from the initial velocity to
+    ``v_cmd`` (:func:`ramp_command`; 0: a step).
     Returns a :class:`StepLog` with a leading time axis [steps, ...].
     """
     dtype = x0.dtype
     shoulders = jnp.asarray(shoulders, dtype)
-    cs0 = init_controller(gait, x0, v_cmd, shoulders, aux0)
+    v_cmd = jnp.asarray(v_cmd, dtype)
+    cs0 = init_controller(gait, x0, x0[6:8] if command_accel else v_cmd, shoulders, aux0)
     inertia_inv = jnp.linalg.inv(jnp.asarray(inertia, dtype))
     plan_knots = int(round(float(gait.cycle) / 0.004)) + 1
 
     def step(carry, _):
         x, cs = carry
+        cs = cs._replace(v_cmd=ramp_command(cs.v_cmd, v_cmd, command_accel, control_dt))
         forces, cs, _, res = controller_step(gait, shoulders, x, cs, source, qp, control_dt,
                                              plan_knots)
         p = CentroidalParams(jnp.asarray(mass, dtype), inertia_inv, cs.feet, control_dt)

@@ -108,7 +108,7 @@ class RolloutConfig:
       log_value: also log the value source's g [6] and V^vv [6, 6].
       log_qpos: log qpos [19] (rendering).
       log_source_inputs: log what the value source saw (x_seen, phi, clock, vel_plan,
-        plan_feet), for labelling visited states with BoxDDP (:mod:`vnqp.data.dagger`).
+        plan_feet, v_follow), for labelling visited states with BoxDDP (:mod:`vnqp.data.dagger`).
     """
 
     duration: float = 2.0
@@ -149,9 +149,11 @@ class MJXLog(NamedTuple):
     clock: jax.Array | None = None
     vel_plan: jax.Array | None = None
     plan_feet: jax.Array | None = None
+    v_follow: jax.Array | None = None  # the command the controller followed (ramped)
 
 
-_OPTIONAL = ("qpos", "g", "Vvv", "x_seen", "phi", "clock", "vel_plan", "plan_feet")
+_OPTIONAL = ("qpos", "g", "Vvv", "x_seen", "phi", "clock", "vel_plan", "plan_feet",
+             "v_follow")
 
 
 class Accumulators(NamedTuple):
@@ -316,7 +318,8 @@ def make_rollout(sim: SimModel, gait: Gait, source: ValueSource, params: WholeBo
             rec["g"], rec["Vvv"] = info.g, info.Vvv
         if config.log_source_inputs:
             rec.update(x_seen=info.x, phi=info.phi, clock=info.clock,
-                       vel_plan=info.vel_plan, plan_feet=info.plan_feet)
+                       vel_plan=info.vel_plan, plan_feet=info.plan_feet,
+                       v_follow=info.v_follow)
         rec = {k: (v if k in ("failed", "qp_status") else _zero_if(
             ~jnp.all(jnp.isfinite(v)) if v.dtype.kind == "f" else False, v))
             for k, v in rec.items()}

@@ -39,7 +39,13 @@ from vnqp.gait import Gait
 from vnqp.gait.pattern import relax_velocity
 from vnqp.qp import ForceQPParams, QPStatus, solve_force_qp
 from vnqp.robot import FOOT_NAMES, FOOT_SITES, TORQUE_LIMIT, load_model, solo12_constants
-from vnqp.sim.centroidal_loop import ControllerState, ValueSource, init_controller, plan_from
+from vnqp.sim.centroidal_loop import (
+    ControllerState,
+    ValueSource,
+    init_controller,
+    plan_from,
+    ramp_command,
+)
 
 # --- model ---------------------------------------------------------------------------------
 
@@ -242,11 +248,16 @@ class WholeBodyParams:
       qp: force-QP parameters (``qp.constrained = False``: unconstrained closed form).
       kp_swing, kd_swing: swing-foot impedance [N/m], [N s/m] (world frame).
       kp_stance, kd_stance: impedance of a stance foot to its touchdown position.
+      rolling_anchor: that position moves with the foot sphere's rolling (the stance
+        impedance acts on slip alone); False: a fixed spring to the touchdown centre, which
+        pushes the robot along its motion by k_p r Δθ (the lateral overshoot of trot).
       apex_height: swing apex above max(liftoff z, touchdown z) [m].
       torque_limit: joint torque bound [N m]; torques are clipped to it.
       bias_compensation: add the leg joints' ``qfrc_bias`` (gravity + Coriolis) to (1), so
         that a static stance foot's ground force is the commanded one, not that plus the
         leg's own weight.
+      command_accel: rate limit of the command the controller follows [m/s²] (static; 0:
+        a step): :func:`vnqp.sim.centroidal_loop.ramp_command` from the initial velocity.
       control_dt: control period [s] (static); a multiple of the physics step.
       value_every: the value source runs every k control steps, held between (static).
       noise_std: std of additive Gaussian noise on the estimate, scalar or [12] (static
@@ -257,10 +268,12 @@ class WholeBodyParams:
     kp_swing: float = 400.0
     kd_swing: float = 8.0
     kp_stance: float = 50.0
-    kd_stance: float = 2.0
+    kd_stance: float = 6.0
     apex_height: float = 0.05
     torque_limit: float = TORQUE_LIMIT
     bias_compensation: bool = struct.field(pytree_node=False, default=True)
+    rolling_anchor: bool = struct.field(pytree_node=False, default=True)
+    command_accel: float = struct.field(pytree_node=False, default=0.0)
     control_dt: float = struct.field(pytree_node=False, default=0.002)
     value_every: int = struct.field(pytree_node=False, default=1)
     noise_std: float | tuple = struct.field(pytree_node=False, default=0.0)
@@ -273,7 +286,8 @@ class WholeBodyState(NamedTuple):
     Attributes:
       cl: the centroidal controller's :class:`ControllerState` (time, planned velocity,
         footholds, contact flags, command, value-source aux).
-      liftoff: [4, 3] foot centre at the last liftoff. anchor: [4, 3] at the last touchdown.
+      liftoff: [4, 3] foot centre at the last liftoff. anchor: [4, 3] stance target for the
+        next step: the centre at the last touchdown, moved by the foot's rolling since.
       g: [6], Vvv: [6, 6] last value prediction (held between evaluations).
       history: [latency + 1, 12] past estimates, newest first. yaw: [] unwrapped yaw.
       key: PRNG key (noise).
@@ -293,8 +307,9 @@ class StepInfo(NamedTuple):
     """One control step's outputs: tau [12], saturated [12], forces [4, 3] (QP), qp_status
     [], contact [4], foot_des [4, 3], g [6], Vvv [6, 6], x [12] (the estimate used); and
     what the value source saw besides x: phi [F], clock [] (gait time), vel_plan [3],
-    plan_feet [4, 3] (stance contact points / next footholds) — enough to re-pose its
-    BoxDDP problem (:func:`vnqp.data.dagger.label_states`)."""
+    plan_feet [4, 3] (stance contact points / next footholds), v_follow [2] (the command it
+    followed: the scenario's, ramped) — enough to re-pose its BoxDDP problem
+    (:func:`vnqp.data.dagger.label_states`)."""
 
     tau: jax.Array
     saturated: jax.Array
@@ -309,6 +324,7 @@ class StepInfo(NamedTuple):
     clock: jax.Array
     vel_plan: jax.Array
     plan_feet: jax.Array
+    v_follow: jax.Array
 
 
 def _unwrap(yaw, prev):
@@ -323,6 +339,8 @@ def init_wholebody(sim: SimModel, gait: Gait, kin: Kinematics, v_cmd, shoulders,
                    params: WholeBodyParams, key, aux=None) -> WholeBodyState:
     """Controller state at t = 0 from the initial kinematics (one robot)."""
     x = kin.x
+    if params.command_accel:  # the ramp starts from the measured velocity
+        v_cmd = x[6:8]
     cl = init_controller(gait, x, v_cmd, shoulders, aux)
     feet = jnp.where(cl.contact[:, None], _contact_points(kin.foot_pos, sim.foot_radius),
                      cl.feet)
@@ -338,7 +356,9 @@ def controller_step(sim: SimModel, gait: Gait, shoulders, source: ValueSource,
     """One control step of one robot. ``step`` is the control-step index; keep it unbatched
     under ``vmap`` so that the held value source is a real ``lax.cond``."""
     dtype = kin.x.dtype
-    cs = ws.cl._replace(v_cmd=jnp.asarray(v_cmd, dtype))
+    v_cmd = ramp_command(ws.cl.v_cmd, jnp.asarray(v_cmd, dtype), params.command_accel,
+                         params.control_dt)
+    cs = ws.cl._replace(v_cmd=v_cmd)
     # Estimate: unwrap yaw, add noise, delay.
     yaw = _unwrap(kin.x[5], ws.yaw)
     x_now = kin.x.at[5].set(yaw)
@@ -377,7 +397,8 @@ def controller_step(sim: SimModel, gait: Gait, shoulders, source: ValueSource,
         liftoff, target, s, t_swing, params.apex_height)
     c3 = contact[:, None]
     des_pos = jnp.where(c3, anchor, swing_pos)
-    des_vel = jnp.where(c3, 0.0, swing_vel)
+    des_vel = jnp.where(c3, kin.foot_vel - kin.sole_vel if params.rolling_anchor else 0.0,
+                        swing_vel)
     kp = jnp.where(contact, params.kp_stance, params.kp_swing)
     kd = jnp.where(contact, params.kd_stance, params.kd_swing)
     lt = leg_torques(kin.leg_jac, kin.foot_pos, kin.foot_vel, des_pos, des_vel, forces, kp, kd,
@@ -389,9 +410,14 @@ def controller_step(sim: SimModel, gait: Gait, shoulders, source: ValueSource,
                          relax_velocity(cs.vel_plan, jnp.zeros(3, dtype).at[:2].set(cs.v_cmd),
                                         params.control_dt),
                          feet, contact, cs.v_cmd, aux)
+    if params.rolling_anchor:
+        # A stance foot's target moves with the centre's rolling (centre velocity minus the
+        # sole's slip velocity), so that the stance impedance resists slip only: a spring to
+        # the touchdown centre pushes along the motion by k_p r Δθ as the sphere rolls.
+        anchor = anchor + params.control_dt * (kin.foot_vel - kin.sole_vel)
     new = WholeBodyState(cl, liftoff, anchor, g, Vvv, history, yaw, key)
     return new, StepInfo(tau, lt.saturated, forces, res.status, contact, des_pos, g, Vvv, x,
-                         phi, cs.t, cs.vel_plan, feet)
+                         phi, cs.t, cs.vel_plan, feet, cs.v_cmd)
 
 
 # --- a value source that needs no trained net -----------------------------------------------
