@@ -476,6 +476,10 @@ def test_visited_states_labelled_like_the_boxddp_source(closed_loop):
     assert len(both) == 6 and len(np.unique(both.traj_id)) == 2
     with pytest.raises(ValueError, match="log_source_inputs"):
         visited_states(log._replace(phi=None))
+    # The label's command is the one the controller followed (ramped), not the scenario's.
+    np.testing.assert_array_equal(log.v_follow, log.v_cmd)  # no ramp in this rollout
+    shifted = visited_states(log._replace(v_follow=log.v_follow + 0.1))["v_cmd"]
+    np.testing.assert_allclose(shifted, states["v_cmd"] + 0.1, rtol=0, atol=1e-6)
 
 
 def test_stance_anchor_follows_rolling_not_slip(sim):

@@ -496,8 +496,11 @@ def make_source(cfg: Config, params=None):
     shift = int(round(spec.value_divisor * spec.control_dt / o.dt))
     kw = dict(q=jnp.asarray(o.q), r=o.r, fz_max=o.fz_max, f_xy_max=o.f_xy_max,
               com_height=o.com_height)
+    # ocp.hessian (Gauss-Newton by default): a solve stopped after a few warm-started
+    # iterations can be far from its optimum, where the full Hessian's V^vv is indefinite
+    # (measured: trot at 50 Hz / 10 iterations, eigenvalues to -1e10, falls 7/7).
     src = ddp_source(spec.gait, shoulders, T, max_iterations=ev.ddp_iterations, shift=shift,
-                     **kw)
+                     hessian=o.hessian, **kw)
 
     def warm(x0, v):
         q = jnp.asarray(o.q, x0.dtype)

@@ -128,17 +128,18 @@ def valuenet_source(params) -> ValueSource:
 
 
 def ddp_source(gait: Gait, shoulders, horizon: int, *, max_iterations: int = 50,
-               shift: int = 1, **ocp_kwargs) -> ValueSource:
+               shift: int = 1, hessian: str = "full", **ocp_kwargs) -> ValueSource:
     """Receding-horizon BoxDDP from the current state; its knot-1 (g, Vvv).
 
     Warm-started from the previous step's controls shifted by ``shift`` knots (use
     ``control_dt / 0.004``). The controller's ``aux`` holds those controls [horizon, 12].
+    ``hessian``: of the solve (:func:`vnqp.ocp.solve`).
     """
 
     def source(x, phi, cs):
         plan = plan_from(gait, x, cs, shoulders, horizon)
         ocp = problem_from_plan(plan, cs.v_cmd, dtype=x.dtype, **ocp_kwargs)
-        sol = solve(ocp, x, cs.aux, max_iterations=max_iterations, hessian="full")
+        sol = solve(ocp, x, cs.aux, max_iterations=max_iterations, hessian=hessian)
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         warm = jnp.concatenate([sol.us[shift:], jnp.repeat(sol.us[-1:], shift, axis=0)])
         return g, Vvv, warm
