@@ -49,7 +49,7 @@ from vnqp.dynamics import CentroidalParams, centroidal_dynamics
 from vnqp.gait import Gait, get_gait
 from vnqp.qp import ForceQPParams, QPStatus
 from vnqp.robot import FOOT_NAMES, solo12_constants
-from vnqp.sim import controller_step, init_controller, ramp_command
+from vnqp.sim import controller_step, init_controller, initial_command, ramp_command
 
 FALL_HEIGHT = 0.1  # [m] CoM below: fallen (as vnqp.sim.tracking_metrics)
 FALL_TILT = 0.8  # [rad] |roll| or |pitch| above: fallen
@@ -231,7 +231,7 @@ def simulate_centroidal(spec: LoopSpec, scenario: Scenario, source, qp: ForceQPP
         sh = jnp.asarray(shoulders, dtype)
         inertia_inv = jnp.linalg.inv(jnp.asarray(inertia, dtype))
         m = jnp.asarray(mass, dtype)
-        v0 = sc.x0[6:8] if spec.command_accel else command_at(sc.cmd_time, sc.cmd, 0.0)
+        v0 = initial_command(sc.x0, command_at(sc.cmd_time, sc.cmd, 0.0), spec.command_accel)
         cs0 = init_controller(spec.gait, sc.x0, v0, sh, held_aux0(
             jnp.zeros(()) if aux is None else aux, dtype))
         hist0 = jnp.broadcast_to(sc.x0, (D + 1, 12))

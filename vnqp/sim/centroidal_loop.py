@@ -97,6 +97,12 @@ def ramp_command(prev, target, accel: float, dt: float):
     return prev + scale * dv
 
 
+def initial_command(x0, v_cmd, accel: float):
+    """The followed command at t = 0: the measured velocity ``x0[6:8]`` when ramping
+    (``accel > 0``, :func:`ramp_command`), else ``v_cmd``."""
+    return x0[6:8] if accel else jnp.asarray(v_cmd, x0.dtype)
+
+
 def controller_step(gait: Gait, shoulders, x, cs: ControllerState, source: ValueSource,
                     qp: ForceQPParams, control_dt: float, plan_knots: int):
     """One control step: (forces [12], new ControllerState, φ [32], QP result)."""
@@ -160,7 +166,8 @@ def rollout(gait: Gait, x0, v_cmd, source: ValueSource, qp: ForceQPParams, *, sh
     dtype = x0.dtype
     shoulders = jnp.asarray(shoulders, dtype)
     v_cmd = jnp.asarray(v_cmd, dtype)
-    cs0 = init_controller(gait, x0, x0[6:8] if command_accel else v_cmd, shoulders, aux0)
+    cs0 = init_controller(gait, x0, initial_command(x0, v_cmd, command_accel), shoulders,
+                          aux0)
     inertia_inv = jnp.linalg.inv(jnp.asarray(inertia, dtype))
     plan_knots = int(round(float(gait.cycle) / 0.004)) + 1
 

@@ -43,6 +43,7 @@ from vnqp.sim.centroidal_loop import (
     ControllerState,
     ValueSource,
     init_controller,
+    initial_command,
     plan_from,
     ramp_command,
 )
@@ -339,9 +340,8 @@ def init_wholebody(sim: SimModel, gait: Gait, kin: Kinematics, v_cmd, shoulders,
                    params: WholeBodyParams, key, aux=None) -> WholeBodyState:
     """Controller state at t = 0 from the initial kinematics (one robot)."""
     x = kin.x
-    if params.command_accel:  # the ramp starts from the measured velocity
-        v_cmd = x[6:8]
-    cl = init_controller(gait, x, v_cmd, shoulders, aux)
+    cl = init_controller(gait, x, initial_command(x, v_cmd, params.command_accel), shoulders,
+                         aux)
     feet = jnp.where(cl.contact[:, None], _contact_points(kin.foot_pos, sim.foot_radius),
                      cl.feet)
     cl = cl._replace(feet=feet)
@@ -397,8 +397,10 @@ def controller_step(sim: SimModel, gait: Gait, shoulders, source: ValueSource,
         liftoff, target, s, t_swing, params.apex_height)
     c3 = contact[:, None]
     des_pos = jnp.where(c3, anchor, swing_pos)
-    des_vel = jnp.where(c3, kin.foot_vel - kin.sole_vel if params.rolling_anchor else 0.0,
-                        swing_vel)
+    # Rolling: the centre's velocity minus the sole's slip velocity (0 without rolling_anchor).
+    rolling = kin.foot_vel - kin.sole_vel if params.rolling_anchor else jnp.zeros_like(
+        kin.foot_vel)
+    des_vel = jnp.where(c3, rolling, swing_vel)
     kp = jnp.where(contact, params.kp_stance, params.kp_swing)
     kd = jnp.where(contact, params.kd_stance, params.kd_swing)
     lt = leg_torques(kin.leg_jac, kin.foot_pos, kin.foot_vel, des_pos, des_vel, forces, kp, kd,
@@ -410,11 +412,9 @@ def controller_step(sim: SimModel, gait: Gait, shoulders, source: ValueSource,
                          relax_velocity(cs.vel_plan, jnp.zeros(3, dtype).at[:2].set(cs.v_cmd),
                                         params.control_dt),
                          feet, contact, cs.v_cmd, aux)
-    if params.rolling_anchor:
-        # A stance foot's target moves with the centre's rolling (centre velocity minus the
-        # sole's slip velocity), so that the stance impedance resists slip only: a spring to
-        # the touchdown centre pushes along the motion by k_p r Δθ as the sphere rolls.
-        anchor = anchor + params.control_dt * (kin.foot_vel - kin.sole_vel)
+    # A stance foot's target moves with the rolling, so that the stance impedance resists
+    # slip only: a spring to the touchdown centre pushes along the motion by k_p r Δθ.
+    anchor = anchor + params.control_dt * rolling
     new = WholeBodyState(cl, liftoff, anchor, g, Vvv, history, yaw, key)
     return new, StepInfo(tau, lt.saturated, forces, res.status, contact, des_pos, g, Vvv, x,
                          phi, cs.t, cs.vel_plan, feet, cs.v_cmd)
