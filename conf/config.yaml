@@ -3,8 +3,9 @@
 defaults:
   - config_schema
   - _self_
-  - gait: trot
   - ocp: default
+  # after ocp: a gait preset may set its own OCP weights (gait/bound.yaml)
+  - gait: trot
   - data: default
   - valuenet: default
   - eval: default
