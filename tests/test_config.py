@@ -42,6 +42,18 @@ def test_defaults_match_design():
     assert cfg.ocp.q[2] == 1e4 and cfg.ocp.r == 1e-3 and cfg.ocp.fz_max == 30.0
 
 
+def test_bound_preset_sets_its_own_ocp_weights():
+    """gait=bound brings bound's OCP weights (conf/gait/bound.yaml); the other gaits keep
+    the default ones, and ocp.q on the command line still wins over the preset."""
+    default = to_config(_compose([])).ocp.q
+    b = to_config(_compose(["gait=bound"]))
+    assert b.gait.cycle == 0.2 and b.ocp.q[4] == 10.0 and b.ocp.q[9:] == [0.01] * 3
+    assert b.ocp.q[6:8] == [30.0, 30.0] and b.problem().q == tuple(b.ocp.q)
+    assert to_config(_compose(["gait=pace"])).ocp.q == default
+    mine = [0.0, 0.0, 1.0] + [2.0] * 9
+    assert to_config(_compose(["gait=bound", f"ocp.q={mine}"])).ocp.q == mine
+
+
 def test_unknown_key_and_wrong_type_fail_at_compose():
     with pytest.raises(ConfigCompositionException, match="ocp.horizon_cylces"):
         _compose(["ocp.horizon_cylces=3"])

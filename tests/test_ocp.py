@@ -363,3 +363,33 @@ def test_gpu_loop_structure_matches_cpu_loops(x64):
     np.testing.assert_allclose(gpu.us, ref.us, atol=1e-5)
     np.testing.assert_allclose(gpu.Vxx[1], ref.Vxx[1], rtol=1e-6,
                                atol=1e-6 * np.abs(ref.Vxx[1]).max())
+
+
+def test_bound_weights_let_it_pitch_instead_of_surging(x64):
+    """Why conf/gait/bound.yaml has its own weights: on the optimum of an 8-cycle bound
+    at 0.6 m/s, the default weights hold the pitch still by swinging vx (RMSE > 0.15 m/s
+    against the command in the middle cycles, |fx|/fz beyond the 0.6 friction cone) while
+    bound's weights let the base pitch and track within 0.05 m/s."""
+    from vnqp.cli import CONF_DIR
+    from omegaconf import OmegaConf
+
+    q_default = OmegaConf.load(f"{CONF_DIR}/ocp/default.yaml").q
+    q_bound = OmegaConf.load(f"{CONF_DIR}/gait/bound.yaml").ocp.q
+    x0 = jnp.zeros(12, jnp.float64).at[2].set(0.21)
+    v = jnp.array([0.6, 0.0])
+    T, mid = 400, slice(100, 300)
+    out = {}
+    for name, q in (("default", q_default), ("bound", q_bound)):
+        qa = jnp.asarray(list(q), jnp.float64)
+        ocp = make_problem(bound(), x0, v, T, q=qa, q_final=10 * qa)
+        sol = solve(ocp, x0, max_iterations=150)
+        assert bool(sol.converged), name
+        e = np.asarray(sol.xs)[mid, 6:8] - np.asarray(v)
+        us = np.asarray(sol.us)[mid].reshape(-1, 4, 3)
+        fz = us[..., 2]
+        ratio = np.abs(us[..., 0])[fz > 1.0] / fz[fz > 1.0]
+        out[name] = (np.sqrt((e ** 2).sum(-1).mean()), ratio.max(),
+                     np.abs(np.asarray(sol.xs)[mid, 4]).max())
+    assert out["default"][0] > 0.15 and out["default"][1] > 0.6
+    assert out["bound"][0] < 0.05 and out["bound"][1] < 0.6
+    assert 0.05 < out["bound"][2] < 0.2  # it pitches, within 0.2 rad
