@@ -67,19 +67,29 @@ def test_closed_loop_with_exact_value_tracks_the_command(exact_loop):
     assert np.all(np.abs(fs[:, :2]) <= 0.6 * fs[:, 2:3] + 1e-6)
 
 
-def test_committed_trot_valuenet_tracks_on_the_centroidal_model():
-    """The committed paper-scale trot ValueNet (trained and saved on a GPU, restored here on
-    the CPU) closes the loop: 3 s at 500 Hz per command, velocity RMSE after 0.5 s below
-    0.05 m/s and no fall (measured on the H200 over 10 s: 0.016-0.065 m/s; README)."""
+@pytest.mark.parametrize("gait_name", ["trot", "bound"])
+def test_committed_valuenet_tracks_on_the_centroidal_model(gait_name):
+    """The committed paper-scale ValueNets (trained and saved on a GPU, restored here on the
+    CPU) close the loop: 3 s at 500 Hz per command, velocity RMSE after 0.5 s below
+    0.05 m/s and no fall (measured on the H200: trot 0.016-0.065 m/s over 10 s, bound
+    0.017-0.021 over 4 s; README). Bound's net was trained with bound's own OCP weights,
+    the ones its preset composes."""
     import os
 
+    from omegaconf import OmegaConf
+
+    from vnqp.cli import CONF_DIR
     from vnqp.config import COMMITTED_VALUENETS
+    from vnqp.gait import get_gait
     from vnqp.sim import valuenet_source
     from vnqp.valuenet import load_checkpoint
 
-    ck = load_checkpoint(os.path.join(COMMITTED_VALUENETS, "trot"))
-    assert ck.problem["gait_name"] == "trot" and ck.config.model.targets == "velocity"
-    gait = trot(cycle=ck.problem["cycle"])
+    ck = load_checkpoint(os.path.join(COMMITTED_VALUENETS, gait_name))
+    assert ck.problem["gait_name"] == gait_name and ck.config.model.targets == "velocity"
+    if gait_name == "bound":
+        preset = OmegaConf.load(os.path.join(CONF_DIR, "gait", "bound.yaml"))
+        assert list(ck.problem["q"]) == list(preset.ocp.q)
+    gait = get_gait(gait_name, cycle=ck.problem["cycle"])
     qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004, r=1e-3)
     x0 = jnp.zeros(12).at[2].set(0.21)
 
