@@ -2,11 +2,18 @@
 solution (CoM velocity vs command, CoM height, vertical force per foot).
 
     python experiments/plot_ocp.py --gait bound --out plots/
+
+The gait's preset comes from the Hydra configs (``conf/gait/<gait>.yaml``: its cycle and,
+for bound, its own OCP weights), as ``vnqp gait=<gait>`` would compose it; further
+arguments are Hydra overrides (``ocp.q=[...]``).
 """
 
 import argparse
+import dataclasses
 
-from vnqp.config import Config, GaitConfig
+from hydra import compose, initialize_config_dir
+
+from vnqp.cli import CONF_DIR, to_config
 from vnqp.pipeline import run_ocp_demo, summary_ocp
 
 
@@ -14,9 +21,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--gait", default="trot", choices=["trot", "bound", "pace", "pronk"])
     ap.add_argument("--out", default="plots")
+    ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. ocp.hessian=full")
     args = ap.parse_args()
-    cycle = 0.2 if args.gait == "bound" else 0.4
-    cfg = Config(gait=GaitConfig(name=args.gait, cycle=cycle), out_dir=args.out).validate()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = to_config(compose(config_name="config",
+                                overrides=[f"gait={args.gait}", *args.overrides]))
+    cfg = dataclasses.replace(cfg, out_dir=args.out)
     print(summary_ocp(run_ocp_demo(cfg)))
     print(f"plots in {args.out}/")
 
