@@ -24,21 +24,15 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-from hydra import compose, initialize_config_dir
 
 from vnqp.benchmarking import environment
-from vnqp.cli import CONF_DIR, to_config
+from vnqp.cli import compose_config
 from vnqp.data import load_dataset, save_dataset
 from vnqp.data.dagger import label_states, merge_datasets, visited_states
 from vnqp.gait.gaits import MAX_SPEED
 
 EVAL_COMMANDS = [[0.3, 0.0], [0.6, 0.0], [-0.3, 0.0], [-0.6, 0.0], [0.0, 0.3], [0.0, -0.3],
                  [0.0, 0.6]]
-
-
-def _config(gait: str, overrides=()):
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return to_config(compose(config_name="config", overrides=[f"gait={gait}", *overrides]))
 
 
 def _commands(n: int, vmax: float, seed: int) -> np.ndarray:
@@ -105,7 +99,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     from vnqp.valuenet import load_checkpoint, train
 
-    cfg = _config(a.gait)
+    cfg = compose_config([f"gait={a.gait}"])
     problem = cfg.problem()
     base = [load_dataset(p) for p in a.data]
     record = {**environment(), "args": vars(a), "rounds": []}

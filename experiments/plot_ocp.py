@@ -11,9 +11,7 @@ arguments are Hydra overrides (``ocp.q=[...]``).
 import argparse
 import dataclasses
 
-from hydra import compose, initialize_config_dir
-
-from vnqp.cli import CONF_DIR, to_config
+from vnqp.cli import compose_config
 from vnqp.pipeline import run_ocp_demo, summary_ocp
 
 
@@ -23,9 +21,7 @@ def main():
     ap.add_argument("--out", default="plots")
     ap.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. ocp.hessian=full")
     args = ap.parse_args()
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = to_config(compose(config_name="config",
-                                overrides=[f"gait={args.gait}", *args.overrides]))
+    cfg = compose_config([f"gait={args.gait}", *args.overrides])
     cfg = dataclasses.replace(cfg, out_dir=args.out)
     print(summary_ocp(run_ocp_demo(cfg)))
     print(f"plots in {args.out}/")

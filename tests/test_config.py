@@ -11,7 +11,7 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import ValidationError
 
-from vnqp.cli import CONF_DIR, to_config
+from vnqp.cli import CONF_DIR, compose_config, to_config
 from vnqp.config import Config
 
 GROUPS = {"gait": ["trot", "bound", "pace", "pronk"], "ocp": ["default"],
@@ -50,6 +50,7 @@ def test_bound_preset_sets_its_own_ocp_weights():
     assert b.gait.cycle == 0.2 and b.ocp.q[4] == 10.0 and b.ocp.q[9:] == [0.01] * 3
     assert b.ocp.q[6:8] == [30.0, 30.0] and b.problem().q == tuple(b.ocp.q)
     assert to_config(_compose(["gait=pace"])).ocp.q == default
+    assert compose_config(["gait=bound"]) == b  # the scripts' entry to the same config
     mine = [0.0, 0.0, 1.0] + [2.0] * 9
     assert to_config(_compose(["gait=bound", f"ocp.q={mine}"])).ocp.q == mine
 

@@ -65,6 +65,16 @@ def to_config(cfg: DictConfig) -> Config:
     return obj.validate()
 
 
+def compose_config(overrides=()) -> Config:
+    """The main config composed with Hydra ``overrides`` outside an app (scripts, notebooks),
+    as :func:`to_config` returns it: ``compose_config(["gait=bound"])`` is the config
+    ``vnqp gait=bound`` runs with."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        return to_config(compose(config_name="config", overrides=list(overrides)))
+
+
 def compilation_cache() -> str | None:
     """Turn on JAX's persistent compilation cache for the apps: ``$VNQP_JAX_CACHE``, else
     ``~/.cache/vnqp/jax`` (an empty ``VNQP_JAX_CACHE`` turns it off). Compiles of the same
