@@ -370,12 +370,10 @@ def test_bound_weights_let_it_pitch_instead_of_surging(x64):
     at 0.6 m/s, the default weights hold the pitch still by swinging vx (RMSE > 0.15 m/s
     against the command in the middle cycles, |fx|/fz beyond the 0.6 friction cone) while
     bound's weights let the base pitch and track within 0.05 m/s."""
-    from omegaconf import OmegaConf
+    from vnqp.cli import compose_config
 
-    from vnqp.cli import CONF_DIR
-
-    q_default = OmegaConf.load(f"{CONF_DIR}/ocp/default.yaml").q
-    q_bound = OmegaConf.load(f"{CONF_DIR}/gait/bound.yaml").ocp.q
+    q_default = compose_config([]).ocp.q
+    q_bound = compose_config(["gait=bound"]).ocp.q
     x0 = jnp.zeros(12, jnp.float64).at[2].set(0.21)
     v = jnp.array([0.6, 0.0])
     T, mid = 400, slice(100, 300)

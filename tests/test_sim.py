@@ -76,9 +76,7 @@ def test_committed_valuenet_tracks_on_the_centroidal_model(gait_name):
     the ones its preset composes."""
     import os
 
-    from omegaconf import OmegaConf
-
-    from vnqp.cli import CONF_DIR
+    from vnqp.cli import compose_config
     from vnqp.config import COMMITTED_VALUENETS
     from vnqp.gait import get_gait
     from vnqp.sim import valuenet_source
@@ -87,8 +85,7 @@ def test_committed_valuenet_tracks_on_the_centroidal_model(gait_name):
     ck = load_checkpoint(os.path.join(COMMITTED_VALUENETS, gait_name))
     assert ck.problem["gait_name"] == gait_name and ck.config.model.targets == "velocity"
     if gait_name == "bound":
-        preset = OmegaConf.load(os.path.join(CONF_DIR, "gait", "bound.yaml"))
-        assert list(ck.problem["q"]) == list(preset.ocp.q)
+        assert list(ck.problem["q"]) == compose_config(["gait=bound"]).ocp.q
     gait = get_gait(gait_name, cycle=ck.problem["cycle"])
     qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004, r=1e-3)
     x0 = jnp.zeros(12).at[2].set(0.21)
