@@ -19,16 +19,20 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from vnqp.dynamics import velocity_input_matrix
+from vnqp.dynamics.centroidal import GRAVITY
+from vnqp.qp import active_set
 from vnqp.qp.linalg import as_one_loop, inv3, matmul
-from vnqp.qp.psd import project_psd_min
+from vnqp.qp.psd import project_psd_jacobi, project_psd_min
 from vnqp.qp.solvers import (
     LAPACK,
     LOOPS,
     ROWS_PER_FOOT,
     QPStatus,
+    _clip_to_pyramid,
     _eq_solve,
     _ipm_forward_ops,
     constraint_rows,
@@ -39,7 +43,7 @@ from vnqp.qp.solvers import (
     solve_unconstrained,
 )
 
-SOLVERS = ("ipm", "ipm_lapack", "jaxopt")
+SOLVERS = ("active_set", "ipm", "ipm_lapack", "jaxopt")
 
 
 def _robot_inertia():
@@ -87,8 +91,10 @@ class ForceQPResult(NamedTuple):
       forces: [12] world-frame foot forces, exactly 0 for swing feet.
       status: int32 bit set of :class:`QPStatus` (0 = SOLVED).
       violation: max constraint violation of ``forces`` [N] (0 when unconstrained).
-      iterations: solver iterations (int32).
+      iterations: solver iterations (int32; for ``"active_set"`` rows added + dropped).
       objective: gᵀv' + ½v'ᵀH̃v' + ½FᵀRF at ``forces`` (with the projected H̃).
+      active: [24] bool rows of :func:`constraint_rows` held as equalities at the solution,
+        the warm start (``active0``) of the next control step.
     """
 
     forces: jax.Array
@@ -96,6 +102,7 @@ class ForceQPResult(NamedTuple):
     violation: jax.Array
     iterations: jax.Array
     objective: jax.Array
+    active: jax.Array | None = None
 
 
 class ForceQP(NamedTuple):
@@ -131,14 +138,32 @@ def _physical(params: ForceQPParams, dtype):
                  for k in ("mass", "inertia", "dt", "mu", "fz_max"))
 
 
-def _assemble(g, Hp, v, com, foot_pos, contact, r, phys) -> ForceQP:
-    """The dense QP from the projected Hessian Hp [6, 6] (``h_min_eig`` left at 0)."""
+def _input_matrix(com, foot_pos, mass, inertia_inv, dt):
+    """:func:`vnqp.dynamics.velocity_input_matrix` (B_F [6, 12], B_0 [6]) in elementwise
+    form: ``I⁻¹ [a]ₓ`` written out column by column instead of four 3×3 ``dot``s (each a
+    separate op on XLA:CPU); equal up to round-off (tests/test_qp.py checks)."""
+    a = foot_pos - com
+    i = inertia_inv
+    cols = [a[:, 2, None] * i[None, :, 1] - a[:, 1, None] * i[None, :, 2],  # I⁻¹ (a × e_x)
+            a[:, 0, None] * i[None, :, 2] - a[:, 2, None] * i[None, :, 0],
+            a[:, 1, None] * i[None, :, 0] - a[:, 0, None] * i[None, :, 1]]
+    ang = jnp.stack(cols, axis=2).transpose(1, 0, 2).reshape(3, 12)
+    lin = jnp.tile(jnp.eye(3, dtype=com.dtype) / mass, (1, 4))
+    b_0 = jnp.zeros(6, com.dtype).at[2].set(-GRAVITY)
+    return dt * jnp.concatenate([lin, ang], axis=0), dt * b_0
+
+
+def _assemble(g, Hp, v, com, foot_pos, contact, r, phys, elementwise=False) -> ForceQP:
+    """The dense QP from the projected Hessian Hp [6, 6] (``h_min_eig`` left at 0).
+    ``elementwise``: B_F and P from unrolled elementwise products (the active-set kernel's
+    choice; same values up to round-off)."""
     mass, inertia, dt, mu, fz_max = phys
     dtype = g.dtype
-    b_f, b_0 = velocity_input_matrix(com, foot_pos, mass, inv3(inertia), dt)
+    b_matrix = _input_matrix if elementwise else velocity_input_matrix
+    b_f, b_0 = b_matrix(com, foot_pos, mass, inv3(inertia), dt)
     var_mask = jnp.repeat(contact, 3)
     b_f = b_f * var_mask[None, :].astype(dtype)
-    P = matmul(b_f.T, matmul(Hp, b_f)) + jnp.diag(r)
+    P = matmul(b_f.T, matmul(Hp, b_f, elementwise), elementwise) + jnp.diag(r)
     pair = var_mask[:, None] & var_mask[None, :]
     P = jnp.where(pair, P, jnp.eye(12, dtype=dtype))
     P = 0.5 * (P + P.T)
@@ -155,7 +180,9 @@ def qp_objective(forces, g, Hp, v, b_f, b_0, r):
 
 
 def _finite(*xs):
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in xs]))
+    """True when every entry of ``xs`` is finite: one sum of ``x·0`` (0 for finite x, NaN for
+    NaN/inf; no overflow), a single reduction where ``all(isfinite)`` per array is one each."""
+    return jnp.sum(jnp.concatenate([jnp.ravel(x) for x in xs]) * 0.0) == 0.0
 
 
 # --------------------------------------------------------------- fused default path ("ipm")
@@ -213,8 +240,120 @@ def _fused_bwd(static, saved, ct):
 _fused_solve.defvjp(_fused_fwd, _fused_bwd)
 
 
+# ------------------------------------------------------ fused active-set path ("active_set")
+# Forward: input check and sanitising, the PD test of ½(H + Hᵀ), problem assembly, dual
+# active-set solve, polish, status and objective in one `as_one_loop` (one XLA:CPU kernel).
+# A non-PD H (test failed) takes a `lax.cond` branch: eigh projection, then the same kernel.
+# Derivatives (custom JVP, hence also VJP by transposition): dF = −Z (dP F + dq) with the
+# reduced inverse Z of the final working set, dP F + dq from the JVP of the Lagrangian
+# gradient P F + q at fixed F.
+
+
+class _ASStatic(NamedTuple):
+    max_iter: int
+    tol: float
+    n_refine: int
+    with_sens: bool = False
+
+
+def _sanitise(g, H, v, com, foot_pos, r):
+    """(finite, inputs with non-finite ones replaced by a harmless instance)."""
+    finite = _finite(g, H, v, com, foot_pos, r)
+    eye = jnp.eye(6, dtype=H.dtype)
+    return finite, (jnp.where(finite, g, 0.0), jnp.where(finite, H, eye),
+                    jnp.where(finite, v, 0.0), jnp.where(finite, com, 0.0),
+                    jnp.where(finite, foot_pos, 0.0), jnp.where(finite, r, 1.0))
+
+
+def _as_core(static: _ASStatic, g, H, v, com, foot_pos, r, contact, phys, active0, floor):
+    """The kernel: raw inputs to (result, Z)."""
+    finite, (g, H, v, com, foot_pos, r) = _sanitise(g, H, v, com, foot_pos, r)
+    A = 0.5 * (H + H.T)
+    pd = active_set.positive_definite(A, floor)
+    hp = project_psd_jacobi(A, floor, skip=pd)
+    qp = _assemble(g, hp, v, com, foot_pos, contact, r, phys, elementwise=True)
+    d = jnp.where(qp.var_mask, r, 1.0)
+    b_f = qp.B_F
+    mu, fz_max = phys[3], phys[4]
+    factors = (b_f, hp, d, g, v + qp.B_0)
+    sol = active_set.solve_active_set(qp.P, qp.q, contact, mu, fz_max, factors, active0,
+                                      static.max_iter, static.tol, static.n_refine,
+                                      static.with_sens)
+    forces = _clip_to_pyramid(sol.x, qp.row_mask, mu, fz_max)
+    forces = jnp.where(finite & qp.var_mask, forces, 0.0)
+    violation = active_set.max_violation(forces, contact, mu, fz_max)
+    failed = jnp.where(sol.iterations >= static.max_iter, int(QPStatus.MAX_ITER),
+                       int(QPStatus.POLISH_FAILED))
+    status = jnp.where(sol.certified, 0, failed)
+    status = status | jnp.where(pd, 0, int(QPStatus.H_PROJECTED))
+    status = jnp.where(jnp.any(contact), status, int(QPStatus.NO_CONTACT))
+    status = jnp.where(finite, status, int(QPStatus.NONFINITE_INPUT)).astype(jnp.int32)
+    violation = jnp.where(finite, violation, 0.0).astype(g.dtype)
+    vn = v + qp.B_0 + b_f @ forces
+    objective = g @ vn + 0.5 * vn @ (hp @ vn) + 0.5 * (r * forces) @ forces
+    active = active_set.rows_to_24(sol.active) & qp.row_mask
+    return ForceQPResult(forces, status, violation, sol.iterations, objective, active), sol.Z
+
+
+def _as_primal(static, g, H, v, com, foot_pos, r, contact, phys, active0, floor):
+    """(result, Z) from one fused kernel."""
+    return as_one_loop(partial(_as_core, static), g, H, v, com, foot_pos, r, contact, phys,
+                       active0, floor)
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _as_solve(static, g, H, v, com, foot_pos, r, contact, phys, active0, floor):
+    return _as_primal(static, g, H, v, com, foot_pos, r, contact, phys, active0, floor)[0]
+
+
+def _zero_tangent(x):
+    if jnp.issubdtype(x.dtype, jnp.inexact):
+        return jnp.zeros_like(x)
+    return np.zeros(x.shape, jax.dtypes.float0)
+
+
+@_as_solve.defjvp
+def _as_solve_jvp(static, primals, tangents):
+    g, H, v, com, foot_pos, r, contact, phys, active0, floor = primals
+    dg, dH, dv, dcom, dfeet, dr, _, dphys, _, _ = tangents
+    res, Z = _as_primal(static._replace(with_sens=True), *primals)
+    x = res.forces
+    finite, (g, H, v, com, foot_pos, r) = _sanitise(g, H, v, com, foot_pos, r)
+    dg, dH, dv, dcom, dfeet, dr = (jnp.where(finite, t, 0.0)
+                                   for t in (dg, dH, dv, dcom, dfeet, dr))
+    A, dA = 0.5 * (H + H.T), 0.5 * (dH + dH.T)
+    projected = ~active_set.positive_definite(A, floor)
+    hp, dhp = jax.jvp(lambda m: project_psd_min(m, floor)[0], (A,), (dA,))
+    hp, dhp = jnp.where(projected, hp, A), jnp.where(projected, dhp, dA)
+    var_mask = jnp.repeat(contact, 3)
+
+    def b_matrices(com, foot_pos, phys):
+        mass, inertia, dt, _, _ = phys
+        b_f, b_0 = velocity_input_matrix(com, foot_pos, mass, inv3(inertia), dt)
+        return b_f * var_mask[None, :].astype(x.dtype), b_0
+
+    def lagrangian_grad(g, hp, v, com, foot_pos, r, phys):  # P x + q at fixed x
+        b_f, b_0 = b_matrices(com, foot_pos, phys)
+        return b_f.T @ (g + hp @ (v + b_0 + b_f @ x)) + r * x
+
+    _, dgrad = jax.jvp(lagrangian_grad, (g, hp, v, com, foot_pos, r, phys),
+                       (dg, dhp, dv, dcom, dfeet, dr, dphys))
+    dx = jnp.where(finite & var_mask, -(Z @ dgrad), 0.0)
+
+    def objective(x, g, hp, v, com, foot_pos, r, phys):
+        b_f, b_0 = b_matrices(com, foot_pos, phys)
+        return qp_objective(x, g, hp, v, b_f, b_0, r)
+
+    _, dobj = jax.jvp(objective, (x, g, hp, v, com, foot_pos, r, phys),
+                      (dx, dg, dhp, dv, dcom, dfeet, dr, dphys))
+    tangent = jax.tree.map(_zero_tangent, res)._replace(forces=dx,
+                                                        objective=jnp.where(finite, dobj, 0.0))
+    return res, tangent
+
+
 def solve_force_qp(
-    g, H, v, com, foot_pos, contact, params: ForceQPParams, solver: str | None = None
+    g, H, v, com, foot_pos, contact, params: ForceQPParams, solver: str | None = None,
+    active0=None,
 ) -> ForceQPResult:
     """Solve the one-step force QP for one robot (``vmap`` for a batch; ``jit``-able).
 
@@ -242,6 +381,14 @@ def solve_force_qp(
     com, foot_pos = jnp.asarray(com, dtype), jnp.asarray(foot_pos, dtype)
     r = jnp.broadcast_to(jnp.asarray(params.r, dtype), (12,))
     contact = jnp.asarray(contact).astype(bool)
+    if solver == "active_set" and params.constrained:
+        tol = active_set.default_tol(dtype) if params.tol is None else params.tol
+        max_iter = 40 if params.max_iter is None else params.max_iter
+        n_refine = 2 if dtype == jnp.float32 else 1
+        static = _ASStatic(max_iter, tol, n_refine)
+        a0 = None if active0 is None else active_set.rows_from_24(active0)
+        return _as_solve(static, g, H, v, com, foot_pos, r, contact, _physical(params, dtype),
+                         a0, jnp.asarray(params.psd_floor, dtype))
     finite = _finite(g, H, v, com, foot_pos, r)
     # Sanitise (where-guarded so that neither values nor gradients become NaN).
     g = jnp.where(finite, g, 0.0)
@@ -251,6 +398,8 @@ def solve_force_qp(
     foot_pos = jnp.where(finite, foot_pos, 0.0)
     r = jnp.where(finite, r, 1.0)
     params = params.replace(r=r)
+    if solver == "active_set":
+        solver = "ipm"  # unconstrained ablation: the shared closed form below
     if solver == "ipm" and params.constrained:
         Hp, h_min = project_psd_min(H, jnp.asarray(params.psd_floor, dtype))
         projected = jax.lax.stop_gradient(h_min) < params.psd_floor

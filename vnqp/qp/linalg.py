@@ -80,9 +80,13 @@ def matvec(A: jax.Array, x: jax.Array) -> jax.Array:
     return jnp.sum(A * x[None, :], axis=1)
 
 
-def matmul(A: jax.Array, B: jax.Array) -> jax.Array:
+def matmul(A: jax.Array, B: jax.Array, unroll: bool = False) -> jax.Array:
     """A [n, k] @ B [k, m] as a multiply-reduce: XLA:CPU's small-loop kernels take
-    matrix-vector ``dot``s but not matrix-matrix ones (those become library calls)."""
+    matrix-vector ``dot``s but not matrix-matrix ones (those become library calls).
+    ``unroll``: as a sum of k outer products instead (elementwise ops only, which XLA fuses
+    with their neighbours; faster for small k, different round-off)."""
+    if unroll:
+        return sum(A[:, k, None] * B[None, k, :] for k in range(A.shape[1]))
     return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
 
 
