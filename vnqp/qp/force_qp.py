@@ -384,7 +384,7 @@ def solve_force_qp(
     if solver == "active_set" and params.constrained:
         tol = active_set.default_tol(dtype) if params.tol is None else params.tol
         max_iter = 40 if params.max_iter is None else params.max_iter
-        n_refine = 2 if dtype == jnp.float32 else 1
+        n_refine = 1
         static = _ASStatic(max_iter, tol, n_refine)
         a0 = None if active0 is None else active_set.rows_from_24(active0)
         return _as_solve(static, g, H, v, com, foot_pos, r, contact, _physical(params, dtype),

@@ -75,48 +75,51 @@ def min_eigenvalue(H: jax.Array) -> jax.Array:
 
 def project_psd_jacobi(A: jax.Array, floor, skip=False, max_sweeps: int = 12) -> jax.Array:
     """``project_psd`` of a symmetric A [n, n] by cyclic Jacobi rotations (Golub & Van Loan,
-    §8.5), built only from elementwise ops and a ``while_loop``: no LAPACK custom call, so it
+    §8.5) from elementwise ops, matrix–vector products and loops: no LAPACK custom call, so it
     can sit inside a fused XLA:CPU kernel (:func:`vnqp.qp.linalg.as_one_loop`). ``skip``
-    (bool): return A unchanged without a sweep (the caller's PD test passed). Sweeps until
-    the off-diagonal part is below round-off relative to ‖A‖ or ``max_sweeps``. Not for
+    (bool): return A unchanged without a sweep (the caller's PD test passed). Sweeps until the
+    off-diagonal part is below round-off relative to ‖A‖ or ``max_sweeps``. Not for
     differentiation (the callers' JVP uses :func:`project_psd_min`)."""
     n = A.shape[-1]
     dtype = A.dtype
     skip = jnp.asarray(skip, bool)
     eps = jnp.finfo(dtype).eps
     idx = jnp.arange(n)
-    pairs = [(p, q) for p in range(n - 1) for q in range(p + 1, n)]
+    pairs = jnp.array([(p, q) for p in range(n - 1) for q in range(p + 1, n)], jnp.int32)
     off_mask = idx[:, None] != idx[None, :]
     scale = jnp.sqrt(jnp.sum(A * A)) + jnp.finfo(dtype).tiny
 
     def off(a):
         return jnp.sqrt(jnp.sum(jnp.where(off_mask, a * a, 0.0)))
 
-    def rotate(a, v, p, q):
-        app, aqq, apq = a[p, p], a[q, q], a[p, q]
+    def rotate(i, c):
+        """Zero a[p, q] for the i-th pair by a rotation on rows/columns p, q."""
+        a, v = c
+        p, q = pairs[i, 0], pairs[i, 1]
+        ip, iq = idx == p, idx == q
+        ep, eq = ip.astype(dtype), iq.astype(dtype)
+        ap, aq = a @ ep, a @ eq  # columns p, q (a symmetric)
+        app, aqq, apq = ep @ ap, eq @ aq, ep @ aq
         nz = apq != 0
         tau = (aqq - app) / (2.0 * jnp.where(nz, apq, 1.0))
         t = jnp.where(tau >= 0, 1.0, -1.0) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
         t = jnp.where(nz, t, 0.0)
-        c = 1.0 / jnp.sqrt(1.0 + t * t)
-        s = t * c
-        ip, iq = idx == p, idx == q
+        cs = 1.0 / jnp.sqrt(1.0 + t * t)
+        sn = t * cs
 
-        def right(m):  # m J: columns p, q
-            mp, mq = m[:, p], m[:, q]
-            return jnp.where(ip[None, :], (c * mp - s * mq)[:, None],
-                             jnp.where(iq[None, :], (s * mp + c * mq)[:, None], m))
+        def right(m, mp, mq):  # m J: columns p, q
+            return jnp.where(ip[None, :], (cs * mp - sn * mq)[:, None],
+                             jnp.where(iq[None, :], (sn * mp + cs * mq)[:, None], m))
 
-        a = right(a)
-        ap, aq = a[p, :], a[q, :]
-        a = jnp.where(ip[:, None], (c * ap - s * aq)[None, :],
-                      jnp.where(iq[:, None], (s * ap + c * aq)[None, :], a))
-        return a, right(v)
+        a = right(a, ap, aq)
+        rp, rq = ep @ a, eq @ a  # rows p, q of a J
+        a = jnp.where(ip[:, None], (cs * rp - sn * rq)[None, :],
+                      jnp.where(iq[:, None], (sn * rp + cs * rq)[None, :], a))
+        return a, right(v, v @ ep, v @ eq)
 
     def sweep(c):
         a, v, k = c
-        for p, q in pairs:
-            a, v = rotate(a, v, p, q)
+        a, v = lax.fori_loop(0, pairs.shape[0], rotate, (a, v))
         return 0.5 * (a + a.T), v, k + 1
 
     def more(c):
@@ -125,5 +128,5 @@ def project_psd_jacobi(A: jax.Array, floor, skip=False, max_sweeps: int = 12) ->
 
     a, v, _ = lax.while_loop(more, sweep, (A, jnp.eye(n, dtype=dtype), jnp.zeros((), jnp.int32)))
     lam = jnp.maximum(jnp.diagonal(a), floor)
-    out = sum(lam[k] * v[:, k, None] * v[None, :, k] for k in range(n))
+    out = sum(lam[k] * v[:, k, None] * v[None, :, k] for k in range(n))  # no matmul call
     return jnp.where(skip, A, 0.5 * (out + out.T))
