@@ -34,8 +34,10 @@ def refs():
     return out
 
 
+@pytest.mark.parametrize("solver", ["active_set", "ipm"])
 @pytest.mark.parametrize("name,tol", [("f64", 1e-6), ("f32", 1e-3)])
-def test_matches_kkt_reference(refs, name, tol):
+def test_matches_kkt_reference(refs, name, tol, solver):
+    """The default (active_set) and the interior point against certified references."""
     inst, x_ref, certified, _ = refs[name]
     assert certified.all()
     # the set exercises the constraints: friction faces, fz_max and zero-force feet
@@ -47,7 +49,7 @@ def test_matches_kkt_reference(refs, name, tol):
     assert at_fric.any(axis=1).mean() > 0.2
     assert (on & (fz < 1e-7)).any(axis=1).mean() > 0.05
     with jax.enable_x64(name == "f64"):
-        res = _batched_solve(ForceQPParams())(*_args(inst))
+        res = _batched_solve(ForceQPParams(), solver)(*_args(inst))
         forces = np.asarray(res.forces, np.float64)
         status = np.asarray(res.status)
         violation = np.asarray(res.violation)

@@ -63,12 +63,16 @@ class ForceQPParams:
       fz_max: normal-force bound [N]; r: force weight, scalar or [12];
       psd_floor: eigenvalue floor of the projection of ``H``;
       constrained: False drops friction, unilateral and fz bounds (ablation);
-      solver: ``"ipm"`` (default, interior point + active-set polish; on CPU fused into one
-        XLA kernel, on other backends the same as ``"ipm_lapack"``), ``"ipm_lapack"`` (the
-        same algorithm on ``jnp.linalg`` calls: the previous implementation, slower for a
-        single CPU solve, 3-8x faster for vmapped CPU batches of 4096) or ``"jaxopt"``;
-      max_iter: iteration cap (None: 30 for ipm, 4000 for jaxopt);
-      tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.solvers.default_tol`).
+      solver: ``"active_set"`` (default: dual active-set method, :mod:`vnqp.qp.active_set`;
+        one fused XLA kernel per solve on CPU, the same code vmapped elsewhere; warm-started
+        by ``solve_force_qp(..., active0=)``), ``"ipm"`` (interior point + active-set
+        polish; on CPU fused into one XLA kernel, on other backends the same as
+        ``"ipm_lapack"``), ``"ipm_lapack"`` (the same algorithm on ``jnp.linalg`` calls) or
+        ``"jaxopt"``;
+      max_iter: iteration cap (None: 40 rows added + dropped for active_set, 30 for ipm,
+        4000 for jaxopt);
+      tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.active_set.default_tol`,
+        :func:`vnqp.qp.solvers.default_tol`).
     """
 
     mass: float = 2.5
@@ -79,7 +83,7 @@ class ForceQPParams:
     r: jax.Array | float = 1e-3
     psd_floor: float = 1e-6
     constrained: bool = struct.field(pytree_node=False, default=True)
-    solver: str = struct.field(pytree_node=False, default="ipm")
+    solver: str = struct.field(pytree_node=False, default="active_set")
     max_iter: int | None = struct.field(pytree_node=False, default=None)
     tol: float | None = struct.field(pytree_node=False, default=None)
 
@@ -206,7 +210,8 @@ def _fused_core(static, g, Hp, v, com, foot_pos, r, contact, phys, finite, proje
     status = jnp.where(finite, status, int(QPStatus.NONFINITE_INPUT)).astype(jnp.int32)
     violation = jnp.where(finite, violation, 0.0).astype(g.dtype)
     objective = qp_objective(forces, g, qp.H, v, qp.B_F, qp.B_0, r)
-    return ForceQPResult(forces, status, violation, sol.iterations, objective), fac
+    active = sol.active & qp.row_mask & finite
+    return ForceQPResult(forces, status, violation, sol.iterations, objective, active), fac
 
 
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
@@ -361,12 +366,18 @@ def solve_force_qp(
       g: [6] value gradient w.r.t. v'; H: [6, 6] value Hessian (any square matrix; it is
         symmetrised and its eigenvalues clamped at ``params.psd_floor``); v: [6] = [ċ, ω];
         com: [3]; foot_pos: [4, 3]; contact: [4] bool; params: :class:`ForceQPParams`;
-      solver: overrides ``params.solver`` (static under jit).
+      solver: overrides ``params.solver`` (static under jit);
+      active0: optional [24] bool warm start for ``"active_set"``: rows of
+        :func:`constraint_rows` expected to hold, typically the previous control step's
+        ``result.active`` (any pattern is accepted; it changes the iteration count, never
+        the answer). Ignored by the other solvers.
 
     Returns:
       :class:`ForceQPResult`. NaN/inf anywhere in the inputs gives zero forces and
-      ``NONFINITE_INPUT``; the output is always finite. Differentiable (reverse mode) in
-      g, H, v, r, com and foot_pos where the active set does not change.
+      ``NONFINITE_INPUT``; the output is always finite. Differentiable in g, H, v, r, com
+      and foot_pos where the active set does not change (``"active_set"``: forward and
+      reverse mode, custom JVP; the others: reverse mode); at a point where it changes, the
+      derivative with the final active set held (one-sided), never NaN.
     """
     solver = params.solver if solver is None else solver
     if solver not in SOLVERS:
@@ -414,6 +425,7 @@ def solve_force_qp(
         forces = jnp.where(qp.var_mask, solve_unconstrained(qp.P, qp.q, la), 0.0)
         status = jnp.zeros((), jnp.int32)
         iterations = jnp.zeros((), jnp.int32)
+        active = jnp.zeros(24, bool)
         violation = jnp.zeros((), dtype)
     else:
         mu = jnp.asarray(params.mu, dtype)
@@ -429,6 +441,7 @@ def solve_force_qp(
             sol = solve_jaxopt(qp.P, qp.q, qp.G, qp.h, qp.row_mask, mu, max_iter, tol)
         forces = jnp.where(qp.var_mask, sol.x, 0.0)
         status, iterations = sol.status, sol.iterations
+        active = sol.active & qp.row_mask & finite
         violation = jnp.max(
             jnp.where(qp.row_mask, qp.G @ forces - qp.h, -jnp.inf), initial=0.0
         ).astype(dtype)
@@ -440,4 +453,4 @@ def solve_force_qp(
     forces = jnp.where(finite & qp.var_mask, forces, 0.0)
     violation = jnp.where(finite, violation, 0.0)
     objective = qp_objective(forces, g, qp.H, v, qp.B_F, qp.B_0, r)
-    return ForceQPResult(forces, status, violation, iterations, objective)
+    return ForceQPResult(forces, status, violation, iterations, objective, active)

@@ -1,0 +1,321 @@
+"""Dual active-set force QP (vnqp.qp.active_set, the default solver): its building blocks
+against numpy, warm starts against cold solves, JVP/VJP against finite differences (one-sided
+ones at a degenerate point), non-PD H against an independently projected reference, and
+infeasible input."""
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.test_util import check_grads
+
+from vnqp.dynamics import velocity_input_matrix
+from vnqp.qp import ForceQPParams, QPStatus, project_psd, solve_force_qp
+from vnqp.qp import active_set as AS
+from vnqp.qp import testing as T
+from vnqp.qp.force_qp import _input_matrix
+from vnqp.qp.psd import project_psd_jacobi
+
+FIELDS = T.Instances._fields
+
+
+def _params(**kw):
+    """ForceQPParams built at trace time, so that its inertia array takes the dtype of the
+    enclosing ``jax.enable_x64`` setting."""
+    return ForceQPParams(**kw)
+
+
+def test_active_set_is_the_default():
+    assert ForceQPParams().solver == "active_set"
+
+
+def _args(inst, i=None):
+    if i is None:
+        return [jnp.asarray(getattr(inst, k)) for k in FIELDS]
+    return [jnp.asarray(getattr(inst, k)[i]) for k in FIELDS]
+
+
+@pytest.fixture(scope="module")
+def fns():
+    """Jitted solves shared by the tests (compiled once per dtype on first use)."""
+    return {
+        "cold": jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, _params()))),
+        "warm": jax.jit(jax.vmap(lambda *a: solve_force_qp(*a[:-1], _params(), active0=a[-1]))),
+        "one": jax.jit(lambda *a: solve_force_qp(*a, _params())),
+    }
+
+
+# ------------------------------------------------------------------------ building blocks
+def test_row_patterns_against_rank():
+    """The elementwise dependence rule equals a rank computation for every 5-row pattern of
+    a foot (any μ > 0), and the cleaned pattern is an independent, maximal subset."""
+    for mu in (0.2, 0.6, 1.5):
+        g = np.array([[1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu], [0, 0, 1.0]])
+
+        def dependent(bits, g=g):
+            rows = [j for j in range(5) if bits >> j & 1]
+            return bool(rows) and np.linalg.matrix_rank(g[rows]) < len(rows)
+
+        bits = jnp.arange(32, dtype=jnp.int32)
+        dep = np.asarray(AS._dependent_bits(bits))
+        clean = np.asarray(AS._clean_bits(bits))
+        for b in range(32):
+            assert dep[b] == dependent(b), (mu, b)
+            c = int(clean[b])
+            assert c & ~b == 0 and not dependent(c)
+            assert all(dependent(c | 1 << j) for j in range(5) if b >> j & 1 and not c >> j & 1)
+
+
+def test_row_layouts():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a20 = rng.random(20) < 0.4
+        assert (np.asarray(AS.rows_from_24(AS.rows_to_24(jnp.asarray(a20)))) == a20).all()
+    # an interior-point apex foot (rows 0, 2, 4 of 6) pins the foot with faces 0, 1, 2
+    a24 = np.zeros(24, bool)
+    a24[[6, 8, 10]] = True
+    np.testing.assert_array_equal(np.flatnonzero(np.asarray(AS.rows_from_24(a24))), [5, 6, 7])
+
+
+def test_linear_algebra_blocks():
+    rng = np.random.default_rng(1)
+    with jax.enable_x64(True):
+        for _ in range(5):
+            q_, _ = np.linalg.qr(rng.normal(size=(12, 12)))
+            a = (q_ * 10.0 ** rng.uniform(-2, 2, 12)) @ q_.T  # cond 1e4
+            inv = np.asarray(jax.jit(AS.sweep_inverse)(jnp.asarray(a)))
+            np.testing.assert_allclose(inv @ a, np.eye(12), atol=1e-10)
+        for _ in range(50):
+            q_, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+            lam = rng.choice([-1.0, 1.0], 6, p=[0.3, 0.7]) * 10.0 ** rng.uniform(-4, 3, 6)
+            a = (q_ * lam) @ q_.T
+            for floor in (1e-6, 1e-3):
+                pd = bool(AS.positive_definite(jnp.asarray(a), floor))
+                assert pd == (np.linalg.eigvalsh(a).min() > floor)
+        # Jacobi projection (the kernel's) against the eigh one, repeated eigenvalues included
+        for lam in ([-1, -1, 1e-3, 2, 2, 5], [1.0] * 6, [-3, -2, -1, 0, 0, 0],
+                    [1e4, 1, 1, 1, -1e-2, 3]):
+            q_, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+            a = jnp.asarray((q_ * np.array(lam, float)) @ q_.T)
+            ref = np.asarray(project_psd(a, 1e-6))
+            out = np.asarray(jax.jit(project_psd_jacobi)(a, 1e-6))
+            np.testing.assert_allclose(out, ref, atol=1e-12 * np.abs(np.asarray(a)).max())
+        # elementwise B_F against the dynamics module's
+        com, feet = jnp.asarray(rng.normal(size=3)), jnp.asarray(rng.normal(size=(4, 3)))
+        inv_i = jnp.asarray(np.linalg.inv(T.INERTIA))
+        for got, want in zip(_input_matrix(com, feet, 2.5, inv_i, 0.004),
+                             velocity_input_matrix(com, feet, 2.5, inv_i, 0.004), strict=True):
+            np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-15)
+
+
+# ---------------------------------------------------------------------------- warm start
+def test_warm_start_changes_only_the_iteration_count(fns):
+    """Any warm-start set gives the cold answer (float64, 1e-9 N). With the exact active set
+    every iteration adds one of its rows (iterations = |A|, never more than cold)."""
+    inst = T.random_instances(200, seed=5)
+    with jax.enable_x64(True):
+        args = _args(inst)
+        cold = fns["cold"](*args)
+        assert (np.asarray(cold.status) == QPStatus.SOLVED).all()
+        exact = fns["warm"](*args, cold.active)
+        n_active = np.asarray(cold.active).sum(axis=1)
+        np.testing.assert_array_equal(np.asarray(exact.iterations), n_active)
+        assert (np.asarray(exact.iterations) <= np.asarray(cold.iterations)).all()
+        assert (np.asarray(exact.active) == np.asarray(cold.active)).all()
+        rng = np.random.default_rng(2)
+        # the interior point's layout: an apex foot as rows 0, 2, 4 (Fz ≥ 0 held)
+        ipm_layout = np.asarray(cold.active).reshape(-1, 4, 6).copy()
+        apex = ipm_layout[..., :4].sum(-1) >= 3
+        ipm_layout[apex] = [True, False, True, False, True, False]
+        starts = {"exact": cold.active, "random": rng.random((200, 24)) < 0.3,
+                  "all": np.ones((200, 24), bool), "complement": ~np.asarray(cold.active),
+                  "ipm_layout": ipm_layout.reshape(-1, 24)}
+        for name, a0 in starts.items():
+            res = fns["warm"](*args, jnp.asarray(a0))
+            assert (np.asarray(res.status) == QPStatus.SOLVED).all(), name
+            np.testing.assert_allclose(np.asarray(res.forces), np.asarray(cold.forces),
+                                       atol=1e-9, err_msg=name)
+
+
+def test_warm_start_along_a_trajectory(fns):
+    """A controller's sequence: instances that drift slowly; carrying ``active`` from step to
+    step takes fewer iterations than cold starts, with the same forces (float32)."""
+    base = T.random_instances(2, seed=11)
+    s = np.linspace(0.0, 1.0, 60)
+    seq = {}
+    for k in FIELDS:
+        a, b = getattr(base, k)
+        if k == "contact":
+            seq[k] = np.broadcast_to(a, (60, 4))
+        else:
+            w = s.reshape((-1,) + (1,) * a.ndim)
+            seq[k] = ((1 - w) * a + w * b).astype(np.float32)  # convex: H stays PD
+    seq = T.Instances(**seq)
+    one = fns["one"]
+    warm = jax.jit(lambda *a: solve_force_qp(*a[:-1], _params(), active0=a[-1]))
+    active = jnp.zeros(24, bool)
+    it_cold = it_warm = 0
+    for i in range(60):
+        args = _args(seq, i)
+        c = one(*args)
+        w = warm(*args, active)
+        active = w.active
+        it_cold += int(c.iterations)
+        it_warm += int(w.iterations)
+        np.testing.assert_allclose(np.asarray(w.forces), np.asarray(c.forces), atol=2e-4)
+        assert int(w.status) == int(c.status) == QPStatus.SOLVED
+    assert it_warm < it_cold, (it_warm, it_cold)
+
+
+# --------------------------------------------------------------------------- derivatives
+def _loss(g, H, v, com, feet, r, contact, w):
+    res = solve_force_qp(g, H, v, com, feet, contact, _params(r=r))
+    return jnp.dot(w, res.forces) + 1e-3 * res.objective
+
+
+def test_jvp_vjp_match_finite_differences():
+    """Forward (JVP) and reverse (VJP) derivatives of wᵀF + 1e-3·objective w.r.t. g, H, v,
+    com, foot_pos and r against central differences (float64), on instances whose active
+    set is the same at ±eps."""
+    rng = np.random.default_rng(3)
+    inst = T.random_instances(10, seed=21)
+    checked = 0
+    with jax.enable_x64(True):
+        loss = jax.jit(_loss)
+        grad = jax.jit(jax.grad(_loss, argnums=tuple(range(6))))
+        jvp = jax.jit(lambda prim, tang, contact, w: jax.jvp(
+            lambda *p: _loss(*p, contact, w), prim, tang)[1])
+        act = jax.jit(lambda g, H, v, com, feet, r, contact: solve_force_qp(
+            g, H, v, com, feet, contact, _params(r=r)).active)
+        for i in range(10):
+            g, H, v, com, feet, contact = _args(inst, i)
+            r = jnp.full(12, 1e-3)
+            w = jnp.asarray(rng.normal(size=12))
+            prim = (g, H, v, com, feet, r)
+            grads = grad(*prim, contact, w)
+            base = np.asarray(act(*prim, contact))
+            for k, a in enumerate(prim):
+                d = jnp.asarray(rng.normal(size=a.shape))
+                eps = 1e-6 * (1 + float(jnp.max(jnp.abs(a))))
+                if k == 5:
+                    d, eps = jnp.abs(d), 1e-8  # keep r > 0
+                plus, minus = list(prim), list(prim)
+                plus[k], minus[k] = a + eps * d, a - eps * d
+                if not all((np.asarray(act(*x, contact)) == base).all() for x in (plus, minus)):
+                    continue
+                fd = float(loss(*plus, contact, w) - loss(*minus, contact, w)) / (2 * eps)
+                tang = tuple(d if j == k else jnp.zeros_like(x) for j, x in enumerate(prim))
+                fwd = float(jvp(prim, tang, contact, w))
+                rev = float(jnp.sum(grads[k] * d))
+                tol = 1e-5 * (1 + abs(fd))
+                assert abs(fwd - fd) <= tol and abs(rev - fd) <= tol, (i, k, fd, fwd, rev)
+                checked += 1
+        # and JAX's own checker on one instance, both modes, w.r.t. g and v
+        g, H, v, com, feet, contact = _args(inst, 0)
+        f = jax.jit(lambda g, v: solve_force_qp(g, H, v, com, feet, contact, _params()).forces)
+        check_grads(f, (g, v), order=1, modes=["fwd", "rev"], eps=1e-6)
+    assert checked >= 45, checked
+
+
+def test_one_sided_derivative_at_a_degenerate_point():
+    """Make an active row's multiplier exactly 0 (q ← q + λ_j g_j keeps x* and its active
+    set): the derivative is finite and equals one of the one-sided difference quotients in
+    every direction tried (the working set the solver ends with is held)."""
+    inst = T.random_instances(40, seed=9)
+    with jax.enable_x64(True):
+        for i in range(40):
+            P, q, G, h, rm, b_f, b_0 = T.qp_data_np(inst, i)
+            x, ok, active = T.kkt_reference(P, q, G, h, rm)
+            a = np.flatnonzero(active)
+            if not ok or a.size == 0:
+                continue
+            K = np.block([[P, G[a].T], [G[a], np.zeros((a.size, a.size))]])
+            lam = np.linalg.solve(K, np.concatenate([-q, h[a]]))[12:]
+            apex = np.repeat(active.reshape(4, 6)[:, 4], 6)[a]  # apex feet: rows 0, 2, 4
+            lam = np.where(apex, 0.0, lam)  # (their multipliers carry no sign condition)
+            if lam.max() <= 1e-3:
+                continue
+            j = a[np.argmax(lam)]
+            # shift g (so that q moves by +λ_j g_j): find dg with B_Fᵀ dg = λ_j g_j
+            dq = lam.max() * G[j]
+            dg, *_ = np.linalg.lstsq(b_f.T, dq, rcond=None)
+            if np.abs(b_f.T @ dg - dq).max() > 1e-9:
+                continue
+            g, H, v, com, feet, contact = _args(inst, i)
+            g = g + jnp.asarray(dg)
+            f = jax.jit(lambda g, a=(H, v, com, feet, contact):
+                        solve_force_qp(g, *a, _params()).forces)
+            np.testing.assert_allclose(np.asarray(f(g)), x, atol=1e-8)  # same x*
+            jac = np.asarray(jax.jit(jax.jacfwd(f))(g))
+            jac_r = np.asarray(jax.jit(jax.jacrev(f))(g))
+            assert np.isfinite(jac).all() and np.isfinite(jac_r).all()
+            np.testing.assert_allclose(jac, jac_r, atol=1e-8)
+            rng = np.random.default_rng(i)
+            eps = 1e-4
+            for _ in range(6):
+                d = jnp.asarray(rng.normal(size=6))
+                fwd = (np.asarray(f(g + eps * d)) - np.asarray(f(g))) / eps
+                bwd = (np.asarray(f(g)) - np.asarray(f(g - eps * d))) / eps
+                lin = jac @ np.asarray(d)
+                close = [np.abs(lin - s).max() <= 1e-5 * (1 + np.abs(s).max())
+                         for s in (fwd, bwd)]
+                assert any(close), (i, np.abs(lin - fwd).max(), np.abs(lin - bwd).max())
+            return
+    pytest.fail("no degenerate instance constructed")
+
+
+# --------------------------------------------------------------------- projected / infeasible
+def test_non_pd_hessian_matches_projected_reference(fns):
+    """Indefinite H: the kernel's Jacobi projection gives the forces of the KKT-certified
+    reference built on numpy's eigh projection (float64, 1e-6 N); status H_PROJECTED."""
+    rng = np.random.default_rng(4)
+    inst = T.random_instances(60, seed=13)
+    H = inst.H.copy()
+    for i in range(len(H)):
+        lam, u = np.linalg.eigh(H[i])
+        lam[rng.choice(6, rng.integers(1, 4), replace=False)] *= -1.0
+        H[i] = (u * lam) @ u.T
+    bad = inst._replace(H=H)
+    lam, u = np.linalg.eigh(0.5 * (H + np.swapaxes(H, 1, 2)))
+    proj = inst._replace(H=np.einsum("nij,nj,nkj->nik", u, np.maximum(lam, 1e-6), u))
+    x_ref, certified, _ = T.reference_batch(proj)
+    assert certified.all()
+    with jax.enable_x64(True):
+        res = fns["cold"](*_args(bad))
+    assert (np.asarray(res.status) == QPStatus.H_PROJECTED).all()
+    np.testing.assert_allclose(np.asarray(res.forces), x_ref, atol=1e-6)
+
+
+def test_infeasible_input_gives_status_and_finite_forces(fns):
+    """fz_max < 0 makes every contact foot infeasible: a failure status (not accurate),
+    finite forces and violation, no NaN; and NaN inputs under vmap still give zero forces."""
+    inst = T.random_instances(8, seed=3, dtype=np.float32)
+    res = jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, _params(fz_max=-1.0))))(
+        *_args(inst))
+    assert not np.asarray(QPStatus.accurate(res.status)).any()
+    assert np.isfinite(np.asarray(res.forces)).all()
+    assert np.isfinite(np.asarray(res.violation)).all()
+    g = inst.g.copy()
+    g[::2, 0] = np.nan
+    res = fns["cold"](*_args(inst._replace(g=g)))
+    st = np.asarray(res.status)
+    assert (st[::2] == QPStatus.NONFINITE_INPUT).all() and (st[1::2] == QPStatus.SOLVED).all()
+    assert (np.asarray(res.forces)[::2] == 0).all() and np.isfinite(np.asarray(res.forces)).all()
+
+
+@pytest.mark.slow
+def test_thousand_instances_every_contact_pattern():
+    """1000 fresh instances (seed 99) in float64 (cond H ≤ 1e4) and float32 (≤ 1e3) against
+    certified references, plus every one of the 11 contact patterns with ≥ 2 feet."""
+    for dtype, dec, tol in ((np.float64, 4.0, 1e-6), (np.float32, 3.0, 1e-3)):
+        inst = T.random_instances(1000, seed=99, dtype=dtype, h_decades=dec)
+        pats = [c for c in itertools.product([False, True], repeat=4) if sum(c) >= 2]
+        inst = inst._replace(contact=np.array([pats[i % len(pats)] for i in range(1000)]))
+        x_ref, certified, _ = T.reference_batch(inst)
+        assert certified.all()
+        with jax.enable_x64(dtype == np.float64):
+            res = jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, _params())))(*_args(inst))
+        assert (np.asarray(res.status) == QPStatus.SOLVED).all()
+        assert np.abs(np.asarray(res.forces, np.float64) - x_ref).max() <= tol
