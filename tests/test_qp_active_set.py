@@ -142,17 +142,7 @@ def test_warm_start_changes_only_the_iteration_count(fns):
 def test_warm_start_along_a_trajectory(fns):
     """A controller's sequence: instances that drift slowly; carrying ``active`` from step to
     step takes fewer iterations than cold starts, with the same forces (float32)."""
-    base = T.random_instances(2, seed=11)
-    s = np.linspace(0.0, 1.0, 60)
-    seq = {}
-    for k in FIELDS:
-        a, b = getattr(base, k)
-        if k == "contact":
-            seq[k] = np.broadcast_to(a, (60, 4))
-        else:
-            w = s.reshape((-1,) + (1,) * a.ndim)
-            seq[k] = ((1 - w) * a + w * b).astype(np.float32)  # convex: H stays PD
-    seq = T.Instances(**seq)
+    seq = T.control_sequence(60, seed=11, dtype=np.float32)
     one = fns["one"]
     warm = jax.jit(lambda *a: solve_force_qp(*a[:-1], _params(), active0=a[-1]))
     active = jnp.zeros(24, bool)

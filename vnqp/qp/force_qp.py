@@ -11,7 +11,12 @@ With the learned value expansion ``g`` [6], ``H`` [6, 6] of the next velocity
 i.e. ``min ½ Fᵀ P F + qᵀ F`` with ``P = B_Fᵀ H̃ B_F + diag(r)`` and
 ``q = B_Fᵀ (g + H̃ (v + B^0))`` [12]. Swing feet are pinned by masking (identity block in
 ``P``, zero in ``q``, rows off), so every instance has the same shapes and ``vmap`` applies.
-``F = 0`` is always feasible: no instance is infeasible.
+``F = 0`` is always feasible: no instance is infeasible (for ``fz_max ≥ 0``, ``r > 0``).
+
+Warm start (default solver ``"active_set"``): pass the previous control step's
+``result.active`` as ``active0``; it changes the iteration count, never the answer::
+
+    res = solve_force_qp(g, H, v, com, feet, contact, params, active0=prev.active)
 """
 
 from functools import partial
@@ -246,12 +251,12 @@ _fused_solve.defvjp(_fused_fwd, _fused_bwd)
 
 
 # ------------------------------------------------------ fused active-set path ("active_set")
-# Forward: input check and sanitising, the PD test of ½(H + Hᵀ), problem assembly, dual
-# active-set solve, polish, status and objective in one `as_one_loop` (one XLA:CPU kernel).
-# A non-PD H (test failed) takes a `lax.cond` branch: eigh projection, then the same kernel.
-# Derivatives (custom JVP, hence also VJP by transposition): dF = −Z (dP F + dq) with the
-# reduced inverse Z of the final working set, dP F + dq from the JVP of the Lagrangian
-# gradient P F + q at fixed F.
+# Forward: input check and sanitising, the PD test of ½(H + Hᵀ) (and, where it fails, the
+# Jacobi projection), problem assembly, dual active-set solve, polish, status and objective
+# in one `as_one_loop` (one XLA:CPU kernel, no custom call). Derivatives (custom JVP, hence
+# also VJP by transposition): dF = −Z (dP F + dq) with the reduced inverse Z of the final
+# working set, dP F + dq from the JVP of the Lagrangian gradient P F + q at fixed F, and the
+# projection's derivative from `project_psd_min` (eigh, outside the kernel) where it acted.
 
 
 class _ASStatic(NamedTuple):

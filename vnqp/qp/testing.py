@@ -74,6 +74,25 @@ def random_instances(n: int, seed: int = 0, dtype=np.float64, h_decades: float =
     return Instances(**{k: (a if k == "contact" else a.astype(dtype)) for k, a in arrs.items()})
 
 
+def control_sequence(n_steps: int, seed: int = 0, dtype=np.float64,
+                     h_decades: float = 4.0) -> Instances:
+    """``n_steps`` instances that drift slowly, as at successive control steps: every field
+    interpolated linearly between two :func:`random_instances` (convex in H, so H stays PD),
+    the first one's contact pattern throughout."""
+    a, b = (Instances(*(x[i] for x in random_instances(2, seed, np.float64, h_decades)))
+            for i in (0, 1))
+    s = np.linspace(0.0, 1.0, n_steps)
+    out = {}
+    for k in Instances._fields:
+        x0, x1 = getattr(a, k), getattr(b, k)
+        if k == "contact":
+            out[k] = np.broadcast_to(x0, (n_steps, 4)).copy()
+        else:
+            w = s.reshape((-1,) + (1,) * x0.ndim)
+            out[k] = ((1 - w) * x0 + w * x1).astype(dtype)
+    return Instances(**out)
+
+
 def qp_data_np(inst: Instances, i: int, r=R, mu=MU, fz_max=FZ_MAX):
     """Dense float64 QP of instance ``i`` (PD H assumed): P, q, G, h, row_mask, B_F, B_0."""
     g, H, v = (np.asarray(a[i], np.float64) for a in (inst.g, inst.H, inst.v))
