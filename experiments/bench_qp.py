@@ -71,6 +71,7 @@ def main():
                                 "slowly drifting instances, as successive control steps",
            "jax_cpu_dispatch": a.dispatch, "xla_flags": os.environ.get("XLA_FLAGS", "")}
     out["versions"]["daqp"] = _version("daqp")
+    out["load_average_at_start"] = os.getloadavg()
     if a.latency_only:
         out["latency"] = latency(a, seq, params, short=True)
     elif not a.batched_only:
@@ -81,6 +82,7 @@ def main():
         out["checks"] = checks(out)
         if a.dispatch == "sync" and not a.no_async_run:
             out["async_dispatch"] = async_run(a)
+    out["load_average_after_latency"] = os.getloadavg()
     if not a.latency_only:
         out["batched"] = batched(a, inst, params)
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
@@ -142,22 +144,25 @@ def _references(inst, prev=None):
     prev = np.full(n, -1) if prev is None else prev
     data = [T.qp_data_np(inst, i) for i in range(n)]
     P, q, G, h, rm, _, _ = data[0]
-    dq = daqp.Model()
-    dq.setup(P, q, G, np.where(rm, h, 1e30), np.full(24, -1e30))
-    px = T.proxqp_solver(P, q, G, h, rm, eps=1e-9)
-    pw = T.proxqp_solver(P, q, G, h, rm, eps=1e-9)
-    pw.settings.initial_guess = proxqp.InitialGuess.WARM_START
+    # one object per kind of start, so that no start inherits another's state
+    dq, px = {}, {}
+    for w in WARM:
+        dq[w] = daqp.Model()
+        dq[w].setup(P, q, G, np.where(rm, h, 1e30), np.full(24, -1e30))
+        px[w] = T.proxqp_solver(P, q, G, h, rm, eps=1e-9)
+        if w != "cold":
+            px[w].settings.initial_guess = proxqp.InitialGuess.WARM_START
     os_ = T.osqp_solver(P, q, G, h, rm, eps=1e-9)
     no_sense = np.zeros(24, np.int32)
     sense, primal, dual = [], [], []
     for P, q, _, h, rm, _, _ in data:
-        dq.update(H=P, f=q, bupper=np.where(rm, h, 1e30), sense=no_sense)
-        _, _, _, info = dq.solve()
+        dq["cold"].update(H=P, f=q, bupper=np.where(rm, h, 1e30), sense=no_sense)
+        _, _, _, info = dq["cold"].solve()
         sense.append(np.where(np.abs(info["lam"]) > 0, 1, 0).astype(np.int32))
-        px.update(H=P, g=q, u=np.where(rm, h, 1e20))
-        px.solve()
-        primal.append(px.results.x.copy())
-        dual.append(px.results.z.copy())
+        px["cold"].update(H=P, g=q, u=np.where(rm, h, 1e20))
+        px["cold"].solve()
+        primal.append(px["cold"].results.x.copy())
+        dual.append(px["cold"].results.z.copy())
 
     def source(i, warm):
         return {"cold": -1, "warm": i, "warm_prev": prev[i]}[warm]
@@ -165,13 +170,14 @@ def _references(inst, prev=None):
     def run_daqp(i, warm):
         P, q, _, h, rm, _, _ = data[i]
         j = source(i, warm)
-        dq.update(H=P, f=q, bupper=np.where(rm, h, 1e30), sense=sense[j] if j >= 0 else no_sense)
-        return dq.solve()[0]
+        dq[warm].update(H=P, f=q, bupper=np.where(rm, h, 1e30),
+                        sense=sense[j] if j >= 0 else no_sense)
+        return dq[warm].solve()[0]
 
     def run_proxqp(i, warm):
         P, q, _, h, rm, _, _ = data[i]
         j = source(i, warm)
-        s = pw if j >= 0 else px
+        s = px[warm]
         s.update(H=P, g=q, u=np.where(rm, h, 1e20))
         if j >= 0:
             s.solve(primal[j], None, dual[j])
@@ -194,13 +200,16 @@ def _stats(samples):
             "samples": int(v.size)}
 
 
-def _interleave(calls, n, rounds, block=1):
-    """Medians/p99s of ``calls[name](i)``, the solvers taking turns (per call, or in blocks
-    of ``block`` solves of one instance whose first is discarded)."""
+def _interleave(calls, n, rounds, block=1, seed=0):
+    """Medians/p99s of ``calls[name](i)``, the solvers taking turns in a shuffled order (per
+    call, or in blocks of ``block`` solves of one instance whose first is discarded)."""
     samples = {k: [] for k in calls}
+    rng = np.random.default_rng(seed)
+    names = list(calls)
     for _ in range(rounds):
         for i in range(n):
-            for k, f in calls.items():
+            for k in rng.permutation(names):
+                f = calls[k]
                 for r in range(block):
                     t = time.perf_counter()
                     f(i)
@@ -279,18 +288,20 @@ def latency(a, inst, params, short=False):
     for name in ("daqp", "proxqp"):
         for w in WARM:
             calls[f"{name}_{w}"] = lambda i, f=refs[name], w=w: f(i, w)
+    # The slower references run in a group of their own: their thread pools (LAPACK/Eigen
+    # workers that spin after a call) slow down whatever runs next on a 2-core machine.
+    others = {"active_set_cold": calls["active_set_cold"], "proxqp_cold": calls["proxqp_cold"]}
     if not short:
-        calls["osqp_cold"] = lambda i, f=refs["osqp"]: f(i, "cold")
+        others["osqp_cold"] = lambda i, f=refs["osqp"]: f(i, "cold")
         for s in JAX_SOLVERS[1:]:
-            calls[s + "_cold"] = timed(jax.jit(lambda *x, s=s: qp(*x, s=s)), *args_t)
-    for f in calls.values():  # compile and warm up
+            others[s + "_cold"] = timed(jax.jit(lambda *x, s=s: qp(*x, s=s)), *args_t)
+    for f in list(calls.values()) + list(others.values()):  # compile and warm up
         f(0)
         f(1 % n)
     res = {"per_call": _interleave(calls, n, a.rounds)}
     if not short:
-        slow = [k for k in calls if k.startswith(("ipm_lapack", "jaxopt", "osqp"))]
-        res["blocks"] = _interleave({k: f for k, f in calls.items() if k not in slow}, n,
-                                    max(1, a.rounds // 3), block=5)
+        res["blocks"] = _interleave(calls, n, max(1, a.rounds // 3), block=5)
+        res["other_solvers_per_call"] = _interleave(others, n, max(1, a.rounds // 3))
     for mode in list(res):
         res[mode + "_ratios"] = _ratios(res[mode])
     res["iterations"] = {
@@ -310,7 +321,10 @@ def latency(a, inst, params, short=False):
                     "status, active), what a controller keeps, instead of the 6-array "
                     "ForceQPResult. jax_floor_6in_6out: an empty jitted call with "
                     "solve_force_qp's 6 inputs and 6 outputs (JAX's own dispatch cost). "
-                    "valuenet_qp_*: ValueNet forward + QP in one jitted call, lean outputs.")
+                    "valuenet_qp_*: ValueNet forward + QP in one jitted call, lean outputs. "
+                    "other_solvers_per_call: the interior point, jaxopt and OSQP, interleaved "
+                    "with ProxQP and active_set apart from the main group (their worker "
+                    "threads would slow the calls after them).")
     return res
 
 

@@ -380,9 +380,10 @@ def solve_force_qp(
     Returns:
       :class:`ForceQPResult`. NaN/inf anywhere in the inputs gives zero forces and
       ``NONFINITE_INPUT``; the output is always finite. Differentiable in g, H, v, r, com
-      and foot_pos where the active set does not change (``"active_set"``: forward and
-      reverse mode, custom JVP; the others: reverse mode); at a point where it changes, the
-      derivative with the final active set held (one-sided), never NaN.
+      and foot_pos (and mass, inertia, dt) where the active set does not change
+      (``"active_set"``: forward and reverse mode, custom JVP; the others: reverse mode); at
+      a point where it changes, the derivative with the final active set held (one-sided),
+      never NaN. ``mu`` and ``fz_max`` carry no derivative.
     """
     solver = params.solver if solver is None else solver
     if solver not in SOLVERS:
