@@ -63,7 +63,7 @@ def main():
     inst = T.random_instances(a.n, seed=123, dtype=dtype)
     seqs = [T.control_sequence(a.steps, seed=1000 + k, dtype=dtype) for k in range(a.seqs)]
     seq = T.Instances(*(np.concatenate([getattr(q, f) for q in seqs]) for f in FIELDS))
-    params = ForceQPParams()
+    params = ForceQPParams(solver="active_set")  # the other solvers by solver=
     out = {**environment(), "dtype": np.dtype(dtype).name,
            "accuracy_instances": f"testing.random_instances({a.n}, seed=123): cond(H) ≤ 1e4, "
                                  "2–4 feet in contact",

@@ -37,7 +37,7 @@ def refs():
 @pytest.mark.parametrize("solver", ["active_set", "ipm"])
 @pytest.mark.parametrize("name,tol", [("f64", 1e-6), ("f32", 1e-3)])
 def test_matches_kkt_reference(refs, name, tol, solver):
-    """The default (active_set) and the interior point against certified references."""
+    """The interior point (default) and the active-set solver against certified references."""
     inst, x_ref, certified, _ = refs[name]
     assert certified.all()
     # the set exercises the constraints: friction faces, fz_max and zero-force feet
@@ -101,9 +101,12 @@ def _instance(seed=3, dtype=np.float64):
     return _args(inst, 0)
 
 
-def test_degenerate_inputs():
-    p = ForceQPParams()
+@pytest.mark.parametrize("solver", ["ipm", "active_set"])
+def test_degenerate_inputs(solver):
+    p = ForceQPParams(solver=solver)
     solve = jax.jit(lambda *a: solve_force_qp(*a, p))
+    grad = jax.jit(jax.grad(lambda a, b, c, *x: jnp.sum(solve_force_qp(a, b, c, *x, p).forces),
+                            (0, 1, 2)))
     g, H, v, com, feet, contact = _instance()
     # non-PD and repeated-eigenvalue H: projected, still certified
     for bad_h in (-H, jnp.zeros((6, 6)), jnp.ones((6, 6)), 50.0 * jnp.eye(6)):
@@ -124,8 +127,7 @@ def test_degenerate_inputs():
         assert int(res.status) == QPStatus.NONFINITE_INPUT
         assert (np.asarray(res.forces) == 0.0).all()
         assert np.isfinite(float(res.objective)) and np.isfinite(float(res.violation))
-        grads = jax.grad(lambda a, b, c: jnp.sum(solve_force_qp(a, b, c, com, feet, contact,
-                                                                p).forces), (0, 1, 2))(gg, hh, vv)
+        grads = grad(gg, hh, vv, com, feet, contact)
         assert all(np.isfinite(np.asarray(x)).all() for x in grads)
 
 

@@ -1,4 +1,4 @@
-"""Dual active-set force QP (vnqp.qp.active_set, the default solver): its building blocks
+"""Dual active-set force QP (vnqp.qp.active_set, ``solver="active_set"``): its building blocks
 against numpy, warm starts against cold solves, JVP/VJP against finite differences (one-sided
 ones at a degenerate point), non-PD H against an independently projected reference, and
 infeasible input."""
@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.test_util import check_grads
 
 from vnqp.dynamics import velocity_input_matrix
 from vnqp.qp import ForceQPParams, QPStatus, project_psd, solve_force_qp
@@ -22,13 +21,9 @@ FIELDS = T.Instances._fields
 
 
 def _params(**kw):
-    """ForceQPParams built at trace time, so that its inertia array takes the dtype of the
-    enclosing ``jax.enable_x64`` setting."""
-    return ForceQPParams(**kw)
-
-
-def test_active_set_is_the_default():
-    assert ForceQPParams().solver == "active_set"
+    """ForceQPParams of the active-set solver, built at trace time so that its inertia array
+    takes the dtype of the enclosing ``jax.enable_x64`` setting."""
+    return ForceQPParams(solver="active_set", **kw)
 
 
 def _args(inst, i=None):
@@ -160,11 +155,6 @@ def test_warm_start_along_a_trajectory(fns):
 
 
 # --------------------------------------------------------------------------- derivatives
-def _loss(g, H, v, com, feet, r, contact, w):
-    res = solve_force_qp(g, H, v, com, feet, contact, _params(r=r))
-    return jnp.dot(w, res.forces) + 1e-3 * res.objective
-
-
 def test_jvp_vjp_match_finite_differences():
     """Forward (JVP) and reverse (VJP) derivatives of wᵀF + 1e-3·objective w.r.t. g, H, v,
     com, foot_pos and r against central differences (float64), on instances whose active
@@ -172,40 +162,45 @@ def test_jvp_vjp_match_finite_differences():
     rng = np.random.default_rng(3)
     inst = T.random_instances(10, seed=21)
     checked = 0
+
+    def all_of(prim, tang, contact, w):
+        """(loss, its JVP along tang, its gradient, active set): one compiled function."""
+        def loss(*p):
+            res = solve_force_qp(*p[:5], contact, _params(r=p[5]))
+            return jnp.dot(w, res.forces) + 1e-3 * res.objective, res.active
+
+        (val, act), (jvp, _) = jax.jvp(loss, prim, tang)
+        _, pullback, _ = jax.vjp(loss, *prim, has_aux=True)
+        return val, jvp, pullback(jnp.ones_like(val)), act
+
     with jax.enable_x64(True):
-        loss = jax.jit(_loss)
-        grad = jax.jit(jax.grad(_loss, argnums=tuple(range(6))))
-        jvp = jax.jit(lambda prim, tang, contact, w: jax.jvp(
-            lambda *p: _loss(*p, contact, w), prim, tang)[1])
-        act = jax.jit(lambda g, H, v, com, feet, r, contact: solve_force_qp(
-            g, H, v, com, feet, contact, _params(r=r)).active)
+        f = jax.jit(all_of)
         for i in range(10):
             g, H, v, com, feet, contact = _args(inst, i)
             r = jnp.full(12, 1e-3)
             w = jnp.asarray(rng.normal(size=12))
             prim = (g, H, v, com, feet, r)
-            grads = grad(*prim, contact, w)
-            base = np.asarray(act(*prim, contact))
+            zeros = tuple(jnp.zeros_like(x) for x in prim)
+            _, _, grads, base = f(prim, zeros, contact, w)
             for k, a in enumerate(prim):
                 d = jnp.asarray(rng.normal(size=a.shape))
                 eps = 1e-6 * (1 + float(jnp.max(jnp.abs(a))))
                 if k == 5:
                     d, eps = jnp.abs(d), 1e-8  # keep r > 0
+                tang = tuple(d if j == k else z for j, z in enumerate(zeros))
                 plus, minus = list(prim), list(prim)
                 plus[k], minus[k] = a + eps * d, a - eps * d
-                if not all((np.asarray(act(*x, contact)) == base).all() for x in (plus, minus)):
+                (lp, _, _, ap), (lm, _, _, am) = (f(tuple(x), zeros, contact, w)
+                                                  for x in (plus, minus))
+                if not ((np.asarray(ap) == np.asarray(base)).all()
+                        and (np.asarray(am) == np.asarray(base)).all()):
                     continue
-                fd = float(loss(*plus, contact, w) - loss(*minus, contact, w)) / (2 * eps)
-                tang = tuple(d if j == k else jnp.zeros_like(x) for j, x in enumerate(prim))
-                fwd = float(jvp(prim, tang, contact, w))
+                fd = float(lp - lm) / (2 * eps)
+                fwd = float(f(prim, tang, contact, w)[1])
                 rev = float(jnp.sum(grads[k] * d))
                 tol = 1e-5 * (1 + abs(fd))
                 assert abs(fwd - fd) <= tol and abs(rev - fd) <= tol, (i, k, fd, fwd, rev)
                 checked += 1
-        # and JAX's own checker on one instance, both modes, w.r.t. g and v
-        g, H, v, com, feet, contact = _args(inst, 0)
-        f = jax.jit(lambda g, v: solve_force_qp(g, H, v, com, feet, contact, _params()).forces)
-        check_grads(f, (g, v), order=1, modes=["fwd", "rev"], eps=1e-6)
     assert checked >= 45, checked
 
 

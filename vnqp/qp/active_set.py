@@ -127,6 +127,20 @@ def _g_apply_t(Gf, lam):
     return sum(l5[:, j, None] * Gf[None, j, :] for j in range(RPF)).ravel()
 
 
+def _pi_gt(Gf, Pi):
+    """Π Gᵀ [12, 20] for Π [12, 12] (structured: each row of G touches one foot)."""
+    return sum(Pi.reshape(NV, NFEET, 1, 3)[..., c] * Gf[None, None, :, c]
+               for c in range(3)).reshape(NV, NR)
+
+
+def _g_pi_gt(Gf, Pi):
+    """G Π Gᵀ [20, 20] (symmetrised)."""
+    Y = _pi_gt(Gf, Pi)
+    Q = sum(Gf[None, :, c, None] * Y.reshape(NFEET, 1, 3, NR)[:, :, c]
+            for c in range(3)).reshape(NR, NR)
+    return 0.5 * (Q + Q.T)
+
+
 def max_violation(x, foot_on, mu, fz_max):
     """Largest violation of the contact feet's rows (the four faces, Fz ≥ 0, Fz ≤ fz_max) at
     x [12], at least 0."""
@@ -201,8 +215,9 @@ def kkt_residual(factors, Gf, x, lam):
 
 
 def default_tol(dtype) -> float:
-    """Scaled KKT tolerance of the active-set solver: 1e-10 (float64), 1e-5 (float32)."""
-    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 1e-5
+    """Scaled KKT tolerance of the active-set solver: 1e-10 (float64), 3e-5 (float32: a
+    violation below 1e-3 N certified, the float32 accuracy budget of tests/test_qp.py)."""
+    return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 3e-5
 
 
 class ActiveSetSolution(NamedTuple):
@@ -231,7 +246,8 @@ class _State(NamedTuple):
 
 def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
                      max_iter: int = 40, tol: float = 1e-10, n_refine: int = 1,
-                     with_sensitivity: bool = False) -> ActiveSetSolution:
+                     careful_fallback: bool = True, with_sensitivity: bool = False
+                     ) -> ActiveSetSolution:
     """Dual active-set solve (module docstring).
 
     Args:
@@ -243,7 +259,8 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
       active0: optional [20] bool warm-start rows (any pattern; made independent);
       max_iter: bound on adds + drops (static); tol: scaled KKT tolerance (static; primal
         relative to 1 + fz_max, dual to 1 + max|q|); n_refine: refinement steps of the
-        polish (static); with_sensitivity: also return Z.
+        polish (static); careful_fallback: run the careful GI where the fast path is not
+        certified (static); with_sensitivity: also return Z.
     """
     dtype = P.dtype
     Gf, hf = foot_rows(mu, fz_max, dtype)
@@ -282,13 +299,11 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
         lam = jnp.where(act, S @ (gxu - h), 0.0)
         return xu - pi_gt(lam), lam
 
-    def add(S, j):
-        """Bordering: (Q_AA)⁻¹ -> (Q_{A+j,A+j})⁻¹; r = S Q_j, σ = Q_jj − Q_jᵀ r."""
-        ej = (ridx == j).astype(dtype)
-        qj = col(j)[1]
-        r = S @ qj
+    def add(S, ej, r, sigma):
+        """Bordering: (Q_AA)⁻¹ -> (Q_{A+j,A+j})⁻¹ with r = S Q_j and the Schur complement
+        σ = Q_jj − Q_jᵀ r (> 0 for an independent row j; e_j one-hot)."""
         u = r - ej
-        return S + u[:, None] * (u / (ej @ qj - qj @ r))[None, :]
+        return S + u[:, None] * (u / sigma)[None, :]
 
     def drop(S, k):
         """(Q_AA)⁻¹ -> (Q_{A-k,A-k})⁻¹ (principal-submatrix formula)."""
@@ -311,16 +326,36 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
             p = jnp.where(worst_pref > ptol, p_pref, p)
         return p, worst <= ptol
 
+    def refine(x, lam, S, act):
+        """One refinement step of (x, λ_A) on the working set ``act`` (other λ fixed)."""
+        rd = residual(x, lam)
+        rp = jnp.where(act, _g_apply(Gf, x) - h, 0.0)
+        w = Pi @ rd
+        dlam = jnp.where(act, S @ (rp - _g_apply(Gf, w)), 0.0)
+        return x - w - pi_gt(dlam), lam + dlam
+
+    def certify(x, lam, act):
+        """KKT certificate of (x, λ) on ``act`` from the accurate residual, so that it does not
+        rely on S: stationarity, primal feasibility of every row, λ_A ≥ 0 (to tolerance)."""
+        stat = _argmax(jnp.abs(residual(x, lam)))[1] <= dtol
+        tight = _argmax(jnp.abs(jnp.where(act, _g_apply(Gf, x) - h, 0.0)))[1] <= ptol
+        dual = _argmax(jnp.where(act, -lam, -jnp.inf))[1] <= dtol
+        return stat & tight & dual & most_violated(x, act)[1] & jnp.all(jnp.isfinite(x))
+
     def cond(st):
         return (~st.done) & (~st.fail) & (st.it < max_iter)
 
     def body(st):
         ep = ridx == st.p
         epf = ep.astype(dtype)
-        yp, qp = col(st.p)
+        qp = col(st.p)[1]
         r = st.S @ qp  # zero outside A
-        zn = epf @ qp - qp @ r  # Q_pp − Q_pᵀ r (indexing by one-hot products: no gather)
-        z = yp - pi_gt(r)
+        # primal direction z = Π (g_p − G_Aᵀ r) and its curvature z_n = Q_pp − Q_pᵀ r,
+        # formed as uᵀ Π u from u = Gᵀ(e_p − r): no cancellation between entries of Q
+        # (which, near dependence, left z_n with the wrong sign in float32)
+        u = _g_apply_t(Gf, epf - r)
+        z = Pi @ u
+        zn = u @ z
         dep = jnp.any(_dependent_bits(_pattern(st.act | ep))
                       & jnp.any(ep.reshape(NFEET, RPF), axis=1))
         viol = (_g_apply(Gf, st.x) - h) @ epf
@@ -337,36 +372,77 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
         ek = ridx == k
         lam = jnp.where(st.act, st.lam - t * r, st.lam) + t * epf
         lam = jnp.where(~full & ek, 0.0, lam)
-        S = jnp.where(full, add(st.S, st.p), drop(st.S, k))
+        S = jnp.where(full, add(st.S, epf, r, jnp.where(primal, zn, 1.0)), drop(st.S, k))
         act = jnp.where(full, st.act | ep, st.act & ~ek)
         p_next, done = most_violated(x, act)
         return _State(x, lam, act, S, jnp.where(full, p_next, st.p), st.it + 1,
                       full & done, fail)
 
     act = jnp.zeros(NR, bool)
-    p, done = most_violated(xu, act)
+    p0, done0 = most_violated(xu, act)
     zero = jnp.zeros((), jnp.int32)
-    st = _State(xu, jnp.zeros(NR, dtype), act, jnp.zeros((NR, NR), dtype), p, zero, done,
+    st = _State(xu, jnp.zeros(NR, dtype), act, jnp.zeros((NR, NR), dtype), p0, zero, done0,
                 jnp.zeros((), bool))
     st = lax.while_loop(cond, body, st)
 
     # polish: re-solve on the final set, refine, certify
     x, lam = eq_solution(st.S, st.act)
     for _ in range(n_refine):
-        rd = residual(x, lam)
-        rp = jnp.where(st.act, _g_apply(Gf, x) - h, 0.0)
-        w = Pi @ rd
-        dlam = jnp.where(st.act, st.S @ (rp - _g_apply(Gf, w)), 0.0)
-        x = x - w - pi_gt(dlam)
-        lam = lam + dlam
-    feasible = most_violated(x, st.act)[1]
-    dual_ok = _argmax(jnp.where(st.act, -lam, -jnp.inf))[1] <= dtol
-    certified = feasible & dual_ok & jnp.all(jnp.isfinite(x))
+        x, lam = refine(x, lam, st.S, st.act)
+    certified = certify(x, lam, st.act)
+
+    # Fallback (rare: in float32 when cond(P) ≳ 1e5, where the incremental S drifts and GI
+    # can end on a wrong set): GI again from the start in a careful mode, S recomputed by a
+    # sweep of the masked Q and (x, λ) refined after every step, so that each decision is
+    # taken on accurate numbers; then the certificate again.
+    def fresh_S(act):
+        m = act[:, None] & act[None, :]
+        Qm = _g_pi_gt(Gf, Pi)  # [20, 20], formed only here
+        return jnp.where(m, sweep_inverse(jnp.where(m, Qm, jnp.eye(NR, dtype=dtype))), 0.0)
+
+    def careful(st):
+        S = fresh_S(st.act)
+        x, lam = st.x, st.lam
+        for _ in range(n_refine + 2):
+            x, lam = refine(x, lam, S, st.act)
+        pending = (lam @ ((ridx == st.p) & ~st.act).astype(dtype)) > 0
+        p, done = most_violated(x, st.act)
+        return st._replace(S=S, x=x, lam=lam, p=jnp.where(pending, st.p, p),
+                           done=done & ~pending)
+
+    def fallback(c):
+        st0 = careful(_State(xu, jnp.zeros(NR, dtype), jnp.zeros(NR, bool),
+                             jnp.zeros((NR, NR), dtype), p0, zero, done0,
+                             jnp.zeros((), bool)))
+        st = lax.while_loop(cond, lambda s: careful(body(s)), st0)
+        lam = jnp.where(st.act, st.lam, 0.0)
+        return st.act, st.x, lam, certify(st.x, lam, st.act), st.S, c[5] + st.it
+
+    act, lam, S, it = st.act, jnp.where(st.act, lam, 0.0), st.S, st.it
+    if careful_fallback:
+        # behind a cond, which XLA:CPU skips when the fast path is certified
+        act, x, lam, certified, S, it = lax.cond(certified, lambda c: c, fallback,
+                                                 (act, x, lam, certified, S, it))
 
     Z = None
     if with_sensitivity:
-        Y = sum(Pi.reshape(NV, NFEET, 1, 3)[..., c] * Gf[None, None, :, c]
-                for c in range(3)).reshape(NV, NR)  # Π Gᵀ
-        Z = Pi - (Y @ st.S) @ Y.T
+        Y = _pi_gt(Gf, Pi)
+        Z = Pi - (Y @ S) @ Y.T
         Z = 0.5 * (Z + Z.T)
-    return ActiveSetSolution(x, jnp.where(st.act, lam, 0.0), st.act, certified, st.it, Z)
+    return ActiveSetSolution(x, lam, act, certified, it, Z)
+
+
+def reduced_inverse(P, active, mu):
+    """Z = Π − Π G_Aᵀ (G_A Π G_Aᵀ)⁻¹ G_A Π [12, 12] for a working set ``active`` [20] (an
+    independent one: at most three rows a foot, as :func:`_clean_bits` leaves them), from
+    scratch (the derivative of a solution found by another solver)."""
+    dtype = P.dtype
+    Gf, _ = foot_rows(mu, 0.0, dtype)
+    Pi = sweep_inverse(P)
+    Pi = 0.5 * (Pi + Pi.T)
+    m = active[:, None] & active[None, :]
+    S = jnp.where(m, sweep_inverse(jnp.where(m, _g_pi_gt(Gf, Pi), jnp.eye(NR, dtype=dtype))),
+                  0.0)
+    Y = _pi_gt(Gf, Pi)
+    Z = Pi - (Y @ S) @ Y.T
+    return 0.5 * (Z + Z.T)

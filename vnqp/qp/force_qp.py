@@ -13,8 +13,8 @@ i.e. ``min ½ Fᵀ P F + qᵀ F`` with ``P = B_Fᵀ H̃ B_F + diag(r)`` and
 ``P``, zero in ``q``, rows off), so every instance has the same shapes and ``vmap`` applies.
 ``F = 0`` is always feasible: no instance is infeasible (for ``fz_max ≥ 0``, ``r > 0``).
 
-Warm start (default solver ``"active_set"``): pass the previous control step's
-``result.active`` as ``active0``; it changes the iteration count, never the answer::
+Warm start (``solver="active_set"``): pass the previous control step's ``result.active`` as
+``active0``; it changes the iteration count, never the answer::
 
     res = solve_force_qp(g, H, v, com, feet, contact, params, active0=prev.active)
 """
@@ -68,12 +68,13 @@ class ForceQPParams:
       fz_max: normal-force bound [N]; r: force weight, scalar or [12];
       psd_floor: eigenvalue floor of the projection of ``H``;
       constrained: False drops friction, unilateral and fz bounds (ablation);
-      solver: ``"active_set"`` (default: dual active-set method, :mod:`vnqp.qp.active_set`;
-        one fused XLA kernel per solve on CPU, the same code vmapped elsewhere; warm-started
-        by ``solve_force_qp(..., active0=)``), ``"ipm"`` (interior point + active-set
-        polish; on CPU fused into one XLA kernel, on other backends the same as
-        ``"ipm_lapack"``), ``"ipm_lapack"`` (the same algorithm on ``jnp.linalg`` calls) or
-        ``"jaxopt"``;
+      solver: ``"ipm"`` (default: interior point + active-set polish; on CPU fused into one
+        XLA kernel, on other backends the same as ``"ipm_lapack"``), ``"active_set"`` (dual
+        active-set method, :mod:`vnqp.qp.active_set`: one fused XLA kernel per solve on CPU,
+        the same code vmapped elsewhere, warm-started by ``solve_force_qp(..., active0=)``;
+        the faster one, not yet the default: in float32 on problems with cond(P) ≳ 1e5 its
+        answers are certified only to ~1e-3 N, see the module), ``"ipm_lapack"`` (the
+        interior point on ``jnp.linalg`` calls) or ``"jaxopt"``;
       max_iter: iteration cap (None: 40 rows added + dropped for active_set, 30 for ipm,
         4000 for jaxopt);
       tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.active_set.default_tol`,
@@ -88,7 +89,7 @@ class ForceQPParams:
     r: jax.Array | float = 1e-3
     psd_floor: float = 1e-6
     constrained: bool = struct.field(pytree_node=False, default=True)
-    solver: str = struct.field(pytree_node=False, default="active_set")
+    solver: str = struct.field(pytree_node=False, default="ipm")
     max_iter: int | None = struct.field(pytree_node=False, default=None)
     tol: float | None = struct.field(pytree_node=False, default=None)
 
@@ -263,6 +264,7 @@ class _ASStatic(NamedTuple):
     max_iter: int
     tol: float
     n_refine: int
+    fallback: bool = True
     with_sens: bool = False
 
 
@@ -286,9 +288,10 @@ def _as_core(static: _ASStatic, g, H, v, com, foot_pos, r, contact, phys, active
     b_f = qp.B_F
     mu, fz_max = phys[3], phys[4]
     factors = (b_f, hp, d, g, v + qp.B_0)
-    sol = active_set.solve_active_set(qp.P, qp.q, contact, mu, fz_max, factors, active0,
-                                      static.max_iter, static.tol, static.n_refine,
-                                      static.with_sens)
+    sol = active_set.solve_active_set(
+        qp.P, qp.q, contact, mu, fz_max, factors, active0, max_iter=static.max_iter,
+        tol=static.tol, n_refine=static.n_refine,
+        careful_fallback=static.fallback, with_sensitivity=static.with_sens)
     forces = _clip_to_pyramid(sol.x, qp.row_mask, mu, fz_max)
     forces = jnp.where(finite & qp.var_mask, forces, 0.0)
     violation = active_set.max_violation(forces, contact, mu, fz_max)
