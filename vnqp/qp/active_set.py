@@ -31,9 +31,16 @@ round-off-sized pivot; for a dependent ``p`` only the dual step is taken. A foot
 
 Polish: the iterates accumulate round-off, so the final working set's equality KKT system
 ``P x + q + G_Aᵀλ = 0, G_A x = h_A`` is solved again (with ``Π`` and ``S``) and refined with
-residuals from the factored data (:func:`kkt_residual`), then certified: no row violated and
-no multiplier negative beyond the tolerance. An uncertified result (not seen in testing) is
-returned as is and the caller's status says so.
+residuals from the factored data (:func:`kkt_residual`), then certified from the accurate
+residual alone (stationarity, tight held rows, no row violated, no negative multiplier, to
+the tolerance), so that a drifted ``S`` cannot certify a wrong point. Where the fast path is
+not certified (in float32 when cond(P) ≳ 1e5, e.g. |V^vv| ~ 1e6 from an untrained network:
+the bordering updates of ``S`` drift and GI can end on a wrong set) GI runs again from the
+start in a careful mode, ``S`` recomputed by a sweep of the masked ``Q`` and the iterate
+refined after every step (behind a ``lax.cond``: ~5 µs a solve when not taken on the
+2-core CPU of the benchmark). float32 then reaches ~1e-4–1e-3 N on such problems (the
+interior point: similar, 0.2 vs 0.8 N worst case at cond(H) = 1e6 in float32), and a
+solve that is still not certified says so in its status.
 
 Warm start: rows of ``active0`` (e.g. the previous control step's ``active``, made
 independent by :func:`_clean_bits`) are preferred when the next row is chosen. With the exact
