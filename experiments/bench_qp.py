@@ -397,8 +397,11 @@ def batched(a, inst, params):
         big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
         bargs = [jnp.asarray(getattr(big, k)) for k in FIELDS]
         small = n <= a.jaxopt_batch_max
-        for solver in JAX_SOLVERS if small else ("active_set", "ipm", "ipm_lapack"):
-            fb = jax.jit(jax.vmap(lambda *x, s=solver: solve_force_qp(*x, params, solver=s)))
+        names = JAX_SOLVERS if small else ("active_set", "ipm", "ipm_lapack")
+        for solver in ("active_set_nofallback",) + names:
+            s = solver.replace("_nofallback", "")
+            pb = params.replace(fallback=solver == s)
+            fb = jax.jit(jax.vmap(lambda *x, s=s, pb=pb: solve_force_qp(*x, pb, solver=s)))
             jax.block_until_ready(fb(*bargs))
             t = time.perf_counter()
             reps = 1 if solver == "jaxopt" else 3

@@ -37,10 +37,12 @@ the tolerance), so that a drifted ``S`` cannot certify a wrong point. Where the 
 not certified (in float32 when cond(P) ≳ 1e5, e.g. |V^vv| ~ 1e6 from an untrained network:
 the bordering updates of ``S`` drift and GI can end on a wrong set) GI runs again from the
 start in a careful mode, ``S`` recomputed by a sweep of the masked ``Q`` and the iterate
-refined after every step (behind a ``lax.cond``: ~5 µs a solve when not taken on the
-2-core CPU of the benchmark). float32 then reaches ~1e-4–1e-3 N on such problems (the
-interior point: similar, 0.2 vs 0.8 N worst case at cond(H) = 1e6 in float32), and a
-solve that is still not certified says so in its status.
+refined after every step (behind a ``lax.cond``: ~5 µs a single solve when not taken, on
+the 2-core CPU of the benchmark; under ``vmap`` the cond becomes a select and the fallback
+runs for the whole batch, so batched callers may turn it off, ``careful_fallback=False``).
+float32 then reaches ~1e-4–1e-3 N on such problems (the interior point: similar, 0.2 vs
+0.8 N worst case at cond(H) = 1e6 in float32), and a solve that is still not certified
+says so in its status.
 
 Warm start: rows of ``active0`` (e.g. the previous control step's ``active``, made
 independent by :func:`_clean_bits`) are preferred when the next row is chosen. With the exact

@@ -59,8 +59,8 @@ def _robot_inertia():
 
 @struct.dataclass
 class ForceQPParams:
-    """Parameters of the force QP (a pytree; ``constrained``, ``solver``, ``max_iter`` and
-    ``tol`` are static).
+    """Parameters of the force QP (a pytree; ``constrained``, ``solver``, ``max_iter``,
+    ``tol`` and ``fallback`` are static).
 
     Attributes:
       mass: total mass [kg]; inertia: [3, 3] world-frame inertia about the CoM [kg m²];
@@ -78,7 +78,11 @@ class ForceQPParams:
       max_iter: iteration cap (None: 40 rows added + dropped for active_set, 30 for ipm,
         4000 for jaxopt);
       tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.active_set.default_tol`,
-        :func:`vnqp.qp.solvers.default_tol`).
+        :func:`vnqp.qp.solvers.default_tol`);
+      fallback: ``"active_set"`` only: re-solve an uncertified solve in the careful mode
+        (:mod:`vnqp.qp.active_set`); under ``vmap`` it then runs for the whole batch (about
+        7x fewer solves/s on CPU), so batched callers that accept an uncertified status on
+        ill-conditioned float32 problems may pass False.
     """
 
     mass: float = 2.5
@@ -92,6 +96,7 @@ class ForceQPParams:
     solver: str = struct.field(pytree_node=False, default="ipm")
     max_iter: int | None = struct.field(pytree_node=False, default=None)
     tol: float | None = struct.field(pytree_node=False, default=None)
+    fallback: bool = struct.field(pytree_node=False, default=True)
 
 
 class ForceQPResult(NamedTuple):
@@ -405,7 +410,7 @@ def solve_force_qp(
         tol = active_set.default_tol(dtype) if params.tol is None else params.tol
         max_iter = 40 if params.max_iter is None else params.max_iter
         n_refine = 1
-        static = _ASStatic(max_iter, tol, n_refine)
+        static = _ASStatic(max_iter, tol, n_refine, params.fallback)
         a0 = None if active0 is None else active_set.rows_from_24(active0)
         return _as_solve(static, g, H, v, com, foot_pos, r, contact, _physical(params, dtype),
                          a0, jnp.asarray(params.psd_floor, dtype))
