@@ -19,17 +19,18 @@ class Gait(NamedTuple):
     Attributes:
       cycle: cycle duration [s].
       stance_fraction: fraction of the cycle each leg spends in stance, in (0, 1].
-      offsets: per-leg phase offsets in cycles, [4] (FL, FR, HL, HR).
+      offsets: per-leg phase offsets in cycles, 4 floats (FL, FR, HL, HR); a tuple, so that
+        a gait of Python numbers is hashable (a static argument of a jitted function).
     """
 
     cycle: float | jax.Array
     stance_fraction: float | jax.Array
-    offsets: jax.Array
+    offsets: tuple | jax.Array
 
 
 def trot(cycle: float = 0.4, stance_fraction: float = 0.5) -> Gait:
     """Diagonal pairs: FL+HR, then FR+HL."""
-    return Gait(cycle, stance_fraction, jnp.array([0.0, 0.5, 0.5, 0.0]))
+    return Gait(cycle, stance_fraction, (0.0, 0.5, 0.5, 0.0))
 
 
 def bound(cycle: float = 0.2, stance_fraction: float = 0.5) -> Gait:
@@ -41,17 +42,17 @@ def bound(cycle: float = 0.2, stance_fraction: float = 0.5) -> Gait:
     at rest (measured with DESIGN's weights; README). A 0.1 s stance keeps it within 1-2 cm
     of 0.21 m. The bound preset (``conf/gait/bound.yaml``) also sets its own OCP weights.
     """
-    return Gait(cycle, stance_fraction, jnp.array([0.0, 0.0, 0.5, 0.5]))
+    return Gait(cycle, stance_fraction, (0.0, 0.0, 0.5, 0.5))
 
 
 def pace(cycle: float = 0.4, stance_fraction: float = 0.5) -> Gait:
     """Lateral pairs: FL+HL, then FR+HR."""
-    return Gait(cycle, stance_fraction, jnp.array([0.0, 0.5, 0.0, 0.5]))
+    return Gait(cycle, stance_fraction, (0.0, 0.5, 0.0, 0.5))
 
 
 def pronk(cycle: float = 0.4, stance_fraction: float = 0.5) -> Gait:
     """All four legs together."""
-    return Gait(cycle, stance_fraction, jnp.zeros(4))
+    return Gait(cycle, stance_fraction, (0.0, 0.0, 0.0, 0.0))
 
 
 GAITS = {"trot": trot, "bound": bound, "pace": pace, "pronk": pronk}

@@ -10,6 +10,7 @@ from vnqp.ocp.centroidal import (
     solve,
     trajectory_cost,
 )
+from vnqp.ocp.config import DEFAULT_Q, OCPConfig, problem_from_config
 from vnqp.ocp.ddp import (
     BoxDDPOptions,
     BoxDDPSolution,
@@ -23,6 +24,8 @@ __all__ = [
     "BoxDDPOptions",
     "BoxDDPSolution",
     "CentroidalOCP",
+    "DEFAULT_Q",
+    "OCPConfig",
     "Status",
     "box_qp",
     "boxddp",
@@ -30,6 +33,7 @@ __all__ = [
     "force_bounds",
     "gravity_compensation",
     "make_problem",
+    "problem_from_config",
     "problem_from_plan",
     "reference_state",
     "solve",
