@@ -18,6 +18,7 @@ The foot contact point used by the centroidal model (QP, φ) is the foot centre 
 sphere radius in z, so that a standing foot sits at z = 0 as in the dataset's plans.
 """
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import jax
@@ -73,6 +74,64 @@ class ControllerParams:
     control_dt: float = struct.field(pytree_node=False, default=0.002)
     latency_buffer: int = struct.field(pytree_node=False, default=0)
     knot_dt: float = struct.field(pytree_node=False, default=0.004)
+
+
+@dataclass
+class ControllerConfig:
+    """The controller's settings (JAX-free; :func:`controller_params` builds the runtime
+    :class:`ControllerParams` from it, the gait, the OCP settings and the robot).
+
+    Attributes:
+      control_hz: control rate [Hz]. value_divisor: the value source runs every k-th control
+        step and is held in between (at 500 Hz: 1, 2, 4, 8, 16 give 500 … 31.25 Hz).
+      command_accel: the followed command ramps from the initial velocity at this rate
+        [m/s²] (0: steps). constrained: the QP's friction / unilateral / fz bounds.
+      qp_solver: force-QP solver (:data:`vnqp.qp.SOLVERS`; None: the QP's default).
+      mu: friction coefficient of the QP. psd_floor: eigenvalue floor of the PSD projection.
+      kp_swing … apex_height, bias_compensation, rolling_anchor: :class:`ControllerParams`.
+      latency_buffer: delay-line length in control steps (the largest latency a scenario
+        may ask for without recompiling).
+    """
+
+    control_hz: float = 500.0
+    value_divisor: int = 1
+    command_accel: float = 1.5
+    constrained: bool = True
+    qp_solver: str | None = None
+    mu: float = 0.6
+    psd_floor: float = 1e-6
+    kp_swing: float = 400.0
+    kd_swing: float = 8.0
+    kp_stance: float = 50.0
+    kd_stance: float = 6.0
+    apex_height: float = 0.05
+    bias_compensation: bool = True
+    rolling_anchor: bool = True
+    latency_buffer: int = 0
+
+    @property
+    def control_dt(self) -> float:
+        return 1.0 / self.control_hz
+
+
+def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> ControllerParams:
+    """Runtime parameters from the controller's settings, the gait, the OCP settings
+    (:class:`vnqp.ocp.OCPConfig`: the knot interval, force bound and weight the value was
+    learned with) and the robot constants (:class:`vnqp.robot.RobotConstants`)."""
+    import numpy as np
+
+    qp_kw = {} if cfg.qp_solver is None else {"solver": cfg.qp_solver}
+    qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(np.asarray(robot.inertia)),
+                       dt=ocp.dt, mu=cfg.mu, fz_max=ocp.fz_max, r=ocp.r,
+                       psd_floor=cfg.psd_floor, constrained=cfg.constrained, **qp_kw)
+    gait = gait._replace(offsets=tuple(float(o) for o in np.asarray(gait.offsets)))
+    return ControllerParams(
+        gait=gait, qp=qp, shoulders=jnp.asarray(np.asarray(robot.nominal_feet)),
+        foot_radius=float(robot.foot_radius), kp_swing=cfg.kp_swing, kd_swing=cfg.kd_swing,
+        kp_stance=cfg.kp_stance, kd_stance=cfg.kd_stance, apex_height=cfg.apex_height,
+        torque_limit=float(robot.torque_limit), bias_compensation=cfg.bias_compensation,
+        rolling_anchor=cfg.rolling_anchor, command_accel=cfg.command_accel,
+        control_dt=cfg.control_dt, latency_buffer=cfg.latency_buffer, knot_dt=ocp.dt)
 
 
 class Estimate(NamedTuple):
