@@ -25,7 +25,7 @@ hydra:
   sweep:
     dir: multirun/${hydra.job.name}
     subdir: ${vnqp_run_name:${hydra.job.override_dirname}}
-  # After a multirun: summary.csv / summary.md across its runs (python -m vnqp.sweep DIR).
+  # After a multirun: summary.csv / summary.md across its runs (python -m vnqp.apps.sweep DIR).
   callbacks:
     sweep_summary:
-      _target_: vnqp.hydra_callbacks.SweepSummary
+      _target_: vnqp.apps.hydra_callbacks.SweepSummary

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vnqp.benchmarking import environment
-from vnqp.cli import compose_config
+from vnqp.apps.cli import compose_config
 from vnqp.data import load_dataset, save_dataset
 from vnqp.data.dagger import label_states, merge_datasets, visited_states
 from vnqp.gait.gaits import MAX_SPEED
@@ -46,7 +46,7 @@ def _commands(n: int, vmax: float, seed: int) -> np.ndarray:
 
 def collect(cfg, params, n: int, seconds: float, every: int, seed: int, offset: int) -> dict:
     """Visited states of n robots driven by the ValueNet ``params`` on MJX."""
-    from vnqp import evaluate as ev
+    from vnqp.apps import evaluate as ev
     from vnqp.sim import mjx_loop
     from vnqp.sim.centroidal_loop import valuenet_source
     from vnqp.sim.wholebody import WholeBodyParams, load_mjx_model
@@ -68,7 +68,7 @@ def collect(cfg, params, n: int, seconds: float, every: int, seed: int, offset: 
 
 
 def evaluate_mjx(cfg, ckpt: str, seconds: float, out_dir: str) -> dict:
-    from vnqp import evaluate as ev
+    from vnqp.apps import evaluate as ev
 
     c = dataclasses.replace(cfg, out_dir=out_dir, eval=dataclasses.replace(
         cfg.eval, checkpoint=ckpt, sim="mjx", seconds=seconds, commands=EVAL_COMMANDS,

@@ -13,7 +13,7 @@ export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=0.45
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for gait in trot bound; do
   dir=runs/paper_$gait
-  ( timeout "$limit" python3 -m vnqp.cli experiment=paper gait=$gait data.shard_long=2048 hydra.run.dir=$dir \
+  ( timeout "$limit" python3 -m vnqp.apps.cli experiment=paper gait=$gait data.shard_long=2048 hydra.run.dir=$dir \
       2>&1 | grep -v -i -E "warp|polishing" > "$out/log_$gait.txt"
     cp "$dir/metrics.json" "$out/metrics_$gait.json" 2>/dev/null
     tar czf "$out/paper_$gait.tgz" --exclude='dataset/*.npz' -C "$dir" . ) &

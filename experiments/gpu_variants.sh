@@ -22,11 +22,11 @@ cmds='[[0.3,0.0],[0.6,0.0],[-0.3,0.0],[-0.6,0.0],[0.0,0.3],[0.0,-0.3],[0.0,0.6]]
 declare -A over=([opt]="" [half]="$half data.seed=1")
 for v in $variants; do
   dir=runs/${gait}_$v
-  ( timeout 400 python3 -m vnqp.cli experiment=paper gait=$gait data.shard_long=2048 \
+  ( timeout 400 python3 -m vnqp.apps.cli experiment=paper gait=$gait data.shard_long=2048 \
       ${over[$v]} eval_seconds=4.0 reference_gaits=[] hydra.run.dir=$dir 2>&1 | quiet \
       > "$dir.log"
     timeout 170 python3 -c \
-      "import sys; sys.argv[0] = 'vnqp-eval'; from vnqp.cli import evaluate; evaluate()" \
+      "import sys; sys.argv[0] = 'vnqp-eval'; from vnqp.apps.cli import evaluate; evaluate()" \
       gait=$gait eval.sim=mjx eval.checkpoint=$PWD/$dir/checkpoints eval.seconds=10.0 \
       "eval.commands=$cmds" hydra.run.dir=$dir/mjx 2>&1 | quiet > "$dir.mjx.log"
     cp "$dir.log" "$dir.mjx.log" "$dir/" 2>/dev/null

@@ -11,8 +11,8 @@ arguments are Hydra overrides (``ocp.q=[...]``).
 import argparse
 import dataclasses
 
-from vnqp.cli import compose_config
-from vnqp.pipeline import run_ocp_demo, summary_ocp
+from vnqp.apps.cli import compose_config
+from vnqp.apps.pipeline import run_ocp_demo, summary_ocp
 
 
 def main():

@@ -3,8 +3,8 @@
     python experiments/report.py multirun/vnqp-eval outputs/vnqp-eval --out report/
 
 Reads every ``metrics.json`` under the given directories (``vnqp-eval experiment=<name>``
-runs; :func:`vnqp.experiments.load_runs`), sets our numbers beside the paper's claims
-(:func:`vnqp.experiments.claims`), adds one section per experiment with its table and
+runs; :func:`vnqp.apps.experiments.load_runs`), sets our numbers beside the paper's claims
+(:func:`vnqp.apps.experiments.claims`), adds one section per experiment with its table and
 figures (copied into ``<out>/figures/``), and states the scale (simulator, robots,
 seconds, seeds) of every run. Writes ``<out>/report.md`` and ``<out>/report.json`` (the
 numbers of the tables).
@@ -15,7 +15,7 @@ import json
 import os
 import shutil
 
-from vnqp import experiments as ex
+from vnqp.apps import experiments as ex
 
 SECTIONS = (("tracking", "1. Velocity tracking", ("tracking_plot", "velocity_plot")),
             ("push", "2. Push robustness", ("push_plot",)),

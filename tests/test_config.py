@@ -11,8 +11,8 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import ValidationError
 
-from vnqp.cli import CONF_DIR, compose_config, to_config
-from vnqp.config import Config
+from vnqp.apps.cli import CONF_DIR, compose_config, to_config
+from vnqp.apps.config import Config
 
 GROUPS = {"gait": ["trot", "bound", "pace", "pronk"], "ocp": ["default"],
           "data": ["default", "paper"],
@@ -82,7 +82,7 @@ TINY_JOB = ["ocp.horizon_cycles=0.5", "commands=[[0.2,0.0],[0.0,-0.2]]", "data.n
 
 def test_main_job_runs_tiny(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, "-m", "vnqp.cli", f"hydra.run.dir={tmp_path}", *TINY_JOB]
+    cmd = [sys.executable, "-m", "vnqp.apps.cli", f"hydra.run.dir={tmp_path}", *TINY_JOB]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "BoxDDP solves" in out.stdout and "valuenet: 3 epochs" in out.stdout
@@ -109,7 +109,7 @@ def test_main_job_runs_tiny(tmp_path):
 
 
 def test_run_directory_names_fit_the_filesystem():
-    from vnqp.cli import run_name
+    from vnqp.apps.cli import run_name
 
     assert run_name("") == "default"
     assert run_name("gait=bound") == "gait=bound"
@@ -122,7 +122,7 @@ def test_run_directory_names_fit_the_filesystem():
 def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):
     import jax
 
-    from vnqp.cli import compilation_cache
+    from vnqp.apps.cli import compilation_cache
 
     before = jax.config.jax_compilation_cache_dir
     try:
@@ -139,7 +139,7 @@ def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):
 def test_main_job_summary_says_which_net_walks():
     """The printed summary names the falls of the run's own net and, when it falls, says
     that the MJX lines come from the committed nets."""
-    from vnqp.pipeline import summary
+    from vnqp.apps.pipeline import summary
 
     ocp = {"gait": "trot", "solves": [], "horizon": 250, "dtype": "float32",
            "solve_seconds_incl_compile": 1.0}

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from vnqp import evaluate
-from vnqp.cli import CONF_DIR, to_config
-from vnqp.config import Config, EvalConfig
+from vnqp.apps import evaluate
+from vnqp.apps.cli import CONF_DIR, to_config
+from vnqp.apps.config import Config, EvalConfig
 from vnqp.data import Problem
 from vnqp.gait import trot
 from vnqp.qp import ForceQPParams, QPStatus
@@ -118,7 +118,7 @@ def _reference(params, steps):
 def test_vnqp_eval_writes_metrics_equal_to_a_direct_rollout(ckpt, tmp_path):
     path, params = ckpt
     out = tmp_path / "run"
-    cmd = [sys.executable, "-c", "from vnqp.cli import evaluate; evaluate()",
+    cmd = [sys.executable, "-c", "from vnqp.apps.cli import evaluate; evaluate()",
            f"eval.checkpoint={path}", *TINY, f"hydra.run.dir={out}"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -217,7 +217,7 @@ def test_schedules_and_pushes_against_closed_forms():
 
 
 def dict_push(time, duration, force, robots):
-    from vnqp.config import PushConfig
+    from vnqp.apps.config import PushConfig
 
     return PushConfig(time=time, duration=duration, force=force, robots=robots)
 
@@ -357,7 +357,7 @@ def test_render_gif(tmp_path):
 @pytest.mark.slow
 def test_multirun_over_sources(ckpt, tmp_path):
     path, _ = ckpt
-    cmd = [sys.executable, "-c", "from vnqp.cli import evaluate; evaluate()", "-m",
+    cmd = [sys.executable, "-c", "from vnqp.apps.cli import evaluate; evaluate()", "-m",
            "eval.source=valuenet,boxddp", f"eval.checkpoint={path}", "eval.seconds=0.08",
            "eval.settle=0.0", "eval.control_hz=250", "ocp.horizon_cycles=0.5",
            "eval.commands=[[0.2,0.0]]", f"hydra.sweep.dir={tmp_path}",
@@ -400,7 +400,7 @@ def test_mjx_eval_equals_a_direct_mjx_rollout(ckpt):
 
 
 def test_run_directory_of_a_checkpoint_override_is_one_directory():
-    from vnqp.cli import run_name
+    from vnqp.apps.cli import run_name
 
     name = run_name("eval.checkpoint=/runs/a/checkpoints,eval.source=boxddp")
     assert "/" not in name and name.startswith("eval.checkpoint=%runs%a%checkpoints,")

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from vnqp import evaluate
-from vnqp import experiments as ex
-from vnqp.cli import CONF_DIR, to_config
+from vnqp.apps import evaluate
+from vnqp.apps import experiments as ex
+from vnqp.apps.cli import CONF_DIR, to_config
 
 PRESETS = sorted(os.path.splitext(os.path.basename(p))[0]
                  for p in glob.glob(os.path.join(CONF_DIR, "experiment", "*.yaml")))

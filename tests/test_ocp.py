@@ -370,7 +370,7 @@ def test_bound_weights_let_it_pitch_instead_of_surging(x64):
     at 0.6 m/s, the default weights hold the pitch still by swinging vx (RMSE > 0.15 m/s
     against the command in the middle cycles, |fx|/fz beyond the 0.6 friction cone) while
     bound's weights let the base pitch and track within 0.05 m/s."""
-    from vnqp.cli import compose_config
+    from vnqp.apps.cli import compose_config
 
     q_default = compose_config([]).ocp.q
     q_bound = compose_config(["gait=bound"]).ocp.q

@@ -177,7 +177,7 @@ def test_datagen_cli_two_independent_processes_at_once(tmp_path):
            "data.short_cycles=0.5", "data.sample_cycles=0.1", "data.cold_start_probe=0",
            f"hydra.run.dir={tmp_path}"]
     procs = [subprocess.Popen(
-        [sys.executable, "-c", "from vnqp.cli import datagen; datagen()", *job],
+        [sys.executable, "-c", "from vnqp.apps.cli import datagen; datagen()", *job],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=dict(os.environ, VNQP_NUM_PROCESSES="2", VNQP_PROCESS_ID=str(i)))
         for i in range(2)]
@@ -195,7 +195,7 @@ def test_datagen_cli_two_independent_processes_at_once(tmp_path):
     assert len(ds) == m["counts"]["samples"] == sum(s["samples"] for s in m["shards"])
     assert m["counts"]["attempted"] == 4 * 10  # 0.1 cycle = 10 knots per long trajectory
     # The training jobs refuse independent processes (they would clobber each other).
-    out = subprocess.run([sys.executable, "-m", "vnqp.cli", f"hydra.run.dir={tmp_path}/x"],
+    out = subprocess.run([sys.executable, "-m", "vnqp.apps.cli", f"hydra.run.dir={tmp_path}/x"],
                          capture_output=True, text=True, timeout=300,
                          env=dict(os.environ, VNQP_NUM_PROCESSES="2", VNQP_PROCESS_ID="0"))
     assert out.returncode != 0 and "split only vnqp-datagen" in out.stderr

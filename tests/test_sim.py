@@ -76,8 +76,8 @@ def test_committed_valuenet_tracks_on_the_centroidal_model(gait_name):
     the ones its preset composes."""
     import os
 
-    from vnqp.cli import compose_config
-    from vnqp.config import COMMITTED_VALUENETS
+    from vnqp.apps.cli import compose_config
+    from vnqp.apps.config import COMMITTED_VALUENETS
     from vnqp.gait import get_gait
     from vnqp.sim import valuenet_source
     from vnqp.valuenet import load_checkpoint

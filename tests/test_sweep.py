@@ -1,6 +1,6 @@
 """Sweeps: the SLURM (submitit) and local (joblib) launcher configs compose, a tiny joblib
 multirun of the main job writes a summary table that matches each run's metrics.json, and
-``python -m vnqp.sweep`` regenerates it after a killed run."""
+``python -m vnqp.apps.sweep`` regenerates it after a killed run."""
 
 import csv
 import json
@@ -15,8 +15,8 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from test_config import TINY_JOB
 
-from vnqp.cli import CONF_DIR
-from vnqp.sweep import flatten, parse_overrides
+from vnqp.apps.cli import CONF_DIR
+from vnqp.apps.sweep import flatten, parse_overrides
 
 
 def _compose_hydra(overrides):
@@ -44,7 +44,7 @@ def test_local_launcher_config_composes():
     lc = _compose_hydra(["hydra/launcher=local"]).hydra.launcher
     assert lc._target_.endswith("JoblibLauncher") and lc.n_jobs == 2
     cb = _compose_hydra([]).hydra.callbacks.sweep_summary
-    assert cb._target_ == "vnqp.hydra_callbacks.SweepSummary"
+    assert cb._target_ == "vnqp.apps.hydra_callbacks.SweepSummary"
 
 
 def test_flatten_and_parse_overrides():
@@ -68,7 +68,7 @@ def _close(cell: str, value) -> bool:
 def test_joblib_multirun_writes_the_sweep_summary(tmp_path):
     sweep = tmp_path / "sweep"
     job = [o for o in TINY_JOB if not o.startswith("eval_exact_seconds=")]
-    cmd = [sys.executable, "-m", "vnqp.cli", "-m", "hydra/launcher=local",
+    cmd = [sys.executable, "-m", "vnqp.apps.cli", "-m", "hydra/launcher=local",
            f"hydra.sweep.dir={sweep}", *job, "eval_exact_seconds=0", "gait=trot,bound"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=900,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -105,7 +105,7 @@ def test_joblib_multirun_writes_the_sweep_summary(tmp_path):
         np.testing.assert_allclose(float(b[rmse]), ref, rtol=1e-5)
     # A run killed before its metrics.json: the regenerated table says so.
     os.remove(sweep / rows[1]["run"] / "metrics.json")
-    again = subprocess.run([sys.executable, "-m", "vnqp.sweep", str(sweep)],
+    again = subprocess.run([sys.executable, "-m", "vnqp.apps.sweep", str(sweep)],
                            capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stderr[-2000:]
     rows2 = _read_csv(sweep / "summary.csv")

@@ -1,4 +1,4 @@
-# vnqp-eval's scenario (vnqp.config.EvalConfig). Experiment presets (conf/experiment/) set
+# vnqp-eval's scenario (vnqp.apps.config.EvalConfig). Experiment presets (conf/experiment/) set
 # eval.* (and gait); sweeps vary runtime arrays (commands, push forces, noise) where possible.
 checkpoint: null          # ValueNet checkpoint dir (<run dir>/checkpoints); needed for source=valuenet
 checkpoint_step: null     # epoch; null: latest
@@ -32,5 +32,5 @@ push_grid:                # one push per robot: impulses [N s] x directions (set
   directions: 8
   time: 1.0
   duration: 0.1
-experiment: ""            # adds that experiment's metrics and plots (vnqp.experiments; presets set it)
+experiment: ""            # adds that experiment's metrics and plots (vnqp.apps.experiments; presets set it)
 timing_repeats: 0         # rerun the compiled rollout to time a control step (0: off)

@@ -70,7 +70,7 @@ def make_scenario(plant, n: int, v_cmd=(0.0, 0.0), *, cmd_time=None, cmd=None, p
 
 
 def robot_commands(ev) -> tuple[np.ndarray, np.ndarray]:
-    """(cmd_time [B, K], cmd [B, K, 2]) of an eval config (:class:`vnqp.config.EvalConfig`):
+    """(cmd_time [B, K], cmd [B, K, 2]) of an eval config (:class:`vnqp.apps.config.EvalConfig`):
     ``command_schedule`` (rows [t, vx, vy]) for every robot if given, else robot i holds
     ``commands[i % len(commands)]``."""
     B = ev.robots()
@@ -83,7 +83,7 @@ def robot_commands(ev) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scenario_from_config(ev, plant, dtype=jnp.float32) -> Scenario:
-    """The runtime arrays of an eval config (:class:`vnqp.config.EvalConfig`): its commands
+    """The runtime arrays of an eval config (:class:`vnqp.apps.config.EvalConfig`): its commands
     or schedule, pushes and push grid, noise and latency, seed; robots start standing."""
     B, P = ev.robots(), len(ev.pushes)
     cmd_time, cmd = robot_commands(ev)

@@ -1,6 +1,6 @@
 """Typed configuration of the value network and its training (plain dataclasses, no Hydra).
 
-Kept free of JAX imports so :mod:`vnqp.config` can nest these as Hydra structured-config
+Kept free of JAX imports so :mod:`vnqp.apps.config` can nest these as Hydra structured-config
 schemas without pulling in Flax/optax/orbax.
 """
 

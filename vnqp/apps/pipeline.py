@@ -20,10 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vnqp.config import COMMITTED_VALUENETS, Config
+from vnqp.apps.config import Config
 from vnqp.gait import get_gait
 from vnqp.ocp import make_problem, solve
 from vnqp.robot import FOOT_NAMES
+from vnqp.valuenet.committed import COMMITTED_VALUENETS
 
 
 def solve_commands(cfg: Config):
@@ -136,48 +137,36 @@ def train_and_evaluate(cfg: Config, dataset) -> dict:
 
 
 def closed_loop_eval(cfg: Config, params) -> dict:
-    """Centroidal closed loop per command from standing: velocity RMSE (after 0.5 s),
-    height range and falls, with the ValueNet and (reference) with BoxDDP as value source."""
-    from vnqp.ocp import make_problem, solve
-    from vnqp.qp import ForceQPParams
-    from vnqp.robot import solo12_constants
-    from vnqp.sim import ddp_source, rollout, tracking_metrics, valuenet_source
+    """The centroidal closed loop per command from standing (:func:`vnqp.apps.evaluate.
+    evaluate` with ``eval.sim=centroidal``): the QP fed by the ValueNet at 500 Hz for
+    ``eval_seconds`` and, as the reference, by receding-horizon BoxDDP (the OCP of
+    ``cfg.ocp``, every field; one knot per control step, 30 iterations per solve) for
+    ``eval_exact_seconds``. Per command: velocity RMSE after ``min(0.5 s, half the run)``,
+    height range, fall."""
+    import dataclasses
 
-    robot = solo12_constants()
-    gait = get_gait(cfg.gait.name, cycle=cfg.gait.cycle, stance_fraction=cfg.gait.stance_fraction)
-    shoulders = jnp.asarray(robot.nominal_feet)
-    cmds = jnp.asarray(cfg.commands)
-    x0 = jnp.zeros(12).at[2].set(cfg.ocp.com_height)
-    qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia), dt=cfg.ocp.dt,
-                       fz_max=cfg.ocp.fz_max, r=cfg.ocp.r)
+    from vnqp.apps import evaluate
+
     out = {}
 
-    def run(source, v, steps, control_dt, aux0=None):
-        log = rollout(gait, x0, v, source, qp, shoulders=shoulders, mass=robot.mass,
-                      inertia=robot.inertia, steps=steps, control_dt=control_dt, aux0=aux0)
-        return tracking_metrics(log, v, control_dt, settle=min(0.5, steps * control_dt / 2))
-
-    def table(m):
-        return [{"v_cmd": c, **{k: float(np.asarray(v)[i]) for k, v in m.items()}}
+    def table(seconds, **eval_fields):
+        ev = dataclasses.replace(cfg.eval, sim="centroidal", seconds=seconds,
+                                 commands=[list(c) for c in cfg.commands], num_robots=0,
+                                 command_schedule=[], pushes=[], log_every=1,
+                                 settle=min(0.5, seconds / 2), plot_robots=0, render=False,
+                                 experiment="", timing_repeats=0, **eval_fields)
+        m = evaluate.evaluate(dataclasses.replace(cfg, eval=ev), params).metrics
+        return [{"v_cmd": c, "fell": bool(m["fell"][i]),
+                 **{k: float(m[k][i]) for k in ("velocity_rmse", "height_min", "height_max")}}
                 for i, c in enumerate(cfg.commands)]
 
     t0 = time.perf_counter()
     if cfg.eval_seconds > 0:
-        steps = int(round(cfg.eval_seconds / 0.002))
-        m = jax.jit(jax.vmap(lambda v: run(valuenet_source(params), v, steps, 0.002)))(cmds)
-        out["valuenet"] = table(m)
+        out["valuenet"] = table(cfg.eval_seconds, source="valuenet", control_hz=500.0,
+                                value_divisor=1)
     if cfg.eval_exact_seconds > 0:
-        T = cfg.horizon()
-        steps = int(round(cfg.eval_exact_seconds / 0.004))
-
-        def exact(v):
-            us0 = solve(make_problem(gait, x0, v, T), x0, max_iterations=cfg.ocp.max_iterations).us
-            src = ddp_source(gait, shoulders, T, max_iterations=30, q=jnp.asarray(cfg.ocp.q),
-                             r=cfg.ocp.r, fz_max=cfg.ocp.fz_max, f_xy_max=cfg.ocp.f_xy_max,
-                             com_height=cfg.ocp.com_height)
-            return run(src, v, steps, 0.004, us0)
-
-        out["boxddp"] = table(jax.jit(jax.vmap(exact))(cmds))
+        out["boxddp"] = table(cfg.eval_exact_seconds, source="boxddp",
+                              control_hz=1.0 / cfg.ocp.dt, value_divisor=1, ddp_iterations=30)
     out["seconds"] = time.perf_counter() - t0
     return out
 
@@ -189,8 +178,8 @@ def reference_eval(cfg: Config) -> dict:
     ``vnqp-eval`` outputs into ``<out_dir>/mjx_<gait>`` and returns their metrics."""
     import dataclasses
 
-    from vnqp import evaluate
-    from vnqp.config import GaitConfig
+    from vnqp.apps import evaluate
+    from vnqp.apps.config import GaitConfig
     from vnqp.valuenet import load_checkpoint
 
     out = {}

@@ -1,7 +1,7 @@
 """The paper's experiments (issue 7): per-run analysis for ``vnqp-eval experiment=<name>``
 and the cross-run summaries that ``experiments/report.py`` turns into the report.
 
-Per run, :func:`analyze` (called by :func:`vnqp.evaluate.run` when ``eval.experiment`` is
+Per run, :func:`analyze` (called by :func:`vnqp.apps.evaluate.run` when ``eval.experiment`` is
 set) returns ``metrics["experiment"]`` — a dict with at least ``name`` — and writes the
 experiment's extra PNGs into the run directory. It reads only the run's result: per-robot
 rows (``metrics["robots"]``) and the full-rate logs of the plotted robots (presets that
@@ -43,7 +43,7 @@ def force_stats(forces, contact, dt: float, seconds: float | None = None,
 
     forces [b, T, 12] commanded (FL FR HL HR × xyz), contact [b, T, 4] scheduled, at the
     full control rate (``dt``). ``mean_abs_dF``: mean over steps of |F_t − F_{t−1}| (the
-    12-vector norm, as :func:`vnqp.evaluate.compute_metrics`); ``mean_abs_dF_no_switch``:
+    12-vector norm, as :func:`vnqp.apps.evaluate.compute_metrics`); ``mean_abs_dF_no_switch``:
     the same over steps where no foot's scheduled contact changes (a lift-off or
     touch-down is a jump by design); ``mean_abs_F``: mean |F| over steps. Per stance
     foot-step: ``min_fz``, ``neg_fz_fraction`` (F_z < -tol) and ``cone_violation_fraction``
@@ -289,8 +289,8 @@ _ANALYZE = {"tracking": _tracking, "push": _push, "obstacles": _generic,
 
 def analyze(name: str, res, cfg, rows: list[dict]) -> tuple[dict, dict]:
     """(``metrics["experiment"]``, {file key: PNG name}) for experiment ``name`` of one
-    ``vnqp-eval`` run (``res``: :class:`vnqp.evaluate.EvalResult`; ``rows``: per-robot
-    rows of :func:`vnqp.evaluate.tabulate`); PNGs are written into ``cfg.out_dir``."""
+    ``vnqp-eval`` run (``res``: :class:`vnqp.apps.evaluate.EvalResult`; ``rows``: per-robot
+    rows of :func:`vnqp.apps.evaluate.tabulate`); PNGs are written into ``cfg.out_dir``."""
     if name not in _ANALYZE:
         raise ValueError(f"eval.experiment={name!r} is not one of {ANALYSES}")
     out, files = _ANALYZE[name](res, cfg, rows)

@@ -3,7 +3,7 @@
 MuJoCo picks its OpenGL backend from ``MUJOCO_GL`` when ``mujoco`` is first imported
 (``egl``: a GPU with EGL drivers; ``osmesa``: software rendering, Debian package
 ``libosmesa6``; ``glfw``: needs a display). vnqp imports MuJoCo early, so rendering runs in a
-subprocess (``python -m vnqp.sim.render IN.npz OUT.gif``) with a backend that works:
+subprocess (``python -m vnqp.apps.render IN.npz OUT.gif``) with a backend that works:
 ``MUJOCO_GL`` if set, else the first of ``egl``, ``osmesa`` that can make a context
 (:func:`gl_backend`, probed once per process). Without any, :func:`render_log` prints why
 and returns ``None``; the evaluation goes on.
@@ -143,7 +143,7 @@ def render_gif(qpos: np.ndarray, path: str, *, dt: float, fps: float = 25, obsta
         src = os.path.join(tmp, "qpos.npz")
         np.savez(src, qpos=qpos, obstacles=np.asarray(obstacles, np.float64).reshape(-1, 5),
                  fps=1.0 / (stride * dt), size=np.asarray([width, height]))
-        out = subprocess.run([sys.executable, "-m", "vnqp.sim.render", src, path], env=env,
+        out = subprocess.run([sys.executable, "-m", "vnqp.apps.render", src, path], env=env,
                              capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
         print(f"[render] failed for {path} with MUJOCO_GL={gl}: {out.stderr[-1500:]}")
@@ -152,7 +152,7 @@ def render_gif(qpos: np.ndarray, path: str, *, dt: float, fps: float = 25, obsta
 
 
 def render_log(log, cfg, path: str, obstacles=()) -> str | None:
-    """GIF of robot ``cfg.eval.render_robot`` of an evaluation log (``vnqp.evaluate``):
+    """GIF of robot ``cfg.eval.render_robot`` of an evaluation log (``vnqp.apps.evaluate``):
     its logged qpos (MJX) or the base pose from the centroidal state. Returns the file
     name (relative to its directory) or None when skipped. ``obstacles``: boxes
     ``(x, y, sx, sy, height)`` to draw."""

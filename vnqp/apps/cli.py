@@ -1,11 +1,11 @@
-"""Hydra entry points. With :mod:`vnqp.hydra_callbacks` (the sweep summary), the only
+"""Hydra entry points. With :mod:`vnqp.apps.hydra_callbacks` (the sweep summary), the only
 module that imports Hydra/OmegaConf.
 
 ``vnqp``: the main job (so far: batched BoxDDP solves of the configured gait, with plots and
 ``metrics.json`` in the run directory). ``vnqp-datagen``: dataset generation into
 ``<run dir>/dataset``; rerun with the same overrides to resume. ``vnqp-train
 train_data=DIR``: ValueNet training from a dataset on disk. The config schema is
-:class:`vnqp.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
+:class:`vnqp.apps.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
 type fails at start. Every job first calls :func:`vnqp.distributed.initialize_from_env`
 (``jax.distributed`` across hosts when the environment says so; README "Scaling").
 """
@@ -20,11 +20,11 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from vnqp.config import Config, EvalConfig, GaitConfig, OCPConfig
+from vnqp.apps.config import Config, EvalConfig, GaitConfig, OCPConfig
 from vnqp.data import DataConfig
 from vnqp.valuenet.config import TrainConfig
 
-CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
+CONF_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "conf")
 
 def run_name(overrides: str) -> str:
     """A directory name from the override string: itself when short, else a readable
@@ -109,7 +109,7 @@ def _processes(job: str, split_ok: bool = False):
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _main(cfg: DictConfig) -> None:
-    from vnqp import pipeline
+    from vnqp.apps import pipeline
 
     _processes("vnqp")
     metrics = pipeline.run(to_config(cfg))
@@ -140,7 +140,7 @@ def datagen() -> None:
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _train(cfg: DictConfig) -> None:
-    from vnqp import pipeline
+    from vnqp.apps import pipeline
     from vnqp.data import load_dataset
 
     _processes("vnqp-train")
@@ -158,7 +158,7 @@ def train() -> None:
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def _evaluate(cfg: DictConfig) -> None:
-    from vnqp import evaluate as ev
+    from vnqp.apps import evaluate as ev
 
     _processes("vnqp-eval")
     c = to_config(cfg)
@@ -175,5 +175,5 @@ def evaluate() -> None:
     _evaluate()
 
 
-if __name__ == "__main__":  # python -m vnqp.cli (the main job)
+if __name__ == "__main__":  # python -m vnqp.apps.cli (the main job)
     main()

@@ -1,6 +1,6 @@
 """Typed configuration of the pipeline's stages (plain dataclasses; no Hydra here).
 
-The Hydra entry points (:mod:`vnqp.cli`) register these as structured-config schemas, so a
+The Hydra entry points (:mod:`vnqp.apps.cli`) register these as structured-config schemas, so a
 wrong key or type fails at start naming the key, and turn the composed config back into
 these dataclasses before calling library code. :meth:`Config.validate` checks values.
 """
@@ -10,18 +10,9 @@ from dataclasses import dataclass, field
 
 from vnqp.data import DataConfig, Problem
 from vnqp.gait import GAITS
+from vnqp.ocp.config import OCPConfig
+from vnqp.valuenet.committed import committed_valuenets
 from vnqp.valuenet.config import TrainConfig
-
-COMMITTED_VALUENETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets",
-                                   "valuenet")
-
-
-def committed_valuenets() -> list[str]:
-    """Gaits with a committed ValueNet (``vnqp/assets/valuenet/<gait>/``)."""
-    root = COMMITTED_VALUENETS
-    if not os.path.isdir(root):
-        return []
-    return sorted(d for d in os.listdir(root) if os.path.isdir(os.path.join(root, d)))
 
 
 @dataclass
@@ -29,22 +20,6 @@ class GaitConfig:
     name: str = "trot"
     cycle: float = 0.4  # [s]
     stance_fraction: float = 0.5
-
-
-@dataclass
-class OCPConfig:
-    dt: float = 0.004  # knot interval [s]
-    horizon_cycles: float = 2.5  # horizon in gait cycles
-    q: list[float] = field(default_factory=lambda: [0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1,
-                                                    1e2, 1.0, 1.0, 1.0])
-    q_final_factor: float = 10.0
-    r: float = 1e-3
-    fz_max: float = 30.0  # [N]
-    f_xy_max: float = 18.0  # [N], mu * fz_max
-    com_height: float = 0.21  # [m]
-    max_iterations: int = 150
-    tolerance: float | None = None  # None: 1e-4 (float32) / 1e-9 (float64)
-    hessian: str = "gauss_newton"
 
 
 @dataclass
@@ -80,11 +55,11 @@ EVAL_SIMS = ("centroidal", "mjx")
 
 @dataclass
 class EvalConfig:
-    """A closed-loop scenario for ``vnqp-eval`` (:mod:`vnqp.evaluate`).
+    """A closed-loop scenario for ``vnqp-eval`` (:mod:`vnqp.apps.evaluate`).
 
     ``checkpoint``: a ValueNet checkpoint directory (``<run dir>/checkpoints``), needed for
     ``source=valuenet``; ``auto``: the committed one of the gait (``vnqp/assets/valuenet/
-    <gait>``, :func:`vnqp.evaluate.resolve_checkpoint`); ``checkpoint_step``: its epoch
+    <gait>``, :func:`vnqp.apps.evaluate.resolve_checkpoint`); ``checkpoint_step``: its epoch
     (None: latest). ``source``: the value fed to the force QP, the ValueNet or
     receding-horizon BoxDDP (``ddp_iterations`` per solve). ``sim``: ``centroidal`` model
     or Solo12 on ``mjx``. ``num_robots``: robots in
@@ -107,7 +82,7 @@ class EvalConfig:
     ``render``: write ``rollout.gif`` of robot ``render_robot``. ``push_grid``: a batch of
     robots each pushed once (:class:`PushGridConfig`; sets the robot count when
     ``num_robots`` is 0). ``experiment``: the experiment whose metrics and plots are added
-    (:data:`vnqp.experiments.ANALYSES`; empty: none). ``timing_repeats``: rerun the compiled
+    (:data:`vnqp.apps.experiments.ANALYSES`; empty: none). ``timing_repeats``: rerun the compiled
     rollout that many times and record its time per control step (0: not measured).
     """
 
@@ -259,17 +234,7 @@ class Config:
             raise ValueError(f"gait.cycle must be > 0, got {g.cycle}")
         if not 0 < g.stance_fraction <= 1:
             raise ValueError(f"gait.stance_fraction must be in (0, 1], got {g.stance_fraction}")
-        for name in ("dt", "horizon_cycles", "r", "fz_max", "com_height", "q_final_factor"):
-            if not getattr(o, name) > 0:
-                raise ValueError(f"ocp.{name} must be > 0, got {getattr(o, name)}")
-        if o.f_xy_max < 0:
-            raise ValueError(f"ocp.f_xy_max must be >= 0, got {o.f_xy_max}")
-        if len(o.q) != 12 or min(o.q) < 0:
-            raise ValueError(f"ocp.q must be 12 non-negative weights, got {o.q}")
-        if o.max_iterations < 1:
-            raise ValueError(f"ocp.max_iterations must be >= 1, got {o.max_iterations}")
-        if o.hessian not in ("gauss_newton", "full"):
-            raise ValueError(f"ocp.hessian must be 'gauss_newton' or 'full', got {o.hessian!r}")
+        o.validate()
         for i, c in enumerate(self.commands):
             if len(c) != 2:
                 raise ValueError(f"commands[{i}] must be [vx, vy], got {c}")
@@ -296,6 +261,13 @@ class Config:
         return Problem(gait_name=g.name, cycle=g.cycle, stance_fraction=g.stance_fraction,
                        dt=o.dt, q=tuple(o.q), q_final_factor=o.q_final_factor, r=o.r,
                        fz_max=o.fz_max, f_xy_max=o.f_xy_max, com_height=o.com_height)
+
+    def gait_model(self):
+        """The :class:`vnqp.gait.Gait` of ``gait`` (its name, cycle and stance fraction)."""
+        from vnqp.gait import get_gait
+
+        g = self.gait
+        return get_gait(g.name, cycle=g.cycle, stance_fraction=g.stance_fraction)
 
     def horizon(self) -> int:
         """Horizon in knots."""
