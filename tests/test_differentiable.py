@@ -1,5 +1,6 @@
-"""vnqp.sim.tuning: reverse-mode gradients of the closed-loop objective against central
-finite differences (float64), and one Adam step lowering the objective.
+"""vnqp.sim.tuning (the one rollout, without metrics, checkpointed): reverse-mode
+gradients of the closed-loop objective against central finite differences (float64), and
+one Adam step lowering the objective.
 
 Tolerances: relative 1e-5 with step h = 1e-5 in log space. On these short horizons the QP
 active sets and (MJX) contacts do not change within ±h, so the two agree to ~1e-7 or better
@@ -14,9 +15,12 @@ import numpy as np
 import pytest
 
 from vnqp.gait import get_gait
-from vnqp.qp import ForceQPParams
+from vnqp.ocp import OCPConfig
 from vnqp.robot import solo12_constants
 from vnqp.sim import tuning as tn
+from vnqp.sim.controller import ControllerConfig, controller_params
+from vnqp.sim.plants import CentroidalPlant
+from vnqp.sim.scenario import make_scenario
 
 RTOL = 1e-5
 STEP = 1e-5
@@ -31,10 +35,9 @@ def x64():
 
 
 def _base(robot):
-    from vnqp.sim.wholebody import WholeBodyParams
-
-    return WholeBodyParams(qp=ForceQPParams(mass=robot.mass,
-                                            inertia=jnp.asarray(robot.inertia, jnp.float64)))
+    """The controller at 500 Hz without a command ramp (float64 under x64)."""
+    return controller_params(ControllerConfig(command_accel=0.0), get_gait("trot"),
+                             OCPConfig(), robot)
 
 
 @pytest.fixture(scope="module")
@@ -47,11 +50,12 @@ def centroidal(x64):
     x0 = np.zeros((2, 12))
     x0[:, 2] = robot.com_height
     x0[:, 6:8] = [[0.05, -0.03], [-0.04, 0.02]]
-    batch = tn.Batch(jnp.asarray(x0), jnp.asarray([[0.3, 0.0], [-0.1, 0.2]]))
+    plant = CentroidalPlant(robot)
+    sc = make_scenario(plant, 2, jnp.asarray([[0.3, 0.0], [-0.1, 0.2]]), start=jnp.asarray(x0))
     base = _base(robot)
-    task = tn.Task(get_gait("trot"), tn.tracking_source_of(), base, steps=steps, settle=10,
+    task = tn.Task(tn.tracking_source_of(robot), base, steps=steps, settle=10,
                    smooth_weight=0.1)
-    f = jax.jit(partial(tn.centroidal_objective, batch=batch, task=task, robot=robot))
+    f = jax.jit(partial(tn.objective, plant=plant, scenario=sc, task=task))
     return f, tn.log_theta(base, ["r_xy", "r_z", "kv"])
 
 
@@ -79,10 +83,10 @@ def test_valuenet_direction_gradient(x64):
                         (1e3 * np.eye(6)).reshape(1, 36) + rng.normal(size=(64, 36))], -1)
     params = ValueNetParams(net, feat, fit_normalizer(y), cfg)
     params = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), params)
-    x0 = jnp.zeros((1, 12)).at[:, 2].set(robot.com_height)
-    batch = tn.Batch(x0, jnp.asarray([[0.2, 0.0]]))
-    task = tn.Task(get_gait("trot"), tn.valuenet_source_of(params), _base(robot), steps=30)
-    f = jax.jit(partial(tn.centroidal_objective, batch=batch, task=task, robot=robot))
+    plant = CentroidalPlant(robot)
+    sc = make_scenario(plant, 1, jnp.asarray([[0.2, 0.0]]))
+    task = tn.Task(tn.valuenet_source_of(params), _base(robot), steps=30)
+    f = jax.jit(partial(tn.objective, plant=plant, scenario=sc, task=task))
     theta = tn.log_theta(task.base, ["r_z"], net=params.net)
     (row,) = tn.gradient_check(f, theta, ["net"], step=STEP)
     assert abs(row.autodiff) > 1e-9 and row.rel_err < RTOL, row
@@ -99,15 +103,15 @@ def test_tuning_step_reduces_objective(centroidal):
 
 @pytest.mark.slow  # compiling the reverse pass through MJX takes ~3 min on 2 CPU cores
 def test_mjx_gradient_matches_finite_differences(x64):
-    from vnqp.sim.wholebody import load_mjx_model
+    from vnqp.sim.mjx_plant import load_mjx_model
 
     robot = solo12_constants()
-    sim = load_mjx_model()
+    plant = load_mjx_model()
     base = _base(robot)
-    task = tn.Task(get_gait("trot"), tn.tracking_source_of(), base, steps=25, smooth_weight=0.1)
-    batch = tn.Batch(None, jnp.asarray([[0.3, 0.0]]), jnp.asarray(robot.qpos_standing)[None],
-                     jnp.zeros((1, 18)).at[0, 0].set(0.05))
-    f = jax.jit(partial(tn.mjx_objective, batch=batch, task=task, sim=sim))
+    task = tn.Task(tn.tracking_source_of(robot), base, steps=25, smooth_weight=0.1)
+    start = (jnp.asarray(robot.qpos_standing)[None], jnp.zeros((1, 18)).at[0, 0].set(0.05))
+    sc = make_scenario(plant, 1, jnp.asarray([[0.3, 0.0]]), start=start)
+    f = jax.jit(partial(tn.objective, plant=plant, scenario=sc, task=task))
     names = ["r_xy", "kp_swing", "kd_stance"]
     for r in tn.gradient_check(f, tn.log_theta(base, names), names, step=STEP):
         assert abs(r.autodiff) > 1e-9, r

@@ -1,5 +1,6 @@
-"""Whole-body controller on MJX against independent references: closed-form polynomials,
-MuJoCo C kinematics, MuJoCo's contact forces, and a short closed loop."""
+"""The whole-body controller on Solo12 in MJX against independent references: closed-form
+polynomials, MuJoCo C kinematics, MuJoCo's contact forces, and a short closed loop of the one
+rollout."""
 
 import jax
 import jax.numpy as jnp
@@ -8,27 +9,25 @@ import numpy as np
 import pytest
 
 from vnqp.gait import trot
-from vnqp.qp import ForceQPParams
+from vnqp.ocp import OCPConfig
 from vnqp.robot import FOOT_SITES, load_model, solo12_constants
-from vnqp.sim.mjx_loop import (
-    RolloutConfig,
-    make_rollout,
-    make_scenario,
-    measured_foot_forces,
-    metrics,
-)
-from vnqp.sim.wholebody import (
-    WholeBodyParams,
-    estimate,
-    leg_torques,
-    load_mjx_model,
-    refresh,
-    swing_trajectory,
-    tracking_source,
-)
+from vnqp.sim import controller as ctl
+from vnqp.sim.controller import ControllerConfig, controller_params
+from vnqp.sim.impedance import leg_torques, swing_trajectory
+from vnqp.sim.metrics import finalize
+from vnqp.sim.mjx_plant import estimate, load_mjx_model, measured_foot_forces, refresh
+from vnqp.sim.rollout import LOG_GROUPS, RolloutConfig, make_rollout
+from vnqp.sim.scenario import make_scenario
+from vnqp.sim.sources import ValueSource, tracking_source
 
 ROBOT = solo12_constants()
 GRAVITY = 9.81
+
+
+def params_of(**kw):
+    """The controller at 500 Hz on trot; no command ramp unless ``command_accel`` is given."""
+    kw.setdefault("command_accel", 0.0)
+    return controller_params(ControllerConfig(**kw), trot(), OCPConfig(), ROBOT)
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +125,6 @@ def test_state_estimate_matches_mujoco_c():
             vel6 = np.zeros(6)
             mujoco.mj_objectVelocity(mj, data, mujoco.mjtObj.mjOBJ_BODY, base, vel6, 0)
             np.testing.assert_allclose(kin.x[9:12], vel6[:3], atol=1e-6)
-            np.testing.assert_allclose(kin.base_vel, qvel[:3], atol=1e-12)
             for i, name in enumerate(FOOT_SITES):
                 sid = mj.site(name).id
                 np.testing.assert_allclose(kin.foot_pos[i], data.site_xpos[sid], atol=1e-6)
@@ -205,24 +203,21 @@ PUSH = (0.5, 0.05, (0.0, 30.0, 0.0))  # start [s], duration [s], world force on 
 NAN_AT = 0.3
 
 
-def _nan_guard(src):
+def _nan_guard(src: ValueSource) -> ValueSource:
     """The tracking source, but NaN when the command exceeds 5 m/s (a broken source)."""
-    def source(x, phi, cs):
-        g, Vvv, aux = src(x, phi, cs)
-        bad = cs.v_cmd[0] > 5.0
-        return jnp.where(bad, jnp.nan, g), Vvv, aux
-    return source
+    def evaluate(x, phi, ctx):
+        g, Vvv, aux = src.evaluate(x, phi, ctx)
+        return jnp.where(ctx.v_cmd[0] > 5.0, jnp.nan, g), Vvv, aux
+
+    return ValueSource(evaluate, src.init)
 
 
 @pytest.fixture(scope="module")
 def closed_loop(sim):
     """1 s of trot at 500 Hz, 5 robots: standing command, 0.3 m/s forward, a NaN initial
     state, a source that turns NaN at 0.3 s, a lateral push at 0.5 s."""
-    params = WholeBodyParams(qp=ForceQPParams(mass=ROBOT.mass,
-                                              inertia=jnp.asarray(ROBOT.inertia)))
-    cfg = RolloutConfig(duration=1.0, log_every=5, settle=0.5, log_value=True,
-                        log_source_inputs=True)
-    fn = make_rollout(sim, trot(), _nan_guard(tracking_source()), params, cfg)
+    cfg = RolloutConfig(steps=500, log_every=5, settle=0.5, log=LOG_GROUPS)
+    fn = make_rollout(sim, params_of(), _nan_guard(tracking_source(ROBOT)), cfg)
     n = 5
     cmd_t = np.zeros((n, 2))
     cmd_t[:, 1] = 10.0
@@ -231,13 +226,14 @@ def closed_loop(sim):
     cmd_t[3, 1], cmd_v[3, 1, 0] = NAN_AT, 9.0
     qpos0 = np.tile(ROBOT.qpos_standing, (n, 1))
     qpos0[2, 7] = np.nan
-    push = np.zeros((n, 1)), np.zeros((n, 1)), np.zeros((n, 1, 3))
-    push[0][4], push[1][4], push[2][4] = PUSH[0], PUSH[1], PUSH[2]
-    sc = make_scenario(n, cmd_times=cmd_t, cmd_vel=cmd_v, qpos0=qpos0, push_arrays=push)
+    sc = make_scenario(sim, n, cmd_time=cmd_t, cmd=cmd_v, pushes=[PUSH],
+                       start=(jnp.asarray(qpos0, jnp.float32), jnp.zeros((n, 18))))
+    on = jnp.arange(n)[:, None] == 4  # only robot 4 is pushed
+    sc = sc._replace(push_force=jnp.where(on[..., None], sc.push_force, 0.0))
     res = fn(sc)
     fn(sc)
     assert fn._cache_size() == 1  # the second call does not retrace
-    return jax.tree.map(np.asarray, res.log), metrics(res), sc
+    return jax.tree.map(np.asarray, res.log), finalize(res.acc), sc
 
 
 def test_closed_loop_trots_without_falling(closed_loop):
@@ -249,8 +245,8 @@ def test_closed_loop_trots_without_falling(closed_loop):
     assert np.all(np.abs(log.x[4, :, 3:5]) < 0.3)  # pushed sideways by 30 N for 50 ms
     assert m["velocity_rmse"][0] < 0.05 and m["velocity_rmse"][1] < 0.15
     assert m["qp_failures"][ok].sum() == 0
-    assert np.all(m["min_fz_stance"][ok] >= 0.0)
-    assert m["slip_distance"][0] < 0.02  # trotting in place, 4 feet, 1 s (measured 7 mm)
+    assert np.all(m["min_fz"][ok] >= 0.0)
+    assert m["slip"][0] < 0.02  # trotting in place, 4 feet, 1 s (measured 7 mm)
     # The gait clock's contacts are followed: swing feet off the ground (after the first
     # touchdowns; measured 8 % of swing samples touch, at liftoff or an early touchdown),
     # stance feet carry the weight.
@@ -258,7 +254,7 @@ def test_closed_loop_trots_without_falling(closed_loop):
     c, cm = log.contact[ok][:, late], log.contact_meas[ok][:, late]
     assert np.mean(cm[~c]) < 0.15 and np.mean(cm[c]) > 0.9
     # Commanded forces are zero in swing and met by the floor in stance (±20 %, mean).
-    fc, fm = log.forces_cmd[ok][:, late], log.forces_meas[ok][:, late]
+    fc, fm = log.forces[ok][:, late], log.forces_meas[ok][:, late]
     assert np.all(fc[~c] == 0.0)
     np.testing.assert_allclose(fm[c][:, 2].mean(), fc[c][:, 2].mean(), rtol=0.2)
 
@@ -282,7 +278,7 @@ def test_nan_robots_are_flagged_and_logs_stay_finite(closed_loop):
         if v is not None and v.dtype.kind == "f":
             assert np.all(np.isfinite(v)), field
     assert m["failed"][2] and log.failed[2].all()  # NaN initial state: failed from the start
-    assert m["failed"][3]
+    assert m["failed"][3] and m["fell"][3]  # a failed robot counts as fallen
     assert not log.failed[3, log.t < NAN_AT].any() and log.failed[3, log.t > NAN_AT].all()
     assert np.all(log.tau[3, log.t > NAN_AT] == 0.0)  # frozen with zero torque
     np.testing.assert_array_equal(log.qpos[3, -1], log.qpos[3, -2])
@@ -299,73 +295,6 @@ def test_accumulated_metrics_match_the_log(closed_loop):
     assert m["velocity_rmse"][1] == pytest.approx(rmse_log, rel=0.15)
 
 
-@pytest.mark.slow
-def test_closed_loop_with_boxddp_source_trots(sim):
-    """The receding-horizon BoxDDP value (no net) at 50 Hz, held between solves, drives 1 s of
-    trot on MJX without a fall and tracks the command."""
-    from vnqp.gait import contact_schedule
-    from vnqp.ocp.centroidal import gravity_compensation
-    from vnqp.sim.centroidal_loop import ddp_source
-
-    gait, horizon, every = trot(), 100, 10
-    params = WholeBodyParams(qp=ForceQPParams(mass=ROBOT.mass,
-                                              inertia=jnp.asarray(ROBOT.inertia)),
-                             value_every=every)
-    src = ddp_source(gait, jnp.asarray(ROBOT.nominal_feet), horizon, max_iterations=10,
-                     shift=int(round(every * params.control_dt / 0.004)))
-    cfg = RolloutConfig(duration=1.0, log_every=10, settle=0.5)
-    fn = make_rollout(sim, gait, src, params, cfg)
-    sc = make_scenario(2, v_cmd=[[0.0, 0.0], [0.3, 0.0]])
-    us0 = gravity_compensation(contact_schedule(gait, 0.0, horizon, 0.004).contact, ROBOT.mass)
-    res = fn(sc, jnp.broadcast_to(us0.astype(jnp.float32), (2, horizon, 12)))
-    m = metrics(res)
-    x = np.asarray(res.log.x)
-    assert not m["fell"].any() and not m["failed"].any()
-    assert np.all(np.abs(x[:, :, 2] - 0.21) < 0.03)
-    assert m["velocity_rmse"][0] < 0.05 and m["velocity_rmse"][1] < 0.1
-
-
-# --- estimate noise and latency -------------------------------------------------------------
-
-def test_estimate_latency_and_noise(sim):
-    """With latency L the controller sees the estimate of L control steps ago (the first one
-    until then); with noise σ the seen estimate differs from the delayed true one by N(0, σ²)
-    per component (sample std within 10 % over 3000 samples)."""
-    from vnqp.sim.wholebody import init_wholebody
-
-    gait, steps, lat, sigma = trot(), 250, 3, 0.01
-    src = tracking_source()
-    d = refresh(sim, mjx_data(sim, jnp.asarray(ROBOT.qpos_standing, jnp.float32),
-                              jnp.zeros(18)))
-    kin0 = estimate(sim, d)
-    drift = jnp.arange(steps, dtype=jnp.float32)[:, None] * 1e-3 * jnp.arange(1, 13)
-    shoulders = jnp.asarray(ROBOT.nominal_feet, jnp.float32)
-
-    def seen(params):
-        ws = init_wholebody(sim, gait, kin0, jnp.zeros(2), shoulders, params,
-                            jax.random.PRNGKey(1))
-
-        def step(ws, k):
-            from vnqp.sim.wholebody import controller_step
-
-            kin = kin0._replace(x=kin0.x + drift[k])
-            ws, info = controller_step(sim, gait, shoulders, src, params, kin, ws,
-                                       jnp.zeros(2), k)
-            return ws, info.x
-
-        return jax.lax.scan(step, ws, jnp.arange(steps))[1]
-
-    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
-    true = np.asarray(kin0.x + drift)
-    delayed = np.asarray(jax.jit(lambda: seen(WholeBodyParams(qp=qp, latency=lat)))())
-    np.testing.assert_allclose(delayed[lat:], true[:-lat], atol=1e-6)
-    np.testing.assert_allclose(delayed[:lat], np.broadcast_to(true[0], (lat, 12)), atol=1e-6)
-    noisy = np.asarray(jax.jit(lambda: seen(WholeBodyParams(qp=qp, noise_std=sigma)))())
-    err = noisy - true
-    assert abs(err.mean()) < 3 * sigma / np.sqrt(err.size)
-    assert err.std() == pytest.approx(sigma, rel=0.1)
-
-
 def test_cycle_averaged_tracking_matches_the_log(closed_loop):
     """velocity_rmse_cycle: RMS over windows of one gait cycle (from the settling time) of
     the window-mean velocity error; with 1 s, settle 0.5 s and a 0.4 s cycle there is one
@@ -379,6 +308,128 @@ def test_cycle_averaged_tracking_matches_the_log(closed_loop):
     assert m["velocity_rmse_cycle"][1] <= m["velocity_rmse"][1] + 1e-6  # a mean's error
 
 
+@pytest.mark.slow
+def test_closed_loop_with_boxddp_source_trots(sim):
+    """The receding-horizon BoxDDP value (no net) at 50 Hz, held between solves, drives 1 s of
+    trot on MJX without a fall and tracks the command."""
+    from vnqp.gait import contact_schedule
+    from vnqp.ocp import gravity_compensation
+    from vnqp.sim.sources import ddp_source, held
+
+    gait, every = trot(), 10
+    ocp = OCPConfig(horizon_cycles=1.0)
+    horizon = ocp.horizon(gait)
+    params = params_of()
+    src = held(ddp_source(gait, ocp, params.shoulders, max_iterations=10,
+                          shift=int(round(every * params.control_dt / ocp.dt))), every)
+    fn = make_rollout(sim, params, src, RolloutConfig(steps=500, log_every=10))
+    sc = make_scenario(sim, 2, v_cmd=[[0.0, 0.0], [0.3, 0.0]])
+    us0 = gravity_compensation(contact_schedule(gait, 0.0, horizon, ocp.dt).contact,
+                               ROBOT.mass)
+    res = fn(sc, jnp.broadcast_to(us0.astype(jnp.float32), (2, horizon, 12)))
+    m = finalize(res.acc)
+    x = np.asarray(res.log.x)
+    assert not m["fell"].any() and not m["failed"].any()
+    assert np.all(np.abs(x[:, :, 2] - 0.21) < 0.03)
+    assert m["velocity_rmse"][0] < 0.05 and m["velocity_rmse"][1] < 0.1
+
+
+# --- the controller step on synthetic estimates -----------------------------------------------
+
+def _standing_estimate(sim):
+    d = refresh(sim, mjx_data(sim, jnp.asarray(ROBOT.qpos_standing, jnp.float32),
+                              jnp.zeros(18)))
+    return estimate(sim, d)
+
+
+def _run_steps(params, est_of, steps, v_cmd, sensor=None, key=1):
+    """The controller's outputs over ``steps`` steps on the estimates ``est_of(k)``."""
+    src = tracking_source(ROBOT)
+    cs = ctl.init(params, src, est_of(0), v_cmd, jax.random.PRNGKey(key), sensor=sensor)
+
+    def one(cs, k):
+        cs, out = ctl.step(params, src, cs, est_of(k), v_cmd, k)
+        return cs, (out, cs.v_cmd)
+
+    return jax.lax.scan(one, cs, jnp.arange(steps))[1]
+
+
+def test_estimate_latency_and_noise(sim):
+    """With latency L the controller sees the estimate of L control steps ago (the first one
+    until then); with noise σ the seen estimate differs from the delayed true one by N(0, σ²)
+    per component (sample std within 10 % over 3000 samples)."""
+    steps, lat, sigma = 250, 3, 0.01
+    kin0 = _standing_estimate(sim)
+    drift = jnp.arange(steps, dtype=jnp.float32)[:, None] * 1e-3 * jnp.arange(1, 13)
+
+    def seen(params, sensor):
+        out, _ = _run_steps(params, lambda k: kin0._replace(x=kin0.x + drift[k]), steps,
+                            jnp.zeros(2), sensor)
+        return out.x
+
+    true = np.asarray(kin0.x + drift)
+    delayed = np.asarray(jax.jit(lambda: seen(params_of(latency_buffer=lat), ctl.SensorModel(
+        jnp.zeros(12), jnp.asarray(lat, jnp.int32))))())
+    np.testing.assert_allclose(delayed[lat:], true[:-lat], atol=1e-6)
+    np.testing.assert_allclose(delayed[:lat], np.broadcast_to(true[0], (lat, 12)), atol=1e-6)
+    noisy = np.asarray(jax.jit(lambda: seen(params_of(), ctl.SensorModel(
+        jnp.full(12, sigma), jnp.zeros((), jnp.int32))))())
+    err = noisy - true
+    assert abs(err.mean()) < 3 * sigma / np.sqrt(err.size)
+    assert err.std() == pytest.approx(sigma, rel=0.1)
+
+
+def test_stance_anchor_follows_rolling_not_slip(sim):
+    """A stance foot whose centre moves at v while its sole is still (rolling) keeps a
+    zero impedance force: the target moves with it (anchor + k dt v, target velocity v).
+    A sliding foot (sole moving with the centre) keeps its touchdown target; so does every
+    foot with ``rolling_anchor=False``."""
+    steps, dt = 40, 0.002  # within the first stance (0.2 s)
+    kin0 = _standing_estimate(sim)
+    v = jnp.asarray([0.1, -0.05, 0.0], jnp.float32)
+
+    def run(params, slide):
+        def est(k):
+            feet_vel = jnp.broadcast_to(v, (4, 3))
+            return kin0._replace(foot_pos=kin0.foot_pos + k * dt * v, foot_vel=feet_vel,
+                                 sole_vel=feet_vel if slide else jnp.zeros((4, 3)))
+
+        out, _ = _run_steps(params, est, steps, jnp.zeros(2), key=0)
+        return out.foot_des, out.contact
+
+    k = np.arange(steps)[:, None, None]
+    rolled = np.asarray(kin0.foot_pos)[None] + k * dt * np.asarray(v)
+    for params, slide, expect in ((params_of(), False, rolled), (params_of(), True, None),
+                                  (params_of(rolling_anchor=False), False, None)):
+        des, contact = jax.tree.map(np.asarray, jax.jit(lambda p=params, s=slide: run(p, s))())
+        stance = contact[0]
+        assert stance.any() and (contact == stance).all()
+        want = np.broadcast_to(np.asarray(kin0.foot_pos), des.shape) if expect is None \
+            else expect
+        np.testing.assert_allclose(des[:, stance], want[:, stance], atol=1e-6)
+
+
+def test_command_ramp_closed_form(sim):
+    """``command_accel`` a: from rest the followed command is min(|v|, a dt (k+1)) along v
+    after step k, then exactly v; with a = 0 it is v from the first step."""
+    steps, dt, a = 120, 0.002, 1.5
+    kin0 = _standing_estimate(sim)
+    cmd = jnp.asarray([0.3, -0.2], jnp.float32)
+
+    def run(params):
+        return np.asarray(jax.jit(lambda: _run_steps(params, lambda k: kin0, steps, cmd,
+                                                     key=0)[1])())
+
+    ramp = run(params_of(command_accel=a))
+    speed = np.minimum(np.linalg.norm(cmd), a * dt * (np.arange(steps) + 1))
+    want = speed[:, None] * np.asarray(cmd) / np.linalg.norm(cmd)
+    np.testing.assert_allclose(ramp, want, atol=1e-6)
+    np.testing.assert_array_equal(run(params_of()), np.broadcast_to(np.asarray(cmd), (steps, 2)))
+    # Smooth at the target: a finite gradient once the ramp has arrived.
+    grad = jax.grad(lambda t: ctl.ramp_command(t, t, a, dt).sum())(cmd)
+    assert np.all(np.isfinite(np.asarray(grad)))
+
+
 @pytest.mark.slow  # ~2 min: a second model's collision layout and a float64 mjx.forward
 def test_feet_on_obstacles_measure_the_terrain_force_like_mujoco_c():
     """With a box under the FL foot (top level with the floor) and one far away, every foot
@@ -388,7 +439,6 @@ def test_feet_on_obstacles_measure_the_terrain_force_like_mujoco_c():
     from mujoco import mjx
 
     from vnqp.robot import MJCF_PATH
-    from vnqp.sim.mjx_loop import measured_foot_forces
 
     mj0 = load_model()
     d0 = mujoco.MjData(mj0)
@@ -430,130 +480,3 @@ def test_feet_on_obstacles_measure_the_terrain_force_like_mujoco_c():
     weight = float(mj.body_mass.sum()) * 9.81
     assert ref[0, 2] > 0.01 * weight  # the FL foot does press on the floor and the box
     np.testing.assert_allclose(got, ref, atol=1e-6 * weight)
-
-
-def test_visited_states_labelled_like_the_boxddp_source(closed_loop):
-    """DAgger data: the logged source inputs of robots before they fail re-pose the problem
-    that the receding-horizon BoxDDP source solves there — same φ as the controller
-    computed, same (g, V^vv) as ``ddp_source`` solved to convergence from the same start."""
-    from vnqp.data import DataConfig, Problem
-    from vnqp.data.dagger import label_states, merge_datasets, visited_states
-    from vnqp.ocp import gravity_compensation
-    from vnqp.sim.centroidal_loop import ControllerState, ddp_source
-
-    log, m, _ = closed_loop
-    states = visited_states(log)
-    n_log = log.x.shape[1]
-    per_robot = np.bincount(states["traj_id"], minlength=5)
-    assert list(per_robot[[0, 1, 4]]) == [n_log] * 3  # standing robots: every step
-    assert per_robot[2] == 0  # NaN initial state: failed from the start
-    assert per_robot[3] < n_log and per_robot[3] > 0  # its source turns NaN at 0.3 s
-    pick = np.flatnonzero(states["traj_id"] == 1)[[3, 40, 90]]
-    sub = {k: v[pick] for k, v in states.items()}
-    data = DataConfig(short_cycles=0.5, tolerance=1e-10)
-    problem = Problem()
-    ds = label_states(sub, problem, data, log=lambda *_: None)
-    assert len(ds) == 3 and ds.manifest["counts"]["failed"] == 0
-    np.testing.assert_allclose(ds.features, sub["phi"], rtol=1e-5, atol=1e-5)
-    Ts = problem.knots(data.short_cycles)
-    with jax.enable_x64(True):
-        src = ddp_source(trot(), jnp.asarray(ROBOT.nominal_feet), Ts, max_iterations=200,
-                         q=jnp.asarray(problem.q), r=problem.r, fz_max=problem.fz_max,
-                         f_xy_max=problem.f_xy_max, com_height=problem.com_height)
-        for i in range(3):
-            x = jnp.asarray(sub["x"][i], jnp.float64)
-            contact = jnp.asarray(sub["contact"][i])
-            us0 = jnp.broadcast_to(gravity_compensation(contact, ROBOT.mass), (Ts, 12))
-            cs = ControllerState(jnp.asarray(sub["clock"][i], jnp.float64),
-                                 jnp.asarray(sub["vel_plan"][i], jnp.float64),
-                                 jnp.asarray(sub["plan_feet"][i], jnp.float64), contact,
-                                 jnp.asarray(sub["v_cmd"][i], jnp.float64), us0)
-            g, Vvv, _ = src(x, jnp.asarray(sub["phi"][i]), cs)
-            np.testing.assert_allclose(ds.g[i], g, rtol=1e-6, atol=1e-6 * np.abs(g).max())
-            np.testing.assert_allclose(ds.Vvv[i], Vvv, rtol=1e-6,
-                                       atol=1e-6 * np.abs(Vvv).max())
-    both = merge_datasets(ds, ds)
-    assert len(both) == 6 and len(np.unique(both.traj_id)) == 2
-    with pytest.raises(ValueError, match="log_source_inputs"):
-        visited_states(log._replace(phi=None))
-    # The label's command is the one the controller followed (ramped), not the scenario's.
-    np.testing.assert_array_equal(log.v_follow, log.v_cmd)  # no ramp in this rollout
-    shifted = visited_states(log._replace(v_follow=log.v_follow + 0.1))["v_cmd"]
-    np.testing.assert_allclose(shifted, states["v_cmd"] + 0.1, rtol=0, atol=1e-6)
-
-
-def test_stance_anchor_follows_rolling_not_slip(sim):
-    """A stance foot whose centre moves at v while its sole is still (rolling) keeps a
-    zero impedance force: the target moves with it (anchor + k dt v, target velocity v).
-    A sliding foot (sole moving with the centre) keeps its touchdown target; so does every
-    foot with ``rolling_anchor=False``."""
-    from vnqp.sim.wholebody import controller_step, init_wholebody
-
-    gait, steps, dt = trot(), 40, 0.002  # within the first stance (0.2 s)
-    d = refresh(sim, mjx_data(sim, jnp.asarray(ROBOT.qpos_standing, jnp.float32),
-                              jnp.zeros(18)))
-    kin0 = estimate(sim, d)
-    shoulders = jnp.asarray(ROBOT.nominal_feet, jnp.float32)
-    v = jnp.asarray([0.1, -0.05, 0.0], jnp.float32)
-    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
-
-    def run(params, slide):
-        ws = init_wholebody(sim, gait, kin0, jnp.zeros(2), shoulders, params,
-                            jax.random.PRNGKey(0))
-
-        def step(ws, k):
-            feet_vel = jnp.broadcast_to(v, (4, 3))
-            kin = kin0._replace(foot_pos=kin0.foot_pos + k * dt * v, foot_vel=feet_vel,
-                                sole_vel=feet_vel if slide else jnp.zeros((4, 3)))
-            ws, info = controller_step(sim, gait, shoulders, tracking_source(), params, kin,
-                                       ws, jnp.zeros(2), k)
-            return ws, (info.foot_des, info.contact)
-
-        return jax.lax.scan(step, ws, jnp.arange(steps))[1]
-
-    p_roll, p_fixed = WholeBodyParams(qp=qp), WholeBodyParams(qp=qp, rolling_anchor=False)
-    k = np.arange(steps)[:, None, None]
-    rolled = np.asarray(kin0.foot_pos)[None] + k * dt * np.asarray(v)
-    for params, slide, expect in ((p_roll, False, rolled), (p_roll, True, None),
-                                  (p_fixed, False, None)):
-        des, contact = jax.tree.map(np.asarray, jax.jit(lambda p=params, s=slide: run(p, s))())
-        stance = contact[0]
-        assert stance.any() and (contact == stance).all()
-        want = np.broadcast_to(np.asarray(kin0.foot_pos), des.shape) if expect is None \
-            else expect
-        np.testing.assert_allclose(des[:, stance], want[:, stance], atol=1e-6)
-
-
-def test_command_ramp_closed_form(sim):
-    """``command_accel`` a: from rest the followed command is min(|v|, a dt (k+1)) along v
-    after step k, then exactly v; with a = 0 it is v from the first step."""
-    from vnqp.sim import ramp_command
-    from vnqp.sim.wholebody import controller_step, init_wholebody
-
-    gait, steps, dt, a = trot(), 120, 0.002, 1.5
-    d = refresh(sim, mjx_data(sim, jnp.asarray(ROBOT.qpos_standing, jnp.float32),
-                              jnp.zeros(18)))
-    kin0 = estimate(sim, d)
-    shoulders = jnp.asarray(ROBOT.nominal_feet, jnp.float32)
-    cmd = jnp.asarray([0.3, -0.2], jnp.float32)
-    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia))
-
-    def run(params):
-        ws = init_wholebody(sim, gait, kin0, cmd, shoulders, params, jax.random.PRNGKey(0))
-
-        def step(ws, k):
-            ws, _ = controller_step(sim, gait, shoulders, tracking_source(), params, kin0, ws,
-                                    cmd, k)
-            return ws, ws.cl.v_cmd
-
-        return np.asarray(jax.jit(lambda: jax.lax.scan(step, ws, jnp.arange(steps))[1])())
-
-    ramp = run(WholeBodyParams(qp=qp, command_accel=a))
-    speed = np.minimum(np.linalg.norm(cmd), a * dt * (np.arange(steps) + 1))
-    want = speed[:, None] * np.asarray(cmd) / np.linalg.norm(cmd)
-    np.testing.assert_allclose(ramp, want, atol=1e-6)
-    np.testing.assert_array_equal(run(WholeBodyParams(qp=qp)),
-                                  np.broadcast_to(np.asarray(cmd), (steps, 2)))
-    # Smooth at the target: a finite gradient once the ramp has arrived.
-    grad = jax.grad(lambda t: ramp_command(t, t, a, dt).sum())(cmd)
-    assert np.all(np.isfinite(np.asarray(grad)))

@@ -1,31 +1,62 @@
-"""Closed loop: the one-step QP controller on the centroidal model (``centroidal_loop``) and
-on Solo12 in MJX (``wholebody``: controller; ``mjx_loop``: rollout and metrics; import those
-modules directly, so that ``import vnqp.sim`` does not load MJX)."""
+"""The closed loop (DESIGN §7): one controller (:mod:`vnqp.sim.controller`), value sources
+(:mod:`vnqp.sim.sources`), plants behind one interface (:mod:`vnqp.sim.plants`: the
+centroidal model; :mod:`vnqp.sim.mjx_plant`: Solo12 in MJX), one scenario
+(:mod:`vnqp.sim.scenario`), one rollout (:mod:`vnqp.sim.rollout`), one metrics module
+(:mod:`vnqp.sim.metrics`) and the differentiable objective (:mod:`vnqp.sim.tuning`).
+Import the MJX plant directly, so that ``import vnqp.sim`` does not load MJX."""
 
-from vnqp.sim.centroidal_loop import (
+from vnqp.sim.controller import (
+    ControllerConfig,
+    ControllerParams,
     ControllerState,
-    StepLog,
-    controller_step,
-    ddp_source,
-    init_controller,
-    initial_command,
-    plan_from,
+    Estimate,
+    Output,
+    SensorModel,
+    controller_params,
+    init,
     ramp_command,
-    rollout,
-    tracking_metrics,
+    step,
+)
+from vnqp.sim.metrics import FALL_HEIGHT, FALL_TILT, finalize, tabulate
+from vnqp.sim.plants import CentroidalPlant
+from vnqp.sim.rollout import Log, RolloutConfig, RolloutResult, make_rollout, rollout
+from vnqp.sim.scenario import Scenario, make_scenario
+from vnqp.sim.sources import (
+    SourceInput,
+    ValueSource,
+    ddp_source,
+    held,
+    tracking_source,
     valuenet_source,
 )
 
 __all__ = [
+    "FALL_HEIGHT",
+    "FALL_TILT",
+    "CentroidalPlant",
+    "ControllerConfig",
+    "ControllerParams",
     "ControllerState",
-    "StepLog",
-    "controller_step",
+    "Estimate",
+    "Log",
+    "Output",
+    "RolloutConfig",
+    "RolloutResult",
+    "Scenario",
+    "SensorModel",
+    "SourceInput",
+    "ValueSource",
+    "controller_params",
     "ddp_source",
-    "init_controller",
-    "initial_command",
-    "plan_from",
+    "finalize",
+    "held",
+    "init",
+    "make_rollout",
+    "make_scenario",
     "ramp_command",
     "rollout",
-    "tracking_metrics",
+    "step",
+    "tabulate",
+    "tracking_source",
     "valuenet_source",
 ]

@@ -1,33 +1,32 @@
-"""Differentiable closed loop (issue 7, experiment 10): gradients of a tracking objective with
-respect to controller parameters, through the simulator and the force QP, and a few steps of
-gradient-based tuning.
+"""Differentiable closed loop: gradients of a tracking objective with respect to controller
+parameters, through the plant and the force QP, and a few steps of gradient-based tuning.
 
 Parameters θ are a dict of *log* values (``jnp.log`` of the physical value, so that Adam
 steps are relative and every value stays positive), any subset of::
 
     r_xy, r_z                       QP force weight on tangential / normal components
     kp_swing, kd_swing,             impedance gains of the whole-body controller
-    kp_stance, kd_stance            (MJX only; the centroidal loop applies forces directly)
+    kp_stance, kd_stance            (whole-body plants; the centroidal model takes forces)
     kv                              velocity gain of :func:`tracking_source_of` (no net)
 
 and optionally ``"net"``: the ValueNet's :class:`~vnqp.valuenet.ValueNetParams` themselves
-(not logged). Keys not in θ keep the values of the base :class:`WholeBodyParams`.
+(not logged). Keys not in θ keep the values of the base
+:class:`~vnqp.sim.controller.ControllerParams`.
 
-Objective of one robot over ``steps`` control steps (``control_dt``), command ``v*`` [2]::
+Objective of one robot over ``steps`` control steps, command ``v*`` [2] (the scenario's
+first command)::
 
     J = mean_{k ≥ settle} |ċ_xy,k − v*|²  +  w_F · mean_k |F_k − F_{k−1}|² / (m g)²
 
-``ċ_xy`` the CoM velocity the controller sees, ``F_k`` [12] the QP forces. A batch [B]
-gives the mean of J. :func:`centroidal_objective` closes the loop on the centroidal model
-(:func:`vnqp.sim.centroidal_loop.rollout`); :func:`mjx_objective` on Solo12 in MJX (a lean
-scan over :func:`vnqp.sim.wholebody.controller_step` and ``mjx.step`` with ``jax.checkpoint``
-on each control step, so reverse mode stores one MJX state per control step; the centroidal
-loop's state is small and is not checkpointed).
+``ċ_xy`` the CoM velocity at the start of step k, ``F_k`` [12] the QP forces; the mean of J
+over the scenario's robots. :func:`objective` runs the one closed loop
+(:func:`vnqp.sim.rollout.rollout`) on any plant, without metrics and with ``jax.checkpoint``
+on each control step (``Task.checkpoint``), so reverse mode stores one plant state per step.
 
 Derivatives: reverse mode through the rollout; the QP contributes its implicit derivative on
 the final active set (exact where the active set does not change), MJX its soft-contact
-dynamics. The gait clock is time-driven in both loops, so no contact *schedule* moves with θ;
-in MJX the measured contact (penetration) does.
+dynamics. The gait clock is time-driven, so no contact *schedule* moves with θ; in MJX the
+measured contact (penetration) does.
 """
 
 import dataclasses
@@ -40,46 +39,28 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from vnqp.gait import Gait
-from vnqp.sim.centroidal_loop import ValueSource, rollout, valuenet_source
+from vnqp.sim.rollout import RolloutConfig, rollout
+from vnqp.sim.sources import tracking_source, valuenet_source
 
 GAINS = ("kp_swing", "kd_swing", "kp_stance", "kd_stance")
 GRAVITY = 9.81
-
-
-class Batch(NamedTuple):
-    """Robots of one objective evaluation (leading axis B).
-
-    x0: [B, 12] centroidal initial state (centroidal loop); qpos0 [B, 19], qvel0 [B, 18]
-    (MJX; None for the centroidal loop); v_cmd: [B, 2] constant command [m/s].
-    """
-
-    x0: jax.Array
-    v_cmd: jax.Array
-    qpos0: jax.Array | None = None
-    qvel0: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
 class Task:
     """Static settings of the objective.
 
-    gait; source_of: θ → value source (:func:`valuenet_source_of`, :func:`tracking_source_of`);
-    base: :class:`vnqp.sim.wholebody.WholeBodyParams` (or any object with ``.qp`` and the
-    gain fields) giving the values of parameters not in θ; steps: control steps;
-    settle: control steps before the tracking error counts; smooth_weight: w_F;
-    control_dt [s]; shoulders [4, 3] (None: the robot's nominal feet); checkpoint:
-    ``jax.checkpoint`` each MJX control step.
+    source_of: θ → value source (:func:`valuenet_source_of`, :func:`tracking_source_of`);
+    base: :class:`vnqp.sim.controller.ControllerParams` giving the values of parameters not
+    in θ; steps: control steps; settle: control steps before the tracking error counts;
+    smooth_weight: w_F; checkpoint: ``jax.checkpoint`` each control step.
     """
 
-    gait: Gait
     source_of: Callable
     base: object
     steps: int
     settle: int = 0
     smooth_weight: float = 0.0
-    control_dt: float = 0.002
-    shoulders: tuple = None
     checkpoint: bool = True
 
 
@@ -92,15 +73,13 @@ def valuenet_source_of(params) -> Callable:
     return of
 
 
-def tracking_source_of(**kwargs) -> Callable:
-    """θ → :func:`vnqp.sim.wholebody.tracking_source` with ``kv = exp(θ["kv"])`` if present."""
-    from vnqp.sim.wholebody import tracking_source
-
+def tracking_source_of(robot, **kwargs) -> Callable:
+    """θ → :func:`vnqp.sim.sources.tracking_source` with ``kv = exp(θ["kv"])`` if present."""
     def of(theta):
         kw = dict(kwargs)
         if "kv" in theta:
             kw["kv"] = jnp.exp(theta["kv"])
-        return tracking_source(**kw)
+        return tracking_source(robot, **kw)
 
     return of
 
@@ -128,7 +107,7 @@ def log_theta(base, names, *, net=None) -> dict:
     return out
 
 
-def controller_params(theta: dict, base):
+def with_theta(theta: dict, base):
     """``base`` with the parameters in θ set (exp of the log values)."""
     qp = base.qp
     if "r_xy" in theta or "r_z" in theta:
@@ -139,90 +118,28 @@ def controller_params(theta: dict, base):
             r = r.at[:, 2].set(jnp.exp(theta["r_z"]))
         qp = qp.replace(r=r.reshape(12))
     gains = {k: jnp.exp(theta[k]) for k in GAINS if k in theta}
-    return base.replace(qp=qp, **gains) if gains else base.replace(qp=qp)
+    return base.replace(qp=qp, **gains)
 
 
-class Trace(NamedTuple):
-    """Per control step of one robot: vel [T, 2] CoM velocity x/y the controller saw (the
-    centroidal loop: after the step), forces [T, 12] QP forces, qp_status [T]."""
-
-    vel: jax.Array
-    forces: jax.Array
-    qp_status: jax.Array
-
-
-def loss_of(trace: Trace, v_cmd, task: Task, mass) -> jax.Array:
-    """J of one robot (module docstring)."""
-    err = jnp.sum((trace.vel[task.settle:] - v_cmd) ** 2, axis=-1)
+def loss_of(vel, forces, v_cmd, task: Task, mass) -> jax.Array:
+    """J of one robot: vel [T, 2], forces [T, 12], v_cmd [2] (module docstring)."""
+    err = jnp.sum((vel[task.settle:] - v_cmd) ** 2, axis=-1)
     J = jnp.mean(err)
     if task.smooth_weight:
-        dF = jnp.diff(trace.forces, axis=0) / (mass * GRAVITY)
+        dF = jnp.diff(forces, axis=0) / (mass * GRAVITY)
         J = J + task.smooth_weight * jnp.mean(jnp.sum(dF**2, axis=-1))
     return J
 
 
-def centroidal_trace(theta, x0, v_cmd, task: Task, robot) -> Trace:
-    """The centroidal closed loop of one robot under θ
-    (:func:`vnqp.sim.centroidal_loop.rollout`)."""
-    params = controller_params(theta, task.base)
-    shoulders = robot.nominal_feet if task.shoulders is None else task.shoulders
-    log = rollout(task.gait, x0, v_cmd, task.source_of(theta), params.qp, shoulders=shoulders,
-                  mass=robot.mass, inertia=robot.inertia, steps=task.steps,
-                  control_dt=task.control_dt)
-    return Trace(log.x[:, 6:8], log.forces, log.qp_status)
-
-
-def centroidal_objective(theta: dict, batch: Batch, task: Task, robot) -> jax.Array:
-    """Mean J over the batch on the centroidal model. ``robot``: ``solo12_constants()``."""
-    def one(x0, v):
-        return loss_of(centroidal_trace(theta, x0, v, task, robot), v, task, robot.mass)
-
-    return jnp.mean(jax.vmap(one)(batch.x0, batch.v_cmd))
-
-
-def mjx_trace(theta, qpos0, qvel0, v_cmd, task: Task, sim) -> Trace:
-    """The whole-body closed loop of one robot on MJX under θ (no pushes, noise or failure
-    handling: :func:`vnqp.sim.mjx_loop.make_rollout` is the evaluation loop; this one is the
-    lean differentiable copy of its step). ``sim``: :func:`vnqp.sim.wholebody.load_mjx_model`.
-    """
-    from mujoco import mjx
-
-    from vnqp.robot import solo12_constants
-    from vnqp.sim.wholebody import controller_step as wb_step
-    from vnqp.sim.wholebody import estimate, init_wholebody, refresh
-
-    dtype = qpos0.dtype
-    params = controller_params(theta, task.base)
-    source = task.source_of(theta)
-    shoulders = jnp.asarray(solo12_constants().nominal_feet if task.shoulders is None
-                            else task.shoulders, dtype)
-    substeps = int(round(params.control_dt / sim.timestep))
-    d = refresh(sim, mjx.make_data(sim.mx).replace(qpos=qpos0, qvel=qvel0))
-    ws = init_wholebody(sim, task.gait, estimate(sim, d), v_cmd, shoulders, params,
-                        jax.random.PRNGKey(0))
-
-    def step(carry, k):
-        d, ws = carry
-        d = refresh(sim, d)
-        kin = estimate(sim, d)
-        ws, info = wb_step(sim, task.gait, shoulders, source, params, kin, ws, v_cmd, k)
-        d = d.replace(ctrl=info.tau.astype(dtype))
-        d = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(sim.mx, dd), d)
-        return (d, ws), Trace(kin.x[6:8], info.forces.reshape(12), info.qp_status)
-
-    step = jax.checkpoint(step) if task.checkpoint else step
-    _, trace = jax.lax.scan(step, (d, ws), jnp.arange(task.steps))
-    return trace
-
-
-def mjx_objective(theta: dict, batch: Batch, task: Task, sim) -> jax.Array:
-    """Mean J over the batch on Solo12 in MJX (``batch.qpos0``, ``batch.qvel0``)."""
-    mass = float(np.sum(sim.mj.body_mass))
-
-    def one(q, qd, v):
-        return loss_of(mjx_trace(theta, q, qd, v, task, sim), v, task, mass)
-
-    return jnp.mean(jax.vmap(one)(batch.qpos0, batch.qvel0, batch.v_cmd))
+def objective(theta: dict, plant, scenario, task: Task) -> jax.Array:
+    """Mean J over the robots of ``scenario`` on ``plant`` under θ."""
+    params = with_theta(theta, task.base)
+    config = RolloutConfig(steps=task.steps, log=(), metrics=False, checkpoint=task.checkpoint)
+    log = rollout(plant, params, task.source_of(theta), scenario, config).log
+    n, T = log.x.shape[:2]
+    losses = jax.vmap(lambda v, f, c: loss_of(v, f, c, task, plant.mass))(
+        log.x[..., 6:8], log.forces.reshape(n, T, 12), scenario.cmd[:, 0])
+    return jnp.mean(losses)
 
 
 # --- checks and tuning ----------------------------------------------------------------------
@@ -323,27 +240,3 @@ def tune(f: Callable, theta: dict, *, steps: int = 20, learning_rate: float = 0.
 def physical(theta: dict) -> dict:
     """The physical values exp(θ) of the scalar log parameters (``net`` left out)."""
     return {k: float(jnp.exp(v)) for k, v in theta.items() if k != "net"}
-
-
-__all__ = [
-    "GAINS",
-    "Batch",
-    "GradCheck",
-    "Task",
-    "Trace",
-    "TuningResult",
-    "ValueSource",
-    "centroidal_objective",
-    "centroidal_trace",
-    "controller_params",
-    "gradient_check",
-    "log_theta",
-    "loss_of",
-    "mjx_objective",
-    "mjx_trace",
-    "physical",
-    "tracking_source_of",
-    "tune",
-    "value_and_grad",
-    "valuenet_source_of",
-]

@@ -7,10 +7,10 @@ the learned controller, collect the states it visits, label them with the optimi
 imitates, add them to the data and train again.
 
 - :func:`visited_states` takes the inputs the value source saw from an MJX rollout log
-  (``RolloutConfig(log_source_inputs=True)``): the estimate x, φ, the gait clock, the
+  (``RolloutConfig(log=(..., "source_inputs"))``): the estimate x, φ, the gait clock, the
   planned velocity and the footholds, for every logged step before a robot fell.
 - :func:`label_states` re-poses at each such state the short BoxDDP problem that
-  :func:`vnqp.sim.centroidal_loop.ddp_source` would solve there (``plan_from`` over the same
+  :func:`vnqp.sim.sources.ddp_source` would solve there (``plan_from`` over the same
   clock, planned velocity and footholds; the OCP settings of ``problem``), solves it to
   convergence from gravity compensation and returns the converged solves as a
   :class:`Dataset` (features recomputed from the plan — equal to the logged φ — and the
@@ -46,7 +46,7 @@ def visited_states(log, fall_height: float = 0.12, fall_tilt: float = 0.6,
     fall's so that states of a robot already going down are left out."""
     if log.phi is None:
         raise ValueError("the rollout did not log the value source's inputs; build it with "
-                         "RolloutConfig(log_source_inputs=True)")
+                         "RolloutConfig(log=(..., 'source_inputs'))")
     x = np.asarray(log.x_seen)
     bad = (np.asarray(log.failed) | (x[..., 2] < fall_height)
            | np.any(np.abs(x[..., 3:5]) > fall_tilt, axis=-1)
@@ -67,7 +67,7 @@ def visited_states(log, fall_height: float = 0.12, fall_tilt: float = 0.6,
 
 
 def _label_fn(problem: Problem, data: DataConfig):
-    from vnqp.sim.centroidal_loop import ControllerState, plan_from
+    from vnqp.sim.sources import SourceInput, plan_from
 
     Ts = problem.knots(data.short_cycles)
     gait = problem.gait()
@@ -75,8 +75,8 @@ def _label_fn(problem: Problem, data: DataConfig):
     def one(s, _):
         x = s["x"]
         dtype = x.dtype
-        cs = ControllerState(s["clock"], s["vel_plan"], s["plan_feet"], s["contact"],
-                             s["v_cmd"], jnp.zeros((), dtype))
+        cs = SourceInput(s["clock"], s["vel_plan"], s["plan_feet"], s["contact"], s["v_cmd"],
+                         jnp.zeros((), jnp.int32), jnp.zeros((), dtype))
         shoulders = jnp.asarray(solo12_constants().nominal_feet, dtype)
         plan = plan_from(gait, x, cs, shoulders, Ts, problem.dt)
         qv = jnp.asarray(problem.q, dtype)
