@@ -23,19 +23,16 @@ from mujoco import mjx
 
 from vnqp.benchmarking import environment, time_call, write_json
 from vnqp.gait import get_gait
-from vnqp.qp import ForceQPParams, solve_force_qp
+from vnqp.ocp import OCPConfig
+from vnqp.qp import solve_force_qp
 from vnqp.robot import solo12_constants
-from vnqp.sim.centroidal_loop import plan_from, valuenet_source
-from vnqp.sim.mjx_loop import RolloutConfig, make_rollout, make_scenario, metrics, summarize
-from vnqp.sim.wholebody import (
-    WholeBodyParams,
-    controller_step,
-    estimate,
-    init_wholebody,
-    load_mjx_model,
-    refresh,
-    tracking_source,
-)
+from vnqp.sim import controller as ctl
+from vnqp.sim.controller import ControllerConfig, controller_params
+from vnqp.sim.metrics import finalize, summarize
+from vnqp.sim.mjx_plant import estimate, load_mjx_model, refresh
+from vnqp.sim.rollout import RolloutConfig, make_rollout
+from vnqp.sim.scenario import make_scenario
+from vnqp.sim.sources import held, plan_from, tracking_source, valuenet_source
 
 
 def bare_mjx(sim, n: int, physics_steps: int):
@@ -51,32 +48,33 @@ def bare_mjx(sim, n: int, physics_steps: int):
     return jax.jit(jax.vmap(one))
 
 
-def breakdown(sim, gait, source, params, n: int, repeats: int) -> dict:
+def breakdown(sim, source, params, n: int, repeats: int) -> dict:
     """Median ms per call of the pieces of one control step for N robots (each jitted alone):
     the physics substeps, kinematics + estimate, foothold plan, force QP, whole controller."""
     robot = solo12_constants()
     mx = sim.mx
     sh = jnp.asarray(robot.nominal_feet, jnp.float32)
-    substeps = int(round(params.control_dt / sim.timestep))
+    substeps = sim.substeps(params.control_dt)
     q = jnp.broadcast_to(jnp.asarray(robot.qpos_standing, jnp.float32), (n, 19))
     d = jax.jit(jax.vmap(lambda qq: refresh(sim, mjx.make_data(mx).replace(qpos=qq))))(q)
     kin = jax.jit(jax.vmap(lambda dd: estimate(sim, dd)))(d)
     keys = jax.random.split(jax.random.PRNGKey(0), n)
-    ws = jax.jit(jax.vmap(lambda k, key: init_wholebody(sim, gait, k, jnp.zeros(2), sh, params,
-                                                        key)))(kin, keys)
+    ws = jax.jit(jax.vmap(lambda k, key: ctl.init(params, source, k, jnp.zeros(2), key)))(
+        kin, keys)
+    gait = params.gait
 
     def physics(dd):
         return jax.lax.fori_loop(0, substeps, lambda _, x: mjx.step(mx, x), dd)
 
     def plan(k, w):
-        return plan_from(gait, k.x, w.cl, sh, 1).foot_pos[0]
+        return plan_from(gait, k.x, w, sh, 1, params.knot_dt).foot_pos[0]
 
     def qp(k, w):
-        return solve_force_qp(w.g, 1e3 * w.Vvv, k.x[6:], k.x[:3], w.cl.feet, w.cl.contact,
-                              params.qp).forces
+        return solve_force_qp(jnp.zeros(6), 1e3 * jnp.eye(6), k.x[6:], k.x[:3], w.feet,
+                              w.contact, params.qp).forces
 
     def control(k, w):
-        return controller_step(sim, gait, sh, source, params, k, w, jnp.zeros(2), 0)[1].tau
+        return ctl.step(params, source, w, k, jnp.zeros(2), 0)[1].tau
 
     pieces = {"physics_substeps": (physics, (d,)),
               "refresh_estimate": (lambda dd: estimate(sim, refresh(sim, dd)), (d,)),
@@ -117,16 +115,15 @@ def main():
 
         source = valuenet_source(load_checkpoint(a.checkpoint).params)
     else:
-        source = tracking_source()
-    params = WholeBodyParams(
-        qp=ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia),
-                         constrained=not a.unconstrained),
-        value_every=a.value_every)
+        source = tracking_source(robot)
+    source = held(source, a.value_every)
+    params = controller_params(ControllerConfig(constrained=not a.unconstrained,
+                                                command_accel=0.0, value_divisor=a.value_every),
+                               gait, OCPConfig(), robot)
     control_steps = int(round(a.duration / params.control_dt))
     physics_steps = int(round(a.duration / sim.timestep))
-    cfg = RolloutConfig(duration=a.duration, log_every=control_steps, settle=0.0,
-                        log_qpos=False)
-    controlled = make_rollout(sim, gait, source, params, cfg)
+    cfg = RolloutConfig(steps=control_steps, log_every=control_steps, settle=0.0, log=())
+    controlled = make_rollout(sim, params, source, cfg)
 
     record = {**environment(), "gait": a.gait, "v_cmd": a.v, "duration": a.duration,
               "control_dt": params.control_dt, "physics_dt": sim.timestep,
@@ -141,13 +138,13 @@ def main():
             print(f"skip N={n}: time limit")
             record["sizes"].append({"robots": n, "skipped": "time limit"})
             continue
-        sc = make_scenario(n, v_cmd=(a.v, 0.0))
+        sc = make_scenario(sim, n, v_cmd=(a.v, 0.0))
         t0 = time.perf_counter()
         jax.block_until_ready(controlled(sc))
         compile_ctl = time.perf_counter() - t0
         t_ctl, res = time_call(controlled, sc, repeats=a.repeats)
         bare = bare_mjx(sim, n, physics_steps)
-        q = jnp.broadcast_to(jnp.asarray(robot.qpos_standing, sc.qpos0.dtype), (n, 19))
+        q = sc.start[0]
         t0 = time.perf_counter()
         jax.block_until_ready(bare(q))
         compile_bare = time.perf_counter() - t0
@@ -160,7 +157,7 @@ def main():
             "ratio_controlled_to_bare": t_bare / t_ctl,
             "seconds_controlled": t_ctl, "seconds_bare": t_bare,
             "compile_s_controlled": compile_ctl, "compile_s_bare": compile_bare,
-            "metrics": summarize(metrics(res)),
+            "metrics": summarize(finalize(res.acc)),
         }
         record["sizes"].append(row)
         print(f"N={n:6d}  controlled {row['controlled_steps_per_s']:.3g} steps/s  bare "
@@ -178,7 +175,7 @@ def main():
     for n in a.breakdown:
         if time.perf_counter() - start > a.time_limit:
             break
-        record["breakdown"][str(n)] = breakdown(sim, gait, source, params, n, a.repeats)
+        record["breakdown"][str(n)] = breakdown(sim, source, params, n, a.repeats)
     record["wall_s"] = time.perf_counter() - start
     write_json(a.out, record)
     return record

@@ -1,5 +1,5 @@
 """DAgger for the ValueNet on Solo12 in MJX: run the learned controller, label the states it
-visits with BoxDDP, fine-tune on them, repeat (:mod:`vnqp.data.dagger`).
+visits with BoxDDP, fine-tune on them, repeat (``experiments/dagger_labels.py``).
 
     python experiments/dagger.py --gait bound --checkpoint vnqp/assets/valuenet/bound \\
         --data runs/bound_perturbed/dataset --rounds 2 --out runs/dagger_bound
@@ -19,17 +19,20 @@ import argparse
 import dataclasses
 import json
 import os
+import sys
 import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vnqp.benchmarking import environment
 from vnqp.apps.cli import compose_config
+from vnqp.benchmarking import environment
 from vnqp.data import load_dataset, save_dataset
-from vnqp.data.dagger import label_states, merge_datasets, visited_states
 from vnqp.gait.gaits import MAX_SPEED
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from dagger_labels import label_states, merge_datasets, visited_states  # noqa: E402
 
 EVAL_COMMANDS = [[0.3, 0.0], [0.6, 0.0], [-0.3, 0.0], [-0.6, 0.0], [0.0, 0.3], [0.0, -0.3],
                  [0.0, 0.6]]
@@ -47,22 +50,20 @@ def _commands(n: int, vmax: float, seed: int) -> np.ndarray:
 def collect(cfg, params, n: int, seconds: float, every: int, seed: int, offset: int) -> dict:
     """Visited states of n robots driven by the ValueNet ``params`` on MJX."""
     from vnqp.apps import evaluate as ev
-    from vnqp.sim import mjx_loop
-    from vnqp.sim.centroidal_loop import valuenet_source
-    from vnqp.sim.wholebody import WholeBodyParams, load_mjx_model
+    from vnqp.robot import solo12_constants
+    from vnqp.sim import RolloutConfig, finalize, make_rollout, make_scenario, valuenet_source
+    from vnqp.sim.controller import controller_params
+    from vnqp.sim.mjx_plant import load_mjx_model
 
-    sim = load_mjx_model()
-    spec = ev.loop_spec(cfg)
-    wb = WholeBodyParams(qp=ev.qp_params(cfg), control_dt=spec.control_dt,
-                         command_accel=spec.command_accel)
-    rc = mjx_loop.RolloutConfig(duration=seconds, log_every=every, settle=0.5,
-                                fall_height=ev.FALL_HEIGHT, fall_tilt=ev.FALL_TILT,
-                                log_qpos=False, log_source_inputs=True)
-    fn = mjx_loop.make_rollout(sim, spec.gait, valuenet_source(params), wb, rc)
+    plant = load_mjx_model()
+    ctrl = controller_params(ev.controller_config(cfg), cfg.gait_model(), cfg.ocp,
+                             solo12_constants())
+    rc = RolloutConfig(steps=int(round(seconds * cfg.eval.control_hz)) // every * every,
+                       log_every=every, settle=0.5, log=("source_inputs",))
+    fn = make_rollout(plant, ctrl, valuenet_source(params), rc)
     cmd = _commands(n, MAX_SPEED[cfg.gait.name], seed)
-    res = jax.block_until_ready(fn(mjx_loop.make_scenario(n, v_cmd=jnp.asarray(cmd),
-                                                          seed=seed)))
-    fell = np.asarray(mjx_loop.metrics(res)["fell"])
+    res = jax.block_until_ready(fn(make_scenario(plant, n, v_cmd=jnp.asarray(cmd), seed=seed)))
+    fell = np.asarray(finalize(res.acc)["fell"])
     states = visited_states(jax.tree.map(np.asarray, res.log), traj_offset=offset)
     return states, {"robots": n, "fell": int(fell.sum()), "states": int(len(states["x"]))}
 

@@ -26,14 +26,16 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vnqp.gait import get_gait  # noqa: E402
-from vnqp.qp import ForceQPParams  # noqa: E402
+from vnqp.ocp import OCPConfig  # noqa: E402
 from vnqp.robot import solo12_constants  # noqa: E402
 from vnqp.sim import tuning as tn  # noqa: E402
-from vnqp.sim.centroidal_loop import rollout, tracking_metrics  # noqa: E402
+from vnqp.sim.controller import ControllerConfig, controller_params  # noqa: E402
+from vnqp.sim.metrics import finalize  # noqa: E402
+from vnqp.sim.plants import CentroidalPlant  # noqa: E402
+from vnqp.sim.rollout import RolloutConfig, rollout  # noqa: E402
+from vnqp.sim.scenario import make_scenario  # noqa: E402
 from vnqp.valuenet import load_checkpoint  # noqa: E402
-
-ASSETS = Path(__file__).resolve().parents[1] / "vnqp" / "assets" / "valuenet"
-
+from vnqp.valuenet.committed import committed_checkpoint  # noqa: E402
 
 
 def _tuning_record(a, checks, t_check, res, t_tune, theta0, f_held, before, after) -> dict:
@@ -60,32 +62,41 @@ def commands(n, seed, vmax):
     return v, dv
 
 
-def centroidal_batch(v, dv, robot):
+def centroidal_batch(plant, v, dv, robot):
     x0 = np.zeros((len(v), 12))
     x0[:, 2] = robot.com_height
     x0[:, 6:9] = dv
-    return tn.Batch(jnp.asarray(x0), jnp.asarray(v))
+    return make_scenario(plant, len(v), jnp.asarray(v), start=jnp.asarray(x0))
 
 
-def mjx_batch(v, dv, robot):
+def mjx_batch(plant, v, dv, robot):
     q = np.broadcast_to(robot.qpos_standing, (len(v), 19)).copy()
     qd = np.zeros((len(v), 18))
     qd[:, :3] = dv
-    return tn.Batch(None, jnp.asarray(v), jnp.asarray(q), jnp.asarray(qd))
+    return make_scenario(plant, len(v), jnp.asarray(v), start=(jnp.asarray(q), jnp.asarray(qd)))
+
+
+def held_out_metrics(plant, task, theta, sc, a, steps_per_s):
+    """Tracking metrics of a longer closed loop under θ (the one rollout, with metrics)."""
+    p = tn.with_theta(theta, task.base)
+    cfg = RolloutConfig(steps=int(round(a.eval_duration * steps_per_s)), settle=a.eval_settle,
+                        log=())
+    res = jax.jit(lambda s: rollout(plant, p, task.source_of(theta), s, cfg))(sc)
+    return {k: np.asarray(v).tolist() for k, v in finalize(res.acc).items()}
 
 
 def rows_json(rows):
     return [r._asdict() for r in rows]
 
 
-def run_centroidal(a, robot, params, base, train, held):
+def run_centroidal(a, robot, params, base, plant, train, held):
     names = ["r_xy", "r_z"]
-    task = tn.Task(get_gait(a.gait), tn.valuenet_source_of(params), base,
-                   steps=int(round(a.horizon / 0.002)), settle=int(round(a.settle / 0.002)),
-                   smooth_weight=a.smooth_weight)
+    hz = 1.0 / base.control_dt
+    task = tn.Task(tn.valuenet_source_of(params), base, steps=int(round(a.horizon * hz)),
+                   settle=int(round(a.settle * hz)), smooth_weight=a.smooth_weight)
     theta0 = tn.log_theta(base, names, net=params.net if a.tune_net else None)
-    f_train = jax.jit(partial(tn.centroidal_objective, batch=train, task=task, robot=robot))
-    f_held = jax.jit(partial(tn.centroidal_objective, batch=held, task=task, robot=robot))
+    f_train = jax.jit(partial(tn.objective, plant=plant, scenario=train, task=task))
+    f_held = jax.jit(partial(tn.objective, plant=plant, scenario=held, task=task))
     t0 = time.time()
     checks = {}
     for h in a.fd_steps:
@@ -97,21 +108,10 @@ def run_centroidal(a, robot, params, base, train, held):
                   net_learning_rate=a.net_lr)
     t_tune = time.time() - t0
 
-    # Held-out closed loop: a longer rollout, tracking RMSE after settling (the library's
-    # centroidal metrics), and the objective itself on the held-out batch.
-    long_steps = int(round(a.eval_duration / 0.002))
-
+    # Held-out closed loop: a longer rollout, tracking RMSE after settling, and the
+    # objective itself on the held-out batch.
     def metrics_of(theta):
-        qp = tn.controller_params(theta, base).qp
-        src = task.source_of(theta)
-
-        def one(x0, v):
-            log = rollout(task.gait, x0, v, src, qp, shoulders=robot.nominal_feet,
-                          mass=robot.mass, inertia=robot.inertia, steps=long_steps)
-            return tracking_metrics(log, v, 0.002, settle=a.eval_settle)
-
-        m = jax.jit(jax.vmap(one))(held.x0, held.v_cmd)
-        return {k: np.asarray(v).tolist() for k, v in m.items()}
+        return held_out_metrics(plant, task, theta, held, a, hz)
 
     before, after = metrics_of(theta0), metrics_of(res.theta)
     return {
@@ -122,18 +122,14 @@ def run_centroidal(a, robot, params, base, train, held):
     }
 
 
-def run_mjx(a, robot, params, base, train, held):
-    from vnqp.sim.mjx_loop import RolloutConfig, make_rollout, make_scenario, metrics
-    from vnqp.sim.wholebody import load_mjx_model
-
+def run_mjx(a, robot, params, base, sim, train, held):
     names = ["r_xy", "r_z", *tn.GAINS]
-    sim = load_mjx_model()
-    task = tn.Task(get_gait(a.gait), tn.valuenet_source_of(params), base,
-                   steps=int(round(a.mjx_horizon / 0.002)),
-                   settle=int(round(a.mjx_settle / 0.002)), smooth_weight=a.smooth_weight)
+    hz = 1.0 / base.control_dt
+    task = tn.Task(tn.valuenet_source_of(params), base, steps=int(round(a.mjx_horizon * hz)),
+                   settle=int(round(a.mjx_settle * hz)), smooth_weight=a.smooth_weight)
     theta0 = tn.log_theta(base, names)
-    f_train = jax.jit(partial(tn.mjx_objective, batch=train, task=task, sim=sim))
-    f_held = jax.jit(partial(tn.mjx_objective, batch=held, task=task, sim=sim))
+    f_train = jax.jit(partial(tn.objective, plant=sim, scenario=train, task=task))
+    f_held = jax.jit(partial(tn.objective, plant=sim, scenario=held, task=task))
     t0 = time.time()
     checks = {f"{h:g}": rows_json(tn.gradient_check(f_train, theta0, names, step=h))
               for h in a.fd_steps}
@@ -142,14 +138,8 @@ def run_mjx(a, robot, params, base, train, held):
     res = tn.tune(f_train, theta0, steps=a.mjx_tune_steps, learning_rate=a.lr)
     t_tune = time.time() - t0
 
-    cfg = RolloutConfig(duration=a.eval_duration, settle=a.eval_settle, log_qpos=False)
-    sc = make_scenario(held.v_cmd.shape[0], np.asarray(held.v_cmd), qpos0=held.qpos0,
-                       qvel0=held.qvel0)
-
     def metrics_of(theta):
-        p = tn.controller_params(theta, base)
-        fn = make_rollout(sim, task.gait, task.source_of(theta), p, cfg)
-        return {k: np.asarray(v).tolist() for k, v in metrics(fn(sc)).items()}
+        return held_out_metrics(sim, task, theta, held, a, hz)
 
     return {
         "task": {"gait": a.gait, "horizon_s": a.mjx_horizon, "settle_s": a.mjx_settle,
@@ -219,13 +209,14 @@ def main(argv=None):
         plot(a.out, json.loads((a.out / "differentiable.json").read_text()))
         return
     robot = solo12_constants()
-    ckpt = a.checkpoint or ASSETS / a.gait
+    ckpt = a.checkpoint or committed_checkpoint(a.gait)
     a.checkpoint = str(ckpt)
     params = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), load_checkpoint(ckpt).params)
-    from vnqp.sim.wholebody import WholeBodyParams
-
-    base = WholeBodyParams(qp=ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia),
-                                            r=a.r))
+    problem = load_checkpoint(ckpt).problem
+    gait = get_gait(a.gait, cycle=problem["cycle"])
+    with jax.enable_x64(True):
+        base = controller_params(ControllerConfig(command_accel=0.0), gait, OCPConfig(r=a.r),
+                                 robot)
     v_tr, dv_tr = commands(a.train_robots, a.seed, a.vmax)
     v_ho, dv_ho = commands(a.held_robots, a.seed + 1000, a.vmax)
     results = {"settings": vars(a) | {"out": str(a.out)},
@@ -237,15 +228,20 @@ def main(argv=None):
     t0 = time.time()
     a.out.mkdir(parents=True, exist_ok=True)
     if not a.skip_centroidal:
-        results["centroidal"] = run_centroidal(a, robot, params, base,
-                                               centroidal_batch(v_tr, dv_tr, robot),
-                                               centroidal_batch(v_ho, dv_ho, robot))
+        plant = CentroidalPlant(robot)
+        results["centroidal"] = run_centroidal(a, robot, params, base, plant,
+                                               centroidal_batch(plant, v_tr, dv_tr, robot),
+                                               centroidal_batch(plant, v_ho, dv_ho, robot))
         print("centroidal done", time.time() - t0, flush=True)
         (a.out / "differentiable.json").write_text(json.dumps(results, indent=1))
     if not a.skip_mjx:
         n = a.mjx_train_robots
-        results["mjx"] = run_mjx(a, robot, params, base, mjx_batch(v_tr[:n], dv_tr[:n], robot),
-                                 mjx_batch(v_ho, dv_ho, robot))
+        from vnqp.sim.mjx_plant import load_mjx_model
+
+        sim = load_mjx_model()
+        results["mjx"] = run_mjx(a, robot, params, base, sim,
+                                 mjx_batch(sim, v_tr[:n], dv_tr[:n], robot),
+                                 mjx_batch(sim, v_ho, dv_ho, robot))
         print("mjx done", time.time() - t0, flush=True)
     results["seconds"] = time.time() - t0
     (a.out / "differentiable.json").write_text(json.dumps(results, indent=1))

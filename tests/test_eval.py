@@ -14,14 +14,29 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from vnqp.apps import evaluate
+from vnqp.apps import checkpoints, evaluate
 from vnqp.apps.cli import CONF_DIR, to_config
 from vnqp.apps.config import Config, EvalConfig
 from vnqp.data import Problem
 from vnqp.gait import trot
-from vnqp.qp import ForceQPParams, QPStatus
+from vnqp.ocp import OCPConfig
+from vnqp.qp import QPStatus
 from vnqp.robot import solo12_constants
-from vnqp.sim import rollout, tracking_metrics, valuenet_source
+from vnqp.sim import (
+    CentroidalPlant,
+    ControllerConfig,
+    RolloutConfig,
+    SourceInput,
+    ValueSource,
+    controller_params,
+    finalize,
+    held,
+    make_scenario,
+    rollout,
+    tabulate,
+    valuenet_source,
+)
+from vnqp.sim.scenario import command_at, push_at, scenario_from_config
 from vnqp.valuenet import CheckpointMismatchError, TrainConfig, ValueNetConfig, train
 from vnqp.valuenet.testing import synthetic_dataset
 
@@ -100,22 +115,19 @@ def test_valuenet_source_needs_a_checkpoint(tmp_path):
 
 
 def _reference(params, steps):
-    """Direct vnqp.sim.rollout of each command with the ValueNet source (centroidal)."""
-    gait, shoulders = trot(), jnp.asarray(ROBOT.nominal_feet)
-    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004,
-                       fz_max=30.0, r=1e-3)
-    x0 = jnp.zeros(12).at[2].set(0.21)
-
-    def one(v):
-        log = rollout(gait, x0, v, valuenet_source(params), qp, shoulders=shoulders,
-                      mass=ROBOT.mass, inertia=ROBOT.inertia, steps=steps, control_dt=0.002,
-                      command_accel=EvalConfig().command_accel)
-        return log, tracking_metrics(log, v, 0.002, settle=0.1)
-
-    return jax.tree.map(np.asarray, jax.jit(jax.vmap(one))(jnp.asarray(CMDS)))
+    """The centroidal closed loop built by hand from the stages (not through the app)."""
+    plant = CentroidalPlant(ROBOT)
+    ctrl = controller_params(ControllerConfig(command_accel=EvalConfig().command_accel),
+                             trot(), OCPConfig(), ROBOT)
+    sc = make_scenario(plant, 2, jnp.asarray(CMDS))
+    res = jax.jit(lambda s: rollout(plant, ctrl, valuenet_source(params), s,
+                                    RolloutConfig(steps=steps, settle=0.1)))(sc)
+    return jax.tree.map(np.asarray, res.log), finalize(res.acc)
 
 
 def test_vnqp_eval_writes_metrics_equal_to_a_direct_rollout(ckpt, tmp_path):
+    """The app's wiring (config → plant, controller, source, scenario) against the stages
+    assembled by hand; the summary metrics against values recomputed from the full log."""
     path, params = ckpt
     out = tmp_path / "run"
     cmd = [sys.executable, "-c", "from vnqp.apps.cli import evaluate; evaluate()",
@@ -132,20 +144,23 @@ def test_vnqp_eval_writes_metrics_equal_to_a_direct_rollout(ckpt, tmp_path):
     assert m["steps"] == 100 and len(m["robots"]) == 2
 
     log, ref = _reference(params, 100)
-    f = log.forces.reshape(2, 100, 4, 3)
     for i, r in enumerate(m["robots"]):
         assert r["v_cmd"] == CMDS[i]
         # float32 rollouts of the same program: agreement to float32 rounding.
         np.testing.assert_allclose(r["velocity_rmse"], ref["velocity_rmse"][i], rtol=1e-4)
-        np.testing.assert_allclose(r["height_min"], ref["height_min"][i], rtol=1e-5)
-        np.testing.assert_allclose(r["height_max"], ref["height_max"][i], rtol=1e-5)
+        np.testing.assert_allclose(r["height_min"], log.x[i, :, 2].min(), rtol=1e-5)
+        np.testing.assert_allclose(r["height_max"], log.x[i, :, 2].max(), rtol=1e-5)
         assert r["fell"] == bool(ref["fell"][i])
-        min_fz = f[i][..., 2][log.contact[i]].min()
+        min_fz = log.forces[i][..., 2][log.contact[i]].min()
         np.testing.assert_allclose(r["min_fz"], min_fz, rtol=1e-4, atol=1e-4)
         assert r["qp_failures"] == int((~np.asarray(QPStatus.accurate(log.qp_status[i]))).sum())
-        dF = np.linalg.norm(np.diff(log.forces[i], axis=0), axis=-1).mean()
+        dF = np.linalg.norm(np.diff(log.forces[i].reshape(100, 12), axis=0), axis=-1).mean()
         np.testing.assert_allclose(r["mean_force_change"], dF, rtol=1e-4)
-        assert r["slip"] is None and r["torque_saturation"] is None  # centroidal
+        after = np.arange(100) * 0.002 >= 0.1
+        e = log.x[i, after, 6:8] - np.asarray(CMDS[i])
+        np.testing.assert_allclose(r["velocity_rmse"], np.sqrt(np.mean(np.sum(e**2, -1))),
+                                   rtol=1e-4)
+        assert r["slip"] == 0.0 and r["torque_saturation"] == 0.0  # centroidal: no legs
     a = m["aggregate"]
     assert a["falls"] == int(ref["fell"].sum())
     np.testing.assert_allclose(a["velocity_rmse_mean"], ref["velocity_rmse"].mean(), rtol=1e-4)
@@ -155,22 +170,22 @@ def test_wrong_gait_or_feature_layout_is_rejected(tmp_path):
     bound = tmp_path / "bound"
     _checkpoint(bound, gait="bound", cycle=0.2)
     cfg = to_config(_compose([f"eval.checkpoint={bound}", *TINY]))
-    with pytest.raises(evaluate.EvalSetupError, match=r"another gait.*gait_name: checkpoint "
+    with pytest.raises(checkpoints.EvalSetupError, match=r"another gait.*gait_name: checkpoint "
                        r"'bound', config 'trot'.*select gait=bound"):
-        evaluate.load_valuenet(cfg)
+        checkpoints.load_valuenet(cfg)
     cfg = to_config(_compose([f"eval.checkpoint={bound}", "gait=bound", *TINY]))
-    ck, info = evaluate.load_valuenet(cfg)
+    ck, info = checkpoints.load_valuenet(cfg)
     assert info["problem"]["gait_name"] == "bound" and info["problem_from"] == "checkpoint"
 
     other = tmp_path / "f20"
     _checkpoint(other, feature_dim=20)
     cfg = to_config(_compose([f"eval.checkpoint={other}", *TINY]))
     with pytest.raises(CheckpointMismatchError, match="feature_dim: checkpoint 20, expected 32"):
-        evaluate.load_valuenet(cfg)
+        checkpoints.load_valuenet(cfg)
 
     cfg.eval.checkpoint = str(tmp_path / "missing")  # vanished after validation
-    with pytest.raises(evaluate.EvalSetupError, match="missing"):
-        evaluate.load_valuenet(cfg)
+    with pytest.raises(checkpoints.EvalSetupError, match="missing"):
+        checkpoints.load_valuenet(cfg)
 
 
 def test_checkpoint_without_gait_uses_the_dataset_beside_it(tmp_path, ckpt):
@@ -186,16 +201,16 @@ def test_checkpoint_without_gait_uses_the_dataset_beside_it(tmp_path, ckpt):
     train(TrainConfig(model=ValueNetConfig(width=8, depth=1), epochs=1, batch_size=32,
                       log_every=0, ckpt_dir=str(run / "checkpoints")), data)
     cfg = to_config(_compose([f"eval.checkpoint={run / 'checkpoints'}", *TINY]))
-    with pytest.raises(evaluate.EvalSetupError, match="records no gait"):
-        evaluate.load_valuenet(cfg)
+    with pytest.raises(checkpoints.EvalSetupError, match="records no gait"):
+        checkpoints.load_valuenet(cfg)
     cfg.eval.require_gait = False
-    _, info = evaluate.load_valuenet(cfg)
+    _, info = checkpoints.load_valuenet(cfg)
     assert info["problem"] is None and "records no gait" in info["warnings"][0]
     cfg.eval.require_gait = True
     (run / "dataset").mkdir()
     (run / "dataset" / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(evaluate.EvalSetupError, match="gait_name: checkpoint 'pace'"):
-        evaluate.load_valuenet(cfg)
+    with pytest.raises(checkpoints.EvalSetupError, match="gait_name: checkpoint 'pace'"):
+        checkpoints.load_valuenet(cfg)
 
 
 # ----------------------------------------------------------------------------- scenario
@@ -204,16 +219,17 @@ def test_checkpoint_without_gait_uses_the_dataset_beside_it(tmp_path, ckpt):
 def test_schedules_and_pushes_against_closed_forms():
     t = jnp.asarray([0.0, 1.0, 2.5])
     c = jnp.asarray([[0.1, 0.0], [0.3, 0.0], [0.0, 0.2]])
-    got = [evaluate.command_at(t, c, s).tolist() for s in (0.0, 0.999, 1.0, 2.0, 9.0)]
+    got = [command_at(t, c, s).tolist() for s in (0.0, 0.999, 1.0, 2.0, 9.0)]
     assert np.allclose(got, [[0.1, 0], [0.1, 0], [0.3, 0], [0.3, 0], [0, 0.2]])
     start, end = jnp.asarray([0.5, 0.55]), jnp.asarray([0.6, 0.7])
     force = jnp.asarray([[1.0, 0, 0], [0, 2.0, 0]])
-    assert np.allclose(evaluate.push_at(start, end, force, 0.4), 0)
-    assert np.allclose(evaluate.push_at(start, end, force, 0.58), [1, 2, 0])
-    assert np.allclose(evaluate.push_at(start, end, force, 0.65), [0, 2, 0])
+    assert np.allclose(push_at(start, end, force, 0.4), 0)
+    assert np.allclose(push_at(start, end, force, 0.58), [1, 2, 0])
+    assert np.allclose(push_at(start, end, force, 0.65), [0, 2, 0])
+    assert np.allclose(push_at(start, end, force, 0.5 - 1e-4, eps=1e-3), [1, 0, 0])
     ev = EvalConfig(num_robots=3, pushes=[dict_push(0.5, 0.1, [4.0, 0, 0], [2])])
-    sc = evaluate.build_scenario(ev, 0.21)
-    assert np.allclose(sc.push_force[:, 0, 0], [0, 0, 4.0]) and sc.x0.shape == (3, 12)
+    sc = scenario_from_config(ev, CentroidalPlant(ROBOT))
+    assert np.allclose(sc.push_force[:, 0, 0], [0, 0, 4.0]) and sc.start.shape == (3, 12)
 
 
 def dict_push(time, duration, force, robots):
@@ -227,56 +243,57 @@ def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
     pushed, robot 1 starts with a NaN velocity, robot 2 is left alone. With a value source
     that asks for no force (g = 0, tiny H, large r), a push of force F for k steps changes
     the CoM velocity by k·dt·F/m; the held source runs every 4th step only (a real branch
-    under vmap, not a select); the NaN robot is flagged, its QP reports non-finite input
-    every step, and the others stay finite."""
+    under vmap, not a select); the NaN robot is flagged failed (and fallen) from the start
+    and the others stay finite."""
     calls = []
 
-    def zero_source(x, phi, cs):
+    def zero(x, phi, ctx: SourceInput):
         jax.debug.callback(lambda: calls.append(1))
-        return jnp.zeros(6), jnp.eye(6) * 1e-3, cs.aux
+        return jnp.zeros(6), jnp.eye(6) * 1e-3, ctx.aux
 
+    source = held(ValueSource(zero, lambda aux, dtype: jnp.zeros((), dtype)), 4)
     ev = EvalConfig(seconds=0.02, settle=0.0, control_hz=500, value_divisor=4,
                     commands=[[0.0, 0.0]], num_robots=3,
                     pushes=[dict_push(0.004, 0.004, [5.0, 0.0, 0.0], [0])])
-    sc = evaluate.build_scenario(ev, 0.21)
-    sc = sc._replace(x0=sc.x0.at[1, 7].set(jnp.nan))
-    spec = evaluate.LoopSpec(trot(), ev.steps(), 0.002, 4, 0)
-    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), r=1e3)
+    plant = CentroidalPlant(ROBOT)
+    sc = scenario_from_config(ev, plant)
+    sc = sc._replace(start=sc.start.at[1, 7].set(jnp.nan))
+    ctrl = controller_params(ControllerConfig(command_accel=0.0), trot(),
+                             OCPConfig(r=1e3), ROBOT)
     traces = []
 
     @jax.jit
     def loop(sc):
         traces.append(1)
-        return evaluate.simulate_centroidal(spec, sc, zero_source, qp, None,
-                                            shoulders=ROBOT.nominal_feet, mass=ROBOT.mass,
-                                            inertia=ROBOT.inertia)
+        return rollout(plant, ctrl, source, sc, RolloutConfig(steps=ev.steps(), settle=0.0))
 
-    log = jax.tree.map(np.asarray, loop(sc))
+    res = jax.tree.map(np.asarray, loop(sc))
     jax.effects_barrier()
     # Another push force and command: runtime arrays of the same compiled loop.
     calls.clear()
-    log2 = jax.tree.map(np.asarray, loop(sc._replace(push_force=2 * sc.push_force,
-                                                        cmd=sc.cmd + 0.1)))
+    res2 = jax.tree.map(np.asarray, loop(sc._replace(push_force=2 * sc.push_force,
+                                                      cmd=sc.cmd + 0.1)))
     jax.effects_barrier()
+    log, log2 = res.log, res2.log
     assert len(traces) == 1
     np.testing.assert_allclose(log2.x[0, -1, 6], 2 * log.x[0, -1, 6], rtol=1e-4)
     np.testing.assert_allclose(log2.v_cmd[:, -1], 0.1, rtol=1e-6)
     # Steps 0, 4, 8 (the callback takes no batched argument: one call per batch); a cond
     # turned into a select under vmap would run the source at all 10 steps.
     assert len(calls) == 3
-    vx = log.x[:, :, 6]
-    dv = 0.002 * 5.0 / ROBOT.mass  # one step of the push
-    np.testing.assert_allclose(vx[0, :2], 0.0, atol=1e-7)
-    np.testing.assert_allclose(vx[0, 2], dv, rtol=1e-4)  # steps 2, 3 (t = 0.004, 0.006)
-    np.testing.assert_allclose(vx[0, 3:], 2 * dv, rtol=1e-4)
+    vx = log.x[:, :, 6]  # at the start of each step
+    dv = 0.002 * 5.0 / ROBOT.mass  # one step of the push (steps 2, 3: t = 0.004, 0.006)
+    np.testing.assert_allclose(vx[0, :3], 0.0, atol=1e-7)
+    np.testing.assert_allclose(vx[0, 3], dv, rtol=1e-4)
+    np.testing.assert_allclose(vx[0, 4:], 2 * dv, rtol=1e-4)
     np.testing.assert_allclose(vx[2], 0.0, atol=1e-7)
 
-    m = evaluate.compute_metrics(jax.tree.map(jnp.asarray, log), 0.002, 0.0)
-    assert m["nonfinite"].tolist() == [False, True, False] and bool(m["fell"][1])
-    assert m["qp_failures"].tolist() == [0, ev.steps(), 0]
-    assert np.isfinite(log.x[[0, 2]]).all()
-    rows, agg = evaluate.tabulate(m, ev, ev.steps())
-    assert agg["nonfinite"] == 1 and rows[1]["velocity_rmse"] is None
+    m = finalize(res.acc)
+    assert m["failed"].tolist() == [False, True, False] and bool(m["fell"][1])
+    assert m["qp_failures"].tolist() == [0, 0, 0]
+    assert np.isfinite(log.x).all()
+    rows, agg = tabulate(m, sc.cmd_time, sc.cmd, ev.steps())
+    assert agg["nonfinite"] == 1 and rows[1]["failed"]
     np.testing.assert_allclose(agg["velocity_rmse_mean"],
                                np.mean(np.asarray(m["velocity_rmse"])[[0, 2]]), rtol=1e-6)
 
@@ -284,24 +301,37 @@ def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
 def test_cycle_averaged_velocity_error_closed_form():
     """A velocity that oscillates within each cycle around command + offset: the per-cycle
     RMSE is |offset| (the oscillation averages out over a whole cycle), the plain RMSE is
-    sqrt(offset² + A²/2); a run shorter than settle + one cycle gives NaN."""
+    sqrt(offset² + A²/2); a run shorter than settle + one cycle gives NaN. Fed through the
+    accumulators step by step."""
+    from vnqp.sim.metrics import accumulate, init_accumulators
+
     dt, cycle, T = 0.002, 0.2, 600  # three cycles of 100 steps
     t = np.arange(T) * dt
     off, A = np.array([0.03, -0.04]), 0.2
-    x = np.zeros((1, T, 12))
-    x[0, :, 2] = 0.21
-    x[0, :, 6:8] = 0.3 + off + A * np.sin(2 * np.pi * t / cycle)[:, None] * np.array([1, 0])
+    x = np.zeros((T, 12))
+    x[:, 2] = 0.21
+    x[:, 6:8] = 0.3 + off + A * np.sin(2 * np.pi * t / cycle)[:, None] * np.array([1, 0])
+
+    def run(settle):
+        def one(acc, inp):
+            tk, xk = inp
+            return accumulate(acc, t=tk, x=xk, v_cmd=jnp.full(2, 0.3),
+                              forces=jnp.zeros((4, 3)), contact=jnp.ones(4, bool),
+                              qp_status=jnp.zeros((), jnp.int32),
+                              saturated=jnp.zeros(12, bool), sole_vel=jnp.zeros((4, 3)),
+                              failed=jnp.zeros((), bool), dt=dt, settle=settle,
+                              cycle_steps=int(round(cycle / dt))), None
+
+        acc0 = init_accumulators(jnp.ones(4, bool), jnp.zeros((), bool), jnp.float64)
+        acc = jax.lax.scan(one, acc0, (jnp.asarray(t), jnp.asarray(x)))[0]
+        return finalize(jax.tree.map(lambda a: a[None], acc))
+
     with jax.enable_x64(True):
-        log = evaluate.EvalLog(x=jnp.asarray(x), v_cmd=jnp.full((1, T, 2), 0.3),
-                               forces=jnp.zeros((1, T, 12)),
-                               contact=jnp.ones((1, T, 4), bool),
-                               qp_status=jnp.zeros((1, T), jnp.int32))
-        m = evaluate.compute_metrics(log, dt, 0.2, cycle)
-        short = evaluate.compute_metrics(log, dt, 1.1, cycle)
+        m, short = run(0.2 - dt / 2), run(1.1)
     assert float(m["velocity_rmse_cycle"][0]) == pytest.approx(np.linalg.norm(off), rel=1e-9)
     assert float(m["velocity_rmse"][0]) == pytest.approx(
         np.sqrt(off @ off + A**2 / 2), rel=1e-9)
-    assert np.isnan(np.asarray(short["velocity_rmse_cycle"][0]))
+    assert np.isnan(short["velocity_rmse_cycle"][0])
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -310,8 +340,8 @@ def test_cycle_averaged_velocity_error_closed_form():
 def test_base_pose_from_centroidal_state_puts_the_com_at_c():
     import mujoco
 
+    from vnqp.apps.render import qpos_from_centroidal
     from vnqp.robot import load_model
-    from vnqp.sim.render import qpos_from_centroidal
 
     x = np.zeros((3, 12))
     x[:, :3] = [[0.0, 0.0, 0.21], [0.3, -0.1, 0.2], [0.1, 0.2, 0.25]]
@@ -333,7 +363,7 @@ def test_base_pose_from_centroidal_state_puts_the_com_at_c():
 def test_render_gif(tmp_path):
     from PIL import Image
 
-    from vnqp.sim import render
+    from vnqp.apps import render
 
     gl, why = render.gl_backend()
     if gl is None:
@@ -370,33 +400,6 @@ def test_multirun_over_sources(ckpt, tmp_path):
     assert sorted(m["source"] for m in ms) == ["boxddp", "valuenet"]
     boxddp = next(m for m in ms if m["source"] == "boxddp")
     assert boxddp["aggregate"]["falls"] == 0 and boxddp["aggregate"]["qp_failures"] == 0
-
-
-@pytest.mark.slow
-def test_mjx_eval_equals_a_direct_mjx_rollout(ckpt):
-    """eval.sim=mjx against vnqp.sim.mjx_loop.rollout called directly with the same inputs."""
-    from vnqp.sim import mjx_loop
-    from vnqp.sim.wholebody import WholeBodyParams, load_mjx_model
-
-    path, params = ckpt
-    cfg = to_config(_compose([f"eval.checkpoint={path}", "eval.sim=mjx", "eval.seconds=0.06",
-                              "eval.settle=0.02", "eval.log_every=5", *TINY[2:]]))
-    res = evaluate.evaluate(cfg, params)
-    sim = load_mjx_model()
-    qp = ForceQPParams(mass=ROBOT.mass, inertia=jnp.asarray(ROBOT.inertia), dt=0.004,
-                       fz_max=30.0, r=1e-3)
-    sc = mjx_loop.make_scenario(2, jnp.asarray(CMDS))
-    ref = mjx_loop.metrics(mjx_loop.rollout(
-        sim, trot(), valuenet_source(params),
-        WholeBodyParams(qp=qp, command_accel=EvalConfig().command_accel), sc,
-        mjx_loop.RolloutConfig(duration=0.06, log_every=5, settle=0.02, log_qpos=False)))
-    for k, r in (("velocity_rmse", "velocity_rmse"), ("min_fz", "min_fz_stance"),
-                 ("slip", "slip_distance"), ("torque_saturation", "torque_saturation"),
-                 ("height_min", "height_min")):
-        np.testing.assert_allclose(res.metrics[k], ref[r], rtol=1e-4, atol=1e-6, err_msg=k)
-    assert np.array_equal(res.metrics["fell"], ref["fell"] | ref["failed"])
-    assert res.log.x.shape == (2, 6, 12) and res.log.forces.shape == (2, 6, 12)
-
 
 
 def test_run_directory_of_a_checkpoint_override_is_one_directory():

@@ -13,9 +13,13 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 
-from vnqp.apps import evaluate
+from vnqp.apps import checkpoints, evaluate
 from vnqp.apps import experiments as ex
 from vnqp.apps.cli import CONF_DIR, to_config
+from vnqp.robot import solo12_constants
+from vnqp.sim import CentroidalPlant
+from vnqp.sim.scenario import scenario_from_config
+from vnqp.valuenet.committed import committed_checkpoint
 
 PRESETS = sorted(os.path.splitext(os.path.basename(p))[0]
                  for p in glob.glob(os.path.join(CONF_DIR, "experiment", "*.yaml")))
@@ -66,19 +70,19 @@ def test_preset_and_each_sweep_value_compose(name):
 def test_auto_checkpoint_is_the_gaits_committed_valuenet(gait):
     cfg = to_config(_compose(["experiment=tracking", f"gait={gait}"]))
     assert cfg.eval.checkpoint == "auto"
-    path = evaluate.resolve_checkpoint(cfg)
-    assert os.path.samefile(path, os.path.join(evaluate.ASSET_VALUENETS, gait))
+    path = checkpoints.resolve_checkpoint(cfg)
+    assert os.path.samefile(path, committed_checkpoint(gait))
     cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, checkpoint=path))
-    ckpt, info = evaluate.load_valuenet(cfg)  # raises for a checkpoint of another gait
+    ckpt, info = checkpoints.load_valuenet(cfg)  # raises for a checkpoint of another gait
     assert info["problem"]["gait_name"] == gait
 
 
 def test_auto_checkpoint_without_a_committed_net():
     cfg = to_config(_compose(["experiment=tracking", "gait=pace"]))
-    with pytest.raises(evaluate.EvalSetupError, match="no committed ValueNet"):
-        evaluate.resolve_checkpoint(cfg)
+    with pytest.raises(checkpoints.EvalSetupError, match="no committed ValueNet"):
+        checkpoints.resolve_checkpoint(cfg)
     cfg = to_config(_compose(["experiment=vs_boxddp", "gait=pace", "eval.source=boxddp"]))
-    assert evaluate.resolve_checkpoint(cfg) is None
+    assert checkpoints.resolve_checkpoint(cfg) is None
 
 
 def test_push_grid_scenario():
@@ -88,7 +92,7 @@ def test_push_grid_scenario():
                               "eval.push_grid.time=0.7"]))
     ev = cfg.eval
     assert ev.robots() == 8
-    sc = evaluate.build_scenario(ev, 0.21)
+    sc = scenario_from_config(ev, CentroidalPlant(solo12_constants()))
     f = np.asarray(sc.push_force)[:, -1]
     expect = np.array([[10, 0, 0], [0, 10, 0], [-10, 0, 0], [0, -10, 0],
                        [40, 0, 0], [0, 40, 0], [-40, 0, 0], [0, -40, 0]], float)
