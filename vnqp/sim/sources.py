@@ -88,7 +88,8 @@ def ddp_source(gait: Gait, ocp, shoulders, *, max_iterations: int = 50,
     """Receding-horizon BoxDDP from the current state; its knot-1 (g, Vvv).
 
     ``ocp``: the OCP settings (:class:`vnqp.ocp.OCPConfig`: knot interval, weights, bounds,
-    horizon, Hessian), taken whole. Warm-started from the previous step's controls shifted by
+    horizon, tolerance, Hessian), taken whole; ``max_iterations`` per solve is the source's
+    own budget (a warm-started solve every control step), not ``ocp.max_iterations``. Warm-started from the previous step's controls shifted by
     ``shift`` knots (the control period over the knot interval). Its aux holds those
     controls [horizon, 12]; ``init(us0)`` takes an initial warm start (zeros: cold).
     """
@@ -99,7 +100,8 @@ def ddp_source(gait: Gait, ocp, shoulders, *, max_iterations: int = 50,
     def evaluate(x, phi, ctx):
         plan = plan_from(gait, x, ctx, shoulders, horizon, ocp.dt)
         problem = problem_from_config(plan, ctx.v_cmd, ocp, robot=robot, dtype=x.dtype)
-        sol = solve(problem, x, ctx.aux, max_iterations=max_iterations, hessian=ocp.hessian)
+        sol = solve(problem, x, ctx.aux, max_iterations=max_iterations,
+                    tolerance=ocp.tolerance, hessian=ocp.hessian)
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         warm = jnp.concatenate([sol.us[shift:], jnp.repeat(sol.us[-1:], shift, axis=0)])
         return g, Vvv, warm

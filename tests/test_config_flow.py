@@ -1,0 +1,94 @@
+"""Every field of the OCP config reaches the problems built downstream: the BoxDDP value
+source and the main job's reference loop (both through :func:`vnqp.apps.evaluate.
+make_source`). Change a field: the problem (or the solve's settings) changes with it."""
+
+import dataclasses
+import types
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import vnqp.ocp
+from vnqp.apps import evaluate, pipeline
+from vnqp.apps.config import Config
+from vnqp.ocp import OCPConfig
+from vnqp.robot import solo12_constants
+from vnqp.sim.controller import controller_params
+from vnqp.sim.sources import SourceInput
+
+CHANGED = {"dt": 0.005, "horizon_cycles": 1.5, "q": [0.0, 0.0, 2e4] + [1e2] * 9,
+           "q_final_factor": 5.0, "r": 2e-3, "fz_max": 25.0, "f_xy_max": 15.0,
+           "com_height": 0.22, "max_iterations": 7, "tolerance": 1e-6, "hessian": "full"}
+
+
+def test_the_changed_values_cover_every_field():
+    assert set(CHANGED) == {f.name for f in dataclasses.fields(OCPConfig)}
+
+
+def _capture(monkeypatch, cfg: Config):
+    """The problems and solve settings of the reference source's warm start and of its first
+    receding-horizon solve at the standing state."""
+    seen = []
+
+    def solve(problem, x0, us_init=None, **kw):  # records; a solution of the right shapes
+        seen.append((problem, kw))
+        T = problem.foot_pos.shape[0]
+        return types.SimpleNamespace(us=jnp.zeros((T, 12)), xs=jnp.zeros((T + 1, 12)),
+                                     Vx=jnp.zeros((T + 1, 12)),
+                                     Vxx=jnp.broadcast_to(jnp.eye(12), (T + 1, 12, 12)))
+
+    monkeypatch.setattr(vnqp.ocp, "solve", solve)
+    cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, source="boxddp"))
+    ctrl = controller_params(evaluate.controller_config(cfg), cfg.gait_model(), cfg.ocp,
+                             solo12_constants())
+    source, warm = evaluate.make_source(cfg, None, ctrl)
+    v = jnp.array([0.3, 0.0])
+    us0 = warm(v)
+    x = jnp.zeros(12).at[2].set(0.21)
+    feet = jnp.asarray(solo12_constants().nominal_feet).at[:, 2].set(0.0)
+    ctx = SourceInput(jnp.zeros(()), jnp.zeros(3), feet, jnp.ones(4, bool), v,
+                      jnp.zeros((), jnp.int32), source.init(us0, jnp.float32))
+    source.evaluate(x, jnp.zeros(32), ctx)
+    return seen
+
+
+@pytest.mark.parametrize("field", sorted(CHANGED))
+def test_every_ocp_field_reaches_the_boxddp_source_and_its_warm_start(field, monkeypatch):
+    base = _capture(monkeypatch, Config())
+    cfg = Config(ocp=dataclasses.replace(OCPConfig(), **{field: CHANGED[field]}))
+    got = _capture(monkeypatch, cfg)
+    assert len(base) == len(got) == 2  # the warm start, then one receding-horizon solve
+
+    def differs(a, b):
+        (pa, ka), (pb, kb) = a, b
+        if field in ("max_iterations", "tolerance", "hessian"):
+            return ka.get(field) != kb.get(field)
+        return any(np.shape(u) != np.shape(w) or not np.allclose(u, w)
+                   for u, w in zip(pa, pb, strict=True))
+
+    which = [differs(a, b) for a, b in zip(base, got, strict=True)]
+    if field == "max_iterations":  # the source's own per-step budget is eval.ddp_iterations
+        assert which == [True, False]
+    else:
+        assert all(which), (field, which)
+
+
+def test_the_main_jobs_reference_loop_passes_the_config_whole(monkeypatch):
+    """``pipeline.closed_loop_eval`` runs its BoxDDP reference through ``evaluate.evaluate``
+    with the run's OCP settings unchanged."""
+    calls = []
+
+    def fake(cfg, params=None):
+        calls.append(cfg)
+        n = len(cfg.eval.commands)
+        m = {k: np.zeros(n) for k in ("velocity_rmse", "height_min", "height_max")}
+        m["fell"] = np.zeros(n, bool)
+        return evaluate.EvalResult(m, None, None)
+
+    monkeypatch.setattr(evaluate, "evaluate", fake)
+    ocp = dataclasses.replace(OCPConfig(), **{k: v for k, v in CHANGED.items()})
+    pipeline.closed_loop_eval(Config(ocp=ocp, eval_seconds=0.0, eval_exact_seconds=0.2), None)
+    (cfg,) = calls
+    assert cfg.eval.source == "boxddp" and cfg.ocp == ocp
+    assert cfg.eval.control_hz == pytest.approx(1.0 / ocp.dt)  # one knot per control step
