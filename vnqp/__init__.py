@@ -23,3 +23,12 @@ _EXTRA = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=10
 if not os.environ.get("VNQP_KEEP_XLA_FLAGS") and "xla_backend_extra_options" not in \
         os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _EXTRA).strip()
+
+
+def __getattr__(name):
+    """Lazy top-level exports (``import vnqp`` stays light): ``vnqp.Controller``."""
+    if name == "Controller":
+        from vnqp.sim.public import Controller
+
+        return Controller
+    raise AttributeError(f"module 'vnqp' has no attribute {name!r}")

@@ -1,0 +1,362 @@
+"""The public ValueNetQP controller for any plant: a MuJoCo model's ``qpos, qvel`` in, its
+``ctrl`` out::
+
+    ctrl = Controller.load("trot")                        # or plant=mj_model, checkpoint=DIR
+    state = ctrl.init(qpos, qvel, v_cmd)
+    state, u, info = ctrl.step(state, qpos, qvel, v_cmd)  # every ctrl.dt; d.ctrl[:] = u
+
+One control step (one jitted call, :meth:`Controller.step_fn`)::
+
+    plant qpos [nq], qvel [nv]
+      → vnqp layout (:class:`PlantLayout`): q [19] = (base position, base quaternion wxyz,
+        12 joint angles in JOINT_NAMES order), v [18] = (base linear velocity, world;
+        base angular velocity, base frame: MuJoCo's free joint; 12 joint rates)
+      → vnqp's own Solo12 MJX model at (q, v): kinematics, CoM positions and velocities,
+        bias forces ``qfrc_bias = RNE(q, v, q̈ = 0)`` (gravity + Coriolis, computed here at
+        this state: the plant's own data is not used)
+      → :func:`vnqp.sim.mjx_plant.estimate` → :func:`vnqp.sim.controller.step`
+      → τ [12] → u [nu] = τ[joint of actuator a] / (gear_a · gain_a).
+
+The plant must be Solo12 (the controller's model supplies kinematics and inertia, the robot
+constants the foot radius): its base body frame the one of vnqp's ``base_link``, its leg
+joints vnqp's axes and zeros. Only names and orders may differ; they are matched by name
+(:func:`plant_layout`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from vnqp.robot import JOINT_NAMES, load_model, solo12_constants
+from vnqp.sim import controller as ctl
+from vnqp.sim.controller import ControllerConfig, ControllerParams, ControllerState
+from vnqp.sim.sources import ValueSource
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets" / "valuenet"
+
+
+# ----------------------------------------------------------------------------- plant layout
+
+
+class PlantLayout(NamedTuple):
+    """Where vnqp's quantities sit in a plant's vectors (numpy; static).
+
+    Attributes:
+      qpos_index: [19] plant qpos addresses of (base pos [3], quat wxyz [4], 12 joints in
+        :data:`vnqp.robot.JOINT_NAMES` order).
+      qvel_index: [18] plant qvel addresses of (base lin. vel. [3], ang. vel. [3], 12 joints).
+      act_joint: [nu] for each plant actuator, the index in JOINT_NAMES of the joint it
+        drives (0 for an actuator on no leg joint; its scale is 0).
+      act_scale: [nu] ctrl per N m of joint torque, 1 / (gear · gain) (0: not a leg actuator).
+      qpos0: [nq] the plant's reference qpos (``model.qpos0``), the base of
+        :meth:`to_plant_qpos`.
+      nq, nv, nu: the plant's sizes. base_joint: the free joint's name.
+    """
+
+    qpos_index: np.ndarray
+    qvel_index: np.ndarray
+    act_joint: np.ndarray
+    act_scale: np.ndarray
+    qpos0: np.ndarray
+    nq: int
+    nv: int
+    nu: int
+    base_joint: str
+
+    def to_plant_qpos(self, q) -> np.ndarray:
+        """[nq] plant qpos holding vnqp-layout ``q`` [19] (other entries: ``qpos0``)."""
+        out = np.array(self.qpos0, np.float64)
+        out[self.qpos_index] = np.asarray(q, np.float64)
+        return out
+
+
+def _name(model, obj, i) -> str:
+    return mujoco.mj_id2name(model, obj, i) or f"<unnamed #{i}>"
+
+
+def _free_joint(model: mujoco.MjModel, leg_joint: int) -> int:
+    """The base: the plant's free joint (the one on the leg joints' ancestry if several)."""
+    free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    if not free:
+        raise ValueError("plant has no free joint (the floating base); joints: "
+                         f"{[_name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]}")
+    if len(free) == 1:
+        return free[0]
+    ancestors, b = set(), int(model.jnt_bodyid[leg_joint])
+    while b > 0:
+        ancestors.add(b)
+        b = int(model.body_parentid[b])
+    on_chain = [j for j in free if int(model.jnt_bodyid[j]) in ancestors]
+    if len(on_chain) != 1:
+        raise ValueError(f"plant has {len(free)} free joints "
+                         f"{[_name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in free]} and "
+                         f"{len(on_chain)} of them carry the legs; expected exactly one")
+    return on_chain[0]
+
+
+def _torque_scale(model: mujoco.MjModel, a: int, joint: str) -> float:
+    """ctrl per N m of actuator ``a`` (on ``joint``): 1 / (gear · gainprm[0]); ValueError
+    unless the actuator's force is ``gear · gain · ctrl`` (a motor: no dynamics, fixed gain,
+    no bias)."""
+    name = _name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+    dyn, gain, bias = (int(model.actuator_dyntype[a]), int(model.actuator_gaintype[a]),
+                       int(model.actuator_biastype[a]))
+    biasprm = np.asarray(model.actuator_biasprm[a])
+    gear, k = float(model.actuator_gear[a, 0]), float(model.actuator_gainprm[a, 0])
+    torque_like = (dyn == mujoco.mjtDyn.mjDYN_NONE and gain == mujoco.mjtGain.mjGAIN_FIXED
+                   and (bias == mujoco.mjtBias.mjBIAS_NONE
+                        or (bias == mujoco.mjtBias.mjBIAS_AFFINE and not biasprm.any())))
+    if not torque_like:
+        raise ValueError(
+            f"actuator {name!r} on joint {joint!r} is not a torque actuator (dyntype "
+            f"{mujoco.mjtDyn(dyn).name}, gaintype {mujoco.mjtGain(gain).name}, biastype "
+            f"{mujoco.mjtBias(bias).name}, biasprm {biasprm[:3].tolist()}): the controller "
+            "outputs joint torques; use a <motor> or a gain-only <general> actuator")
+    if gear * k == 0.0:
+        raise ValueError(f"actuator {name!r} on joint {joint!r} has gear {gear} and gain {k}: "
+                         "it applies no torque")
+    return 1.0 / (gear * k)
+
+
+def plant_layout(model: mujoco.MjModel | None = None) -> PlantLayout:
+    """The name map between a plant (a ``mujoco.MjModel``; None: vnqp's committed Solo12)
+    and vnqp's layout.
+
+    Rules: every name in :data:`vnqp.robot.JOINT_NAMES` must be a hinge joint of the plant
+    (its qpos / qvel addresses from ``jnt_qposadr`` / ``jnt_dofadr``); the base is the
+    plant's free joint (found by type; with several, the one carrying the legs); each leg
+    joint is driven by exactly one actuator, found through ``actuator_trnid`` (joint
+    transmission), of force ``gear · gainprm[0] · ctrl`` (a ``<motor>``, or a ``<general>``
+    with fixed gain, no dynamics, no or zero bias), so ``ctrl = τ / (gear · gainprm[0])``.
+    Actuators on other joints get ctrl 0. Anything else raises ValueError naming it.
+    """
+    model = load_model() if model is None else model
+    J = mujoco.mjtObj.mjOBJ_JOINT
+    joints = {_name(model, J, j): j for j in range(model.njnt)}
+    ids = []
+    for n in JOINT_NAMES:
+        if n not in joints:
+            raise ValueError(f"plant has no joint named {n!r}; joints: {list(joints)}")
+        j = joints[n]
+        if model.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+            raise ValueError(f"plant joint {n!r} is a {mujoco.mjtJoint(model.jnt_type[j]).name}"
+                             ", expected a hinge")
+        ids.append(j)
+    base = _free_joint(model, ids[0])
+    qa, da = int(model.jnt_qposadr[base]), int(model.jnt_dofadr[base])
+    qpos_index = np.concatenate([np.arange(qa, qa + 7), model.jnt_qposadr[ids]]).astype(np.int32)
+    qvel_index = np.concatenate([np.arange(da, da + 6), model.jnt_dofadr[ids]]).astype(np.int32)
+
+    act_joint = np.zeros(model.nu, np.int32)
+    act_scale = np.zeros(model.nu, np.float64)
+    leg = {j: i for i, j in enumerate(ids)}
+    driven: dict[int, list[int]] = {i: [] for i in range(12)}
+    for a in range(model.nu):
+        if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+            continue
+        i = leg.get(int(model.actuator_trnid[a, 0]))
+        if i is None:
+            continue
+        driven[i].append(a)
+        act_joint[a] = i
+        act_scale[a] = _torque_scale(model, a, JOINT_NAMES[i])
+    A = mujoco.mjtObj.mjOBJ_ACTUATOR
+    for i, acts in driven.items():
+        if not acts:
+            raise ValueError(f"no actuator drives joint {JOINT_NAMES[i]!r}; actuators: "
+                             f"{[_name(model, A, a) for a in range(model.nu)]}")
+        if len(acts) > 1:
+            raise ValueError(f"joint {JOINT_NAMES[i]!r} is driven by {len(acts)} actuators "
+                             f"{[_name(model, A, a) for a in acts]}; expected one")
+    return PlantLayout(qpos_index, qvel_index, act_joint, act_scale,
+                       np.array(model.qpos0, np.float64), int(model.nq), int(model.nv),
+                       int(model.nu), _name(model, J, base))
+
+
+# ----------------------------------------------------------------------------- controller
+
+
+class State(NamedTuple):
+    """The public controller's state (one robot; batched: ``ctrl`` with a leading axis,
+    ``step`` shared). ctrl: :class:`vnqp.sim.controller.ControllerState`; step: [] int32
+    control steps taken (the value source's hold counter)."""
+
+    ctrl: ControllerState
+    step: jax.Array
+
+
+class Info(NamedTuple):
+    """What one step computed (one robot).
+
+    x [12] the estimate [c, rpy ZYX, ċ, ω world]; contact [4] bool planned stance flags
+    (FL, FR, HL, HR); forces [4, 3] the QP's ground-reaction forces (world, ground on
+    foot) [N]; qp_status [] int32 (:class:`vnqp.qp.QPStatus` bits; 0: solved); tau [12]
+    joint torques in JOINT_NAMES order [N m] (after the ±torque-limit clip); saturated [12]
+    bool (clipped); foot_pos [4, 3] foot centres, foot_des [4, 3] their impedance targets
+    (world) [m]; leg_bias [12] the leg joints' bias forces used (gravity + Coriolis at the
+    given state, JOINT_NAMES order) [N m]; v_follow [2] the command followed (ramped).
+    """
+
+    x: jax.Array
+    contact: jax.Array
+    forces: jax.Array
+    qp_status: jax.Array
+    tau: jax.Array
+    saturated: jax.Array
+    foot_pos: jax.Array
+    foot_des: jax.Array
+    leg_bias: jax.Array
+    v_follow: jax.Array
+
+
+def checkpoint_dir(gait: str) -> Path:
+    """The committed ValueNet of ``gait`` (``vnqp/assets/valuenet/<gait>``)."""
+    path = ASSETS / gait
+    if not path.is_dir():
+        known = sorted(p.name for p in ASSETS.iterdir() if p.is_dir())
+        raise ValueError(f"no committed ValueNet for gait {gait!r}; committed: {known} "
+                         "(pass checkpoint=DIR for another)")
+    return path
+
+
+def problem_settings(problem: dict):
+    """(gait, OCP settings) recorded in a checkpoint's ``problem`` dict."""
+    import dataclasses
+
+    from vnqp.gait import get_gait
+    from vnqp.ocp.config import OCPConfig
+
+    gait = get_gait(problem["gait_name"], cycle=float(problem["cycle"]),
+                    stance_fraction=float(problem["stance_fraction"]))
+    names = {f.name for f in dataclasses.fields(OCPConfig)}
+    ocp = OCPConfig(**{k: v for k, v in problem.items() if k in names})
+    return gait, ocp.validate()
+
+
+class Controller:
+    """ValueNetQP for a plant given as a MuJoCo model (module docstring).
+
+    Holds structure only (parameters, the value source, the internal MJX model, the name
+    map); the state is the :class:`State` pytree passed in and out.
+
+    Attributes:
+      params: :class:`vnqp.sim.controller.ControllerParams`. source: the value source.
+      layout: :class:`PlantLayout`. model: the internal :class:`vnqp.sim.mjx_plant.MJXPlant`.
+      dt: control period [s]; the caller steps the plant ``dt`` between calls.
+      standing_qpos: [nq] vnqp's ``standing`` keyframe in the plant's qpos layout.
+      step_fn, init_fn: the pure functions (jit / vmap them as you like).
+      problem: the checkpoint's recorded gait / OCP settings (None if built by hand).
+    """
+
+    def __init__(self, params: ControllerParams, source: ValueSource,
+                 plant: mujoco.MjModel | None = None, *, problem: dict | None = None):
+        from vnqp.sim.mjx_plant import load_mjx_model
+
+        self.params = params
+        self.source = source
+        self.problem = problem
+        self.layout = plant_layout(plant)
+        self.model = load_mjx_model()  # vnqp's own Solo12: kinematics, inertia, bias forces
+        self.dtype = self.model.mx.body_mass.dtype
+        lay = self.layout
+        self._qpos_index = jnp.asarray(lay.qpos_index)
+        self._qvel_index = jnp.asarray(lay.qvel_index)
+        self._act_joint = jnp.asarray(lay.act_joint)
+        self._act_scale = jnp.asarray(lay.act_scale, self.dtype)
+        self.standing_qpos = lay.to_plant_qpos(solo12_constants().qpos_standing)
+        self.init = jax.jit(self.init_fn)
+        self.step = jax.jit(self.step_fn)
+        batched = State(0, None)
+        self.init_batch = jax.jit(self._init_batch_fn)
+        self.step_batch = jax.jit(jax.vmap(self.step_fn, in_axes=(batched, 0, 0, 0),
+                                           out_axes=(batched, 0, 0)))
+        self.estimate = jax.jit(self.estimate_fn)
+
+    @classmethod
+    def load(cls, gait: str, *, checkpoint: str | Path | None = None,
+             plant: mujoco.MjModel | None = None,
+             config: ControllerConfig | None = None) -> Controller:
+        """The controller of ``gait`` with a ValueNet checkpoint (None: the committed one,
+        ``vnqp/assets/valuenet/<gait>``). The gait and OCP settings come from the
+        checkpoint's recorded ``problem`` (it must record one, for this gait), the
+        controller's from ``config`` (None: ``ControllerConfig()``), the robot from
+        :func:`vnqp.robot.solo12_constants`. ``plant``: the ``mujoco.MjModel`` whose qpos /
+        qvel / ctrl the controller reads and writes (None: vnqp's committed Solo12)."""
+        from vnqp.sim.sources import held, valuenet_source
+        from vnqp.valuenet import load_checkpoint
+
+        path = checkpoint_dir(gait) if checkpoint is None else Path(checkpoint)
+        ckpt = load_checkpoint(str(path))
+        if not ckpt.problem:
+            raise ValueError(f"checkpoint {path} records no problem (gait / OCP settings); "
+                             "build the controller with Controller(params, source, plant)")
+        if ckpt.problem.get("gait_name") != gait:
+            raise ValueError(f"checkpoint {path} is a {ckpt.problem.get('gait_name')!r} "
+                             f"ValueNet, not {gait!r}")
+        cfg = ControllerConfig() if config is None else config
+        g, ocp = problem_settings(ckpt.problem)
+        params = ctl.controller_params(cfg, g, ocp, solo12_constants())
+        source = held(valuenet_source(ckpt.params), cfg.value_divisor)
+        return cls(params, source, plant, problem=dict(ckpt.problem))
+
+    @property
+    def dt(self) -> float:
+        return float(self.params.control_dt)
+
+    # --- pure functions ------------------------------------------------------------------
+
+    def to_vnqp(self, qpos, qvel):
+        """(q [19], v [18]) in vnqp's layout from the plant's qpos [nq], qvel [nv]."""
+        qpos = jnp.asarray(qpos, self.dtype)
+        qvel = jnp.asarray(qvel, self.dtype)
+        return qpos[self._qpos_index], qvel[self._qvel_index]
+
+    def estimate_fn(self, qpos, qvel) -> ctl.Estimate:
+        """The controller's :class:`vnqp.sim.controller.Estimate` at the plant's state
+        (qpos [nq], qvel [nv]), from vnqp's MJX model; ``leg_bias`` = ``qfrc_bias`` of the
+        leg joints (JOINT_NAMES order) at this state."""
+        from mujoco import mjx
+
+        from vnqp.sim.mjx_plant import estimate, refresh
+
+        q, v = self.to_vnqp(qpos, qvel)
+        mx = self.model.mx
+        d = mjx.make_data(mx).replace(qpos=q, qvel=v)
+        d = mjx.rne(mx, refresh(self.model, d))
+        return estimate(self.model, d)
+
+    def to_ctrl(self, tau):
+        """The plant's ctrl [nu] of joint torques ``tau`` [12] (JOINT_NAMES order)."""
+        return tau[self._act_joint] * self._act_scale
+
+    def init_fn(self, qpos, qvel, v_cmd, key=None) -> State:
+        """State at t = 0 from the plant's qpos [nq], qvel [nv] and the command [2] [m/s]
+        (``key``: PRNG key of the controller's estimate noise, unused without noise)."""
+        est = self.estimate_fn(qpos, qvel)
+        key = jax.random.PRNGKey(0) if key is None else key
+        cs = ctl.init(self.params, self.source, est, jnp.asarray(v_cmd, self.dtype), key)
+        return State(cs, jnp.zeros((), jnp.int32))
+
+    def step_fn(self, state: State, qpos, qvel, v_cmd) -> tuple[State, jax.Array, Info]:
+        """One control step: (state, qpos [nq], qvel [nv], v_cmd [2]) → (state, u [nu], info
+        :class:`Info`). ``u`` is the plant's ``ctrl``, to hold for ``dt``."""
+        est = self.estimate_fn(qpos, qvel)
+        cs, out = ctl.step(self.params, self.source, state.ctrl, est,
+                           jnp.asarray(v_cmd, self.dtype), state.step)
+        info = Info(est.x, out.contact, out.forces, out.qp_status, out.tau, out.saturated,
+                    est.foot_pos, out.foot_des, est.leg_bias, out.v_follow)
+        return State(cs, state.step + 1), self.to_ctrl(out.tau), info
+
+    def _init_batch_fn(self, qpos, qvel, v_cmd, key=None) -> State:
+        """Batched :meth:`init_fn`: qpos [B, nq], qvel [B, nv], v_cmd [B, 2] (``key``: one
+        key, split per robot)."""
+        B = qpos.shape[0]
+        key = jax.random.PRNGKey(0) if key is None else key
+        states = jax.vmap(self.init_fn)(qpos, qvel, v_cmd, jax.random.split(key, B))
+        return State(states.ctrl, jnp.zeros((), jnp.int32))
