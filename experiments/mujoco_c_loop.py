@@ -78,11 +78,13 @@ def main(argv=None):
     print(f"controller: {args.gait}, dt {ctrl.dt} s, physics {model.opt.timestep} s, "
           f"built in {time.perf_counter() - t0:.1f} s")
     r = run(ctrl, model, args.seconds, (args.vx, args.vy), settle=args.settle)
-    bad = int(np.sum(np.asarray(r["qp_status"]) != 0))
+    from vnqp.qp import QPStatus
+
+    bad = int(np.sum(~np.asarray(QPStatus.accurate(r["qp_status"]))))
     print(f"{args.seconds} s at v_cmd ({args.vx}, {args.vy}) m/s: velocity RMSE "
           f"{r['velocity_rmse']:.4f} m/s (after {args.settle} s), fell: {r['fell']}"
           + (f" at {r['fall_time']:.3f} s" if r["fell"] else "")
-          + f", QP steps not solved: {bad}, final CoM z {r['x'][-1, 2]:.3f} m, "
+          + f", QP steps not certified: {bad}, final CoM z {r['x'][-1, 2]:.3f} m, "
           f"loop {r['wall_s']:.1f} s wall ({1e6 * r['wall_s'] / len(r['x']):.0f} µs per "
           "control step incl. physics)")
     return r
