@@ -83,9 +83,9 @@ def _name(model, obj, i) -> str:
 def _free_joint(model: mujoco.MjModel, leg_joint: int) -> int:
     """The base: the plant's free joint (the one on the leg joints' ancestry if several)."""
     free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    names = [_name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]
     if not free:
-        raise ValueError("plant has no free joint (the floating base); joints: "
-                         f"{[_name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in range(model.njnt)]}")
+        raise ValueError(f"plant has no free joint (the floating base); joints: {names}")
     if len(free) == 1:
         return free[0]
     ancestors, b = set(), int(model.jnt_bodyid[leg_joint])
@@ -94,8 +94,7 @@ def _free_joint(model: mujoco.MjModel, leg_joint: int) -> int:
         b = int(model.body_parentid[b])
     on_chain = [j for j in free if int(model.jnt_bodyid[j]) in ancestors]
     if len(on_chain) != 1:
-        raise ValueError(f"plant has {len(free)} free joints "
-                         f"{[_name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in free]} and "
+        raise ValueError(f"plant has {len(free)} free joints {[names[j] for j in free]} and "
                          f"{len(on_chain)} of them carry the legs; expected exactly one")
     return on_chain[0]
 
