@@ -24,7 +24,8 @@ def run(ctrl, model: mujoco.MjModel, seconds: float, v_cmd, settle: float = 0.5,
 
     Returns a dict: velocity_rmse [m/s] (|ċ_xy − v_cmd| RMS over control steps from
     ``settle`` on, the estimate at each step's start), fell (bool), fall_time [s] (None),
-    x [T, 12] the estimates, u [T, nu] the ctrl applied, qp_status [T], wall_s (loop only).
+    x [T, 12] the estimates, u [T, nu] the ctrl applied, qp_status [T], first_step_s (the
+    first call, compilation included), wall_s (the other steps, physics included).
     """
     substeps = int(round(ctrl.dt / model.opt.timestep))
     if substeps < 1 or abs(substeps * model.opt.timestep - ctrl.dt) > 1e-9:
@@ -37,9 +38,13 @@ def run(ctrl, model: mujoco.MjModel, seconds: float, v_cmd, settle: float = 0.5,
     state = ctrl.init(d.qpos, d.qvel, v_cmd)
     steps = int(round(seconds / ctrl.dt))
     xs, us, status = [], [], []
-    start = time.perf_counter()
-    for _ in range(steps):
+    start = first = time.perf_counter()
+    for k in range(steps):
         state, u, info = ctrl.step(state, d.qpos, d.qvel, v_cmd)
+        if k == 0:
+            u.block_until_ready()
+            start = time.perf_counter()
+            first = start - first
         d.ctrl[:] = np.asarray(u)
         for _ in range(substeps):
             mujoco.mj_step(model, d)
@@ -55,7 +60,8 @@ def run(ctrl, model: mujoco.MjModel, seconds: float, v_cmd, settle: float = 0.5,
     return {"velocity_rmse": float(np.sqrt(np.mean(np.sum(err[track] ** 2, axis=1)))),
             "fell": bool(down.any()),
             "fall_time": float(t[np.argmax(down)]) if down.any() else None,
-            "x": x, "u": np.asarray(us), "qp_status": np.asarray(status), "wall_s": wall}
+            "x": x, "u": np.asarray(us), "qp_status": np.asarray(status),
+            "first_step_s": first, "wall_s": wall}
 
 
 def main(argv=None):
@@ -85,8 +91,8 @@ def main(argv=None):
           f"{r['velocity_rmse']:.4f} m/s (after {args.settle} s), fell: {r['fell']}"
           + (f" at {r['fall_time']:.3f} s" if r["fell"] else "")
           + f", QP steps not certified: {bad}, final CoM z {r['x'][-1, 2]:.3f} m, "
-          f"loop {r['wall_s']:.1f} s wall ({1e6 * r['wall_s'] / len(r['x']):.0f} µs per "
-          "control step incl. physics)")
+          f"first step {r['first_step_s']:.1f} s (compile), then {r['wall_s']:.1f} s wall "
+          f"({1e6 * r['wall_s'] / (len(r['x']) - 1):.0f} µs per control step incl. physics)")
     return r
 
 
