@@ -78,6 +78,7 @@ def main(argv=None):
     vj = [jnp.asarray(v, dtype) for v in vs]
     jax.block_until_ready((qj, vj))
     cmd_j = jnp.asarray(v_cmd, dtype)
+    ks = [jnp.int32(k) for k in range(T)]
 
     # Per-state inputs of the pieces, from one pass of the loop.
     ests = [ctrl.estimate(qj[k], vj[k]) for k in range(T)]
@@ -88,7 +89,7 @@ def main(argv=None):
         st, _, _ = ctrl.step(st, qs[k], vs[k], v_cmd)
     cs = ctrl.init(qs[0], vs[0], v_cmd).ctrl
     for k in range(T):
-        cs, out = bare(cs, ests[k], cmd_j, jnp.int32(k))
+        cs, out = bare(cs, ests[k], cmd_j, ks[k])
         outs.append(out)
     net = ctrl.source  # valuenet_source (value_divisor 1): evaluate(x, phi, ctx)
     predict = jax.jit(lambda phi: net.evaluate(phi[:12] * 0, phi, _Ctx)[:2])
@@ -96,6 +97,7 @@ def main(argv=None):
                                           o.contact, ctrl.params.qp))
     trivial = jax.jit(lambda q, v: q[:12] + v[:12])
     donated = jax.jit(ctrl.step_fn, donate_argnums=0)
+    no_info = jax.jit(lambda s, q, v, c: ctrl.step_fn(s, q, v, c)[:2])  # output cost
 
     class Loop:
         """One variant: a per-call function of the step index k and its carried state."""
@@ -128,8 +130,13 @@ def main(argv=None):
         u.block_until_ready()
         return s
 
+    def public_no_info(s, k):
+        s, u = no_info(s, qj[k], vj[k], cmd_j)
+        u.block_until_ready()
+        return s
+
     def bare_step(s, k):
-        s, out = bare(s, ests[k], cmd_j, jnp.int32(k))
+        s, out = bare(s, ests[k], cmd_j, ks[k])
         out.tau.block_until_ready()
         return s
 
@@ -141,6 +148,7 @@ def main(argv=None):
         Loop("public_step_numpy_in", public_numpy, init_state),
         Loop("public_step_jax_in", public_jax, init_state),
         Loop("public_step_jax_in_donated", public_donated, init_state),
+        Loop("public_step_jax_in_without_info", public_no_info, init_state),
         Loop("bare_controller_step", bare_step, lambda: init_state().ctrl),
         Loop("estimate_mjx", lambda s, k: ctrl.estimate(qj[k], vj[k]).leg_bias
              .block_until_ready()),
