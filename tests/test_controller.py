@@ -228,7 +228,7 @@ def test_step_bias_on_the_reordered_plant(ctrl_reordered):
 
 @pytest.mark.slow
 def test_float64_bias_and_step():
-    """Under jax_enable_x64 the step runs in float64 and its bias matches MuJoCo C to 1e-9
+    """Under jax_enable_x64 the step runs in float64 and its bias matches MuJoCo C to 1e-12
     (relative); a fresh process, since x64 must be set before JAX creates arrays."""
     code = (
         "import jax; jax.config.update('jax_enable_x64', True)\n"
@@ -245,7 +245,7 @@ def test_float64_bias_and_step():
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
                          text=True, check=True, env={**os.environ, "PYTHONPATH": ROOT})
     err = float(out.stdout.split("ERR")[-1])
-    assert err < 1e-9, err
+    assert err < 1e-12, err
 
 
 # --- the batched entry point ----------------------------------------------------------------

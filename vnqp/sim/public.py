@@ -248,8 +248,15 @@ class Controller:
       params: :class:`vnqp.sim.controller.ControllerParams`. source: the value source.
       layout: :class:`PlantLayout`. model: the internal :class:`vnqp.sim.mjx_plant.MJXPlant`.
       dt: control period [s]; the caller steps the plant ``dt`` between calls.
-      standing_qpos: [nq] vnqp's ``standing`` keyframe in the plant's qpos layout.
-      step_fn, init_fn: the pure functions (jit / vmap them as you like).
+      standing_qpos: [nq] vnqp's ``standing`` keyframe in the plant's qpos layout (read-only).
+      init, step: jitted :meth:`init_fn`, :meth:`step_fn` (one robot).
+      init_batch, step_batch: the same for B robots (qpos [B, nq], qvel [B, nv], v_cmd
+        [B, 2]; u [B, nu], Info fields [B, ...]); the step counter stays shared (unbatched),
+        so a held value source is a real branch.
+      estimate: jitted :meth:`estimate_fn`.
+      step_fn, init_fn: the pure functions (jit / vmap them as you like; under a plain
+        ``jax.vmap(step_fn)`` the counter is batched and a held source's branch becomes a
+        select: the same numbers, both branches computed).
       problem: the checkpoint's recorded gait / OCP settings (None if built by hand).
     """
 
@@ -269,6 +276,7 @@ class Controller:
         self._act_joint = jnp.asarray(lay.act_joint)
         self._act_scale = jnp.asarray(lay.act_scale, self.dtype)
         self.standing_qpos = lay.to_plant_qpos(solo12_constants().qpos_standing)
+        self.standing_qpos.flags.writeable = False
         self.init = jax.jit(self.init_fn)
         self.step = jax.jit(self.step_fn)
         batched = State(0, None)
