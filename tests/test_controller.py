@@ -147,8 +147,11 @@ def test_mujoco_c_matches_the_mjx_rollout(ctrl, c_loop, mjx_loop):
 
 
 def test_step_compiles_once(ctrl, c_loop):
-    """The 2500 steps of the MuJoCo C loop (float64 numpy in) used one compiled program."""
-    assert ctrl.step._cache_size() == 1
+    """The 2500 steps of the MuJoCo C loop (float64 numpy in) and a call with a list qpos
+    and a tuple command use one compiled program."""
+    q = ctrl.standing_qpos
+    ctrl.step(ctrl.init(q, np.zeros(18), V_CMD), list(q), np.zeros(18), V_CMD)
+    assert ctrl.step_jit._cache_size() == 1
 
 
 # --- 2. the name map: legs, actuators reordered, gear 2 -----------------------------------

@@ -181,6 +181,11 @@ def plant_layout(model: mujoco.MjModel | None = None) -> PlantLayout:
 # ----------------------------------------------------------------------------- controller
 
 
+def _arr(a):
+    """Lists and tuples as float64 numpy arrays (a jit signature of their own otherwise)."""
+    return np.asarray(a, np.float64) if isinstance(a, (list, tuple)) else a
+
+
 class State(NamedTuple):
     """The public controller's state (one robot; batched: ``ctrl`` with a leading axis,
     ``step`` shared). ctrl: :class:`vnqp.sim.controller.ControllerState`; step: [] int32
@@ -249,7 +254,8 @@ class Controller:
       layout: :class:`PlantLayout`. model: the internal :class:`vnqp.sim.mjx_plant.MJXPlant`.
       dt: control period [s]; the caller steps the plant ``dt`` between calls.
       standing_qpos: [nq] vnqp's ``standing`` keyframe in the plant's qpos layout (read-only).
-      init, step: jitted :meth:`init_fn`, :meth:`step_fn` (one robot).
+      init, step: :meth:`init_fn`, :meth:`step_fn` jitted (one robot; the compiled functions
+        are ``init_jit``, ``step_jit``).
       init_batch, step_batch: the same for B robots (qpos [B, nq], qvel [B, nv], v_cmd
         [B, 2]; u [B, nu], Info fields [B, ...]); the step counter stays shared (unbatched),
         so a held value source is a real branch.
@@ -277,12 +283,12 @@ class Controller:
         self._act_scale = jnp.asarray(lay.act_scale, self.dtype)
         self.standing_qpos = lay.to_plant_qpos(solo12_constants().qpos_standing)
         self.standing_qpos.flags.writeable = False
-        self.init = jax.jit(self.init_fn)
-        self.step = jax.jit(self.step_fn)
+        self.init_jit = jax.jit(self.init_fn)
+        self.step_jit = jax.jit(self.step_fn)
         batched = State(0, None)
-        self.init_batch = jax.jit(self._init_batch_fn)
-        self.step_batch = jax.jit(jax.vmap(self.step_fn, in_axes=(batched, 0, 0, 0),
-                                           out_axes=(batched, 0, 0)))
+        self.init_batch_jit = jax.jit(self._init_batch_fn)
+        self.step_batch_jit = jax.jit(jax.vmap(self.step_fn, in_axes=(batched, 0, 0, 0),
+                                               out_axes=(batched, 0, 0)))
         self.estimate = jax.jit(self.estimate_fn)
 
     @classmethod
@@ -315,6 +321,24 @@ class Controller:
     @property
     def dt(self) -> float:
         return float(self.params.control_dt)
+
+    # --- jitted entry points (lists / tuples become arrays, so they do not retrace) -------
+
+    def init(self, qpos, qvel, v_cmd, key=None) -> State:
+        """Jitted :meth:`init_fn` (one robot)."""
+        return self.init_jit(_arr(qpos), _arr(qvel), _arr(v_cmd), key)
+
+    def step(self, state: State, qpos, qvel, v_cmd) -> tuple[State, jax.Array, Info]:
+        """Jitted :meth:`step_fn` (one robot): one compiled call per control step."""
+        return self.step_jit(state, _arr(qpos), _arr(qvel), _arr(v_cmd))
+
+    def init_batch(self, qpos, qvel, v_cmd, key=None) -> State:
+        """Jitted batched init: qpos [B, nq], qvel [B, nv], v_cmd [B, 2]."""
+        return self.init_batch_jit(_arr(qpos), _arr(qvel), _arr(v_cmd), key)
+
+    def step_batch(self, state: State, qpos, qvel, v_cmd) -> tuple[State, jax.Array, Info]:
+        """Jitted batched step (:meth:`step_fn` vmapped, the step counter shared)."""
+        return self.step_batch_jit(state, _arr(qpos), _arr(qvel), _arr(v_cmd))
 
     # --- pure functions ------------------------------------------------------------------
 
