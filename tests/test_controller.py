@@ -12,7 +12,6 @@ import importlib.util
 import os
 import subprocess
 import sys
-import warnings
 
 import jax
 import jax.numpy as jnp
@@ -56,19 +55,18 @@ def reordered_model(gear: float = 2.0) -> mujoco.MjModel:
     base = s.body("base_link")
     for leg in ("FL", "FR"):
         s.delete(s.body(f"{leg}_SHOULDER"))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "attaching with an empty prefix": names kept
-        for leg in ("FR", "FL"):
-            src = _spec()
-            for a in list(src.actuators):
-                src.delete(a)
-            base.add_frame().attach_body(src.body(f"{leg}_SHOULDER"), "", "")
-        lim = solo12_constants().torque_limit / gear
-        for j in ORDER:
-            s.add_actuator(name=f"motor_{j}", target=j, trntype=mujoco.mjtTrn.mjTRN_JOINT,
-                           gear=[gear, 0, 0, 0, 0, 0], ctrllimited=True,
-                           ctrlrange=[-lim, lim])
-        return s.compile()
+    for leg in ("FR", "FL"):
+        src = _spec()
+        for a in list(src.actuators):
+            src.delete(a)
+        base.add_frame().attach_body(src.body(f"{leg}_SHOULDER"), "moved_", "")
+    for e in (*s.bodies, *s.joints, *s.geoms, *s.sites):  # the attached names, unprefixed
+        e.name = e.name.removeprefix("moved_")
+    lim = solo12_constants().torque_limit / gear
+    for j in ORDER:
+        s.add_actuator(name=f"motor_{j}", target=j, trntype=mujoco.mjtTrn.mjTRN_JOINT,
+                       gear=[gear, 0, 0, 0, 0, 0], ctrllimited=True, ctrlrange=[-lim, lim])
+    return s.compile()
 
 
 def random_states(n: int, seed: int = 0):
