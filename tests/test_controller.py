@@ -312,9 +312,9 @@ def test_no_free_joint_is_named():
 
 
 def test_wrong_gait_for_checkpoint_is_named():
-    from vnqp.sim.public import checkpoint_dir
+    from vnqp.valuenet.committed import committed_checkpoint
 
     with pytest.raises(ValueError, match=r"is a 'bound' ValueNet, not 'trot'"):
-        Controller.load("trot", checkpoint=checkpoint_dir("bound"))
+        Controller.load("trot", checkpoint=committed_checkpoint("bound"))
     with pytest.raises(ValueError, match=r"no committed ValueNet for gait 'gallop'"):
         Controller.load("gallop")

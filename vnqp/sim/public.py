@@ -38,9 +38,6 @@ from vnqp.sim import controller as ctl
 from vnqp.sim.controller import ControllerConfig, ControllerParams, ControllerState
 from vnqp.sim.sources import ValueSource
 
-ASSETS = Path(__file__).resolve().parent.parent / "assets" / "valuenet"
-
-
 # ----------------------------------------------------------------------------- plant layout
 
 
@@ -219,16 +216,6 @@ class Info(NamedTuple):
     v_follow: jax.Array
 
 
-def checkpoint_dir(gait: str) -> Path:
-    """The committed ValueNet of ``gait`` (``vnqp/assets/valuenet/<gait>``)."""
-    path = ASSETS / gait
-    if not path.is_dir():
-        known = sorted(p.name for p in ASSETS.iterdir() if p.is_dir())
-        raise ValueError(f"no committed ValueNet for gait {gait!r}; committed: {known} "
-                         "(pass checkpoint=DIR for another)")
-    return path
-
-
 def problem_settings(problem: dict):
     """(gait, OCP settings) recorded in a checkpoint's ``problem`` dict."""
     import dataclasses
@@ -303,8 +290,9 @@ class Controller:
         qvel / ctrl the controller reads and writes (None: vnqp's committed Solo12)."""
         from vnqp.sim.sources import held, valuenet_source
         from vnqp.valuenet import load_checkpoint
+        from vnqp.valuenet.committed import committed_checkpoint
 
-        path = checkpoint_dir(gait) if checkpoint is None else Path(checkpoint)
+        path = Path(committed_checkpoint(gait) if checkpoint is None else checkpoint)
         ckpt = load_checkpoint(str(path))
         if not ckpt.problem:
             raise ValueError(f"checkpoint {path} records no problem (gait / OCP settings); "
