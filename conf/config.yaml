@@ -11,10 +11,8 @@ defaults:
   - eval: default
   - experiment: null
 
-seed: 0
-commands: [[0.3, 0.0], [0.6, 0.0], [-0.3, 0.0], [0.0, 0.3]]
-x64: false
-train_data: null
+# Top-level settings (seed, commands, x64, train_data, eval_seconds, ...) and every group's
+# defaults are vnqp.config.Config's; the group files hold presets and comments only.
 
 hydra:
   job:

@@ -16,7 +16,9 @@ import jax
 import numpy as np
 
 from vnqp.benchmarking import environment, write_json
-from vnqp.data import DataConfig, Problem, generate
+from vnqp.data import DataConfig, generate
+from vnqp.gait import GaitConfig
+from vnqp.ocp import OCPConfig
 
 
 def peak_memory() -> int | None:
@@ -39,7 +41,7 @@ def main():
     args = ap.parse_args()
 
     cycle = args.cycle or {"bound": 0.2}.get(args.gait, 0.4)
-    problem = Problem(gait_name=args.gait, cycle=cycle)
+    gait, ocp = GaitConfig(name=args.gait, cycle=cycle), OCPConfig()
     shard = args.shard_long or max(1, min(args.num_long, 256))
     data = DataConfig(num_long=args.num_long, shard_long=shard, batch_short=args.batch_short,
                       x64=not args.float32, hessian=args.hessian, cold_start_probe=64)
@@ -52,11 +54,11 @@ def main():
     # Warm-up run at the same shapes (one shard): compiles everything the timed run uses.
     warm_n = args.warmup_long or shard
     t0 = time.perf_counter()
-    generate(dataclasses.replace(data, num_long=warm_n, seed=99), problem, log=log)
+    generate(dataclasses.replace(data, num_long=warm_n, seed=99), gait, ocp, log=log)
     compile_and_first = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    ds = generate(data, problem, log=log)
+    ds = generate(data, gait, ocp, log=log)
     wall = time.perf_counter() - t0
     m = ds.manifest
     short_seconds = wall - m["long"]["seconds"]

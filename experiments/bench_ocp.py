@@ -19,7 +19,7 @@ import numpy as np
 
 from vnqp.benchmarking import environment, time_call, write_json
 from vnqp.gait import trot
-from vnqp.ocp import gravity_compensation, make_problem, solve
+from vnqp.ocp import OCPConfig, gravity_compensation, make_problem, solve
 
 PAPER_SAMPLES = 313_000
 
@@ -34,7 +34,8 @@ def random_batch(n: int, horizon: int, seed: int):
     v = np.stack([speed * np.cos(ang), speed * np.sin(ang)], -1)
     phase = rng.uniform(0, 1, n)
     x0, v, phase = (jnp.asarray(a, jnp.float32) for a in (x0, v, phase))
-    build = jax.jit(jax.vmap(lambda x, v_, p: make_problem(trot(), x, v_, horizon, phase=p)))
+    build = jax.jit(jax.vmap(lambda x, v_, p: make_problem(trot(), x, v_, OCPConfig(),
+                                                           horizon=horizon, phase=p)))
     return build(x0, v, phase), x0
 
 

@@ -12,9 +12,11 @@ import pytest
 
 from vnqp.data import value_targets
 from vnqp.gait import bound, trot
-from vnqp.ocp import make_problem, solve
+from vnqp.ocp import OCPConfig, make_problem, solve
 from vnqp.qp import ForceQPParams, QPStatus, solve_force_qp
 from vnqp.robot import solo12_constants
+
+OCP = OCPConfig()
 
 
 def _interior(u0, contact, mu=0.6, fz_max=30.0, margin=1e-2):
@@ -36,12 +38,12 @@ def test_qp_with_ddp_value_returns_ddp_first_control(gait_name, v_cmd, knots):
         # allow more horizontal force than the QP's pyramid; the theorem needs no active
         # inequality).
         stand = jnp.zeros(12).at[2].set(0.21)
-        ref = solve(make_problem(gait, stand, jnp.asarray(v_cmd), 300), stand,
+        ref = solve(make_problem(gait, stand, jnp.asarray(v_cmd), OCP, horizon=300), stand,
                     max_iterations=300)
         for t in knots:
             x0 = ref.xs[t]
-            ocp = make_problem(gait, x0, jnp.asarray(v_cmd), 150,
-                               phase=t * 0.004 / float(gait.cycle))
+            ocp = make_problem(gait, x0, jnp.asarray(v_cmd), OCP, horizon=150,
+                               phase=t * OCP.dt / float(gait.cycle))
             sol = solve(ocp, x0, ref.us[t:t + 150], tolerance=1e-13, max_iterations=300,
                         hessian="full")
             assert bool(sol.converged)
@@ -51,8 +53,8 @@ def test_qp_with_ddp_value_returns_ddp_first_control(gait_name, v_cmd, knots):
             pytest.fail(f"no knot of {knots} has its first control inside the pyramid")
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         assert float(jnp.linalg.eigvalsh(Vvv).min()) > 0  # no PSD projection at play
-        params = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia), dt=0.004,
-                               mu=0.6, fz_max=30.0, r=ocp.r)
+        params = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia), dt=OCP.dt,
+                               mu=0.6, fz_max=OCP.fz_max, r=ocp.r)
         res = solve_force_qp(g, Vvv, x0[6:12], x0[:3], ocp.foot_pos[0], ocp.contact[0], params)
         assert QPStatus.accurate(int(res.status))
         np.testing.assert_allclose(np.asarray(res.forces), np.asarray(sol.us[0]), atol=1e-6)

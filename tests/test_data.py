@@ -16,19 +16,18 @@ import pytest
 from vnqp.data import (
     CorruptDatasetError,
     DataConfig,
-    Problem,
     features,
     generate,
     load_dataset,
     save_dataset,
 )
-from vnqp.gait import contact_schedule, trot
-from vnqp.ocp import force_bounds, make_problem, solve
+from vnqp.gait import GaitConfig, contact_schedule, trot
+from vnqp.ocp import OCPConfig, configs_from_record, force_bounds, make_problem, solve
 
 # Tiny: long 1 cycle (100 knots), short 0.5 cycle (50 knots) from each of 10 knots.
 TINY = DataConfig(num_long=3, seed=7, long_cycles=1.0, short_cycles=0.5, sample_cycles=0.1,
                   shard_long=1, tolerance=1e-12, cold_start_probe=8, batch_short=16)
-PROBLEM = Problem()
+GAIT, OCP = GaitConfig(), OCPConfig()
 
 
 def _quiet(*_):
@@ -37,12 +36,12 @@ def _quiet(*_):
 
 @pytest.fixture(scope="module")
 def tiny():
-    return generate(TINY, PROBLEM, log=_quiet)
+    return generate(TINY, GAIT, OCP, log=_quiet)
 
 
 def test_counts_and_finiteness(tiny):
     m = tiny.manifest
-    knots = PROBLEM.knots(TINY.sample_cycles)
+    knots = OCP.knots(TINY.sample_cycles, GAIT)
     assert m["counts"]["attempted"] == TINY.num_long * knots
     assert len(tiny) == m["counts"]["attempted"] - m["counts"]["failed"]
     assert m["counts"]["failed"] <= 0.1 * m["counts"]["attempted"]
@@ -70,17 +69,18 @@ def test_targets_match_direct_solve(tiny):
 
 def _check_against_direct_solves(tiny, cfg, n):
     rng = np.random.default_rng(0)
-    Tl, Ts = PROBLEM.knots(cfg.long_cycles), PROBLEM.knots(cfg.short_cycles)
+    Tl, Ts = OCP.knots(cfg.long_cycles, GAIT), OCP.knots(cfg.short_cycles, GAIT)
     from vnqp.data import sample_long
 
-    x0_long, v_long = sample_long(cfg, PROBLEM)
+    x0_long, v_long = sample_long(cfg, OCP)
     with jax.enable_x64(True):
         for i in rng.choice(len(tiny), n, replace=False):
             j, t = int(tiny.traj_id[i]), int(tiny.knot[i])
-            long = make_problem(trot(), jnp.asarray(x0_long[j]), jnp.asarray(v_long[j]), Tl)
-            sched = contact_schedule(trot(), 0.0, Tl, 0.004)
+            long = make_problem(trot(), jnp.asarray(x0_long[j]), jnp.asarray(v_long[j]), OCP,
+                                horizon=Tl)
+            sched = contact_schedule(trot(), 0.0, Tl, OCP.dt)
             np.testing.assert_array_equal(sched.contact, long.contact)
-            lb, ub = force_bounds(long.contact[t:t + Ts])
+            lb, ub = force_bounds(long.contact[t:t + Ts], OCP.fz_max, OCP.f_xy_max)
             short = long._replace(foot_pos=long.foot_pos[t:t + Ts],
                                   contact=long.contact[t:t + Ts],
                                   x_ref=long.x_ref[t:t + Ts + 1], u_lb=lb, u_ub=ub)
@@ -100,10 +100,10 @@ def _check_against_direct_solves(tiny, cfg, n):
 
 
 def test_deterministic_for_fixed_seed(tiny):
-    again = generate(TINY, PROBLEM, log=_quiet)
+    again = generate(TINY, GAIT, OCP, log=_quiet)
     for name, a in tiny.arrays().items():
         np.testing.assert_array_equal(a, getattr(again, name), err_msg=name)
-    other = generate(dataclasses.replace(TINY, seed=8), PROBLEM, log=_quiet)
+    other = generate(dataclasses.replace(TINY, seed=8), GAIT, OCP, log=_quiet)
     assert not np.allclose(other.x0[:5], tiny.x0[:5])
 
 
@@ -113,7 +113,7 @@ def test_perturbed_starts(tiny):
     lim = np.repeat([0.01, 0.05, 0.1, 0.2], 3)
     cfg = dataclasses.replace(TINY, perturb_pos=0.01, perturb_angle=0.05, perturb_vel=0.1,
                               perturb_omega=0.2, cold_start_probe=0)
-    pert = generate(cfg, PROBLEM, log=_quiet)
+    pert = generate(cfg, GAIT, OCP, log=_quiet)
     assert pert.manifest["config_hash"] != tiny.manifest["config_hash"]
     ref = {(int(j), int(t)): x for j, t, x in zip(tiny.traj_id, tiny.knot, tiny.x0, strict=True)}
     d = np.array([x - ref[(int(j), int(t))]
@@ -126,20 +126,24 @@ def test_perturbed_starts(tiny):
     _check_against_direct_solves(pert, cfg, 2)
 
 
-def test_hash_of_existing_datasets_unchanged():
+@pytest.mark.parametrize("name", ["paper_h200/dataset_manifest_trot.json",
+                                  "paper_h200/dataset_manifest_bound.json",
+                                  "bound_h200/dataset_manifest_opt.json"])
+def test_hash_of_existing_datasets_unchanged(name):
     """Fields added at their neutral default leave the hash of older datasets as it was
-    (so they resume): recomputed from a committed paper-scale manifest."""
-    from vnqp.data.generate import config_hash
+    (so they resume), and the recorded problem round-trips through (GaitConfig,
+    OCPConfig): recomputed from committed paper-scale manifests."""
+    from vnqp.data import config_hash
+    from vnqp.ocp import problem_record
 
-    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "results",
-                        "paper_h200", "dataset_manifest_trot.json")
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", name)
     with open(path) as f:
         m = json.load(f)
     known = {f.name for f in dataclasses.fields(DataConfig)}
     data = DataConfig(**{k: v for k, v in m["config"]["data"].items() if k in known})
-    problem = Problem(**{k: tuple(v) if isinstance(v, list) else v
-                         for k, v in m["config"]["problem"].items()})
-    assert config_hash(data, problem) == m["config_hash"]
+    gait, ocp = configs_from_record(m["config"]["problem"])
+    assert problem_record(gait, ocp) == m["config"]["problem"]
+    assert config_hash(data, gait, ocp) == m["config_hash"]
 
 
 class _Kill(Exception):
@@ -154,14 +158,14 @@ def test_kill_resume_and_corrupt_shard(tiny, tmp_path):
             raise _Kill
 
     with pytest.raises(_Kill):
-        generate(TINY, PROBLEM, out_dir=out, log=kill_after_first_shard)
+        generate(TINY, GAIT, OCP, out_dir=out, log=kill_after_first_shard)
     assert os.path.exists(os.path.join(out, "shard_00000.npz"))
     assert not os.path.exists(os.path.join(out, "shard_00001.npz"))
     with pytest.raises(CorruptDatasetError, match="did not finish"):
         load_dataset(out)
     first = os.stat(os.path.join(out, "shard_00000.npz")).st_mtime_ns
     logs = []
-    resumed = generate(TINY, PROBLEM, out_dir=out, log=logs.append)
+    resumed = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append)
     assert any("resuming" in m for m in logs)
     assert not any(m.startswith("[datagen] shard 1/") for m in logs), "shard 0 was redone"
     assert os.stat(os.path.join(out, "shard_00000.npz")).st_mtime_ns == first
@@ -181,12 +185,12 @@ def test_kill_resume_and_corrupt_shard(tiny, tmp_path):
     with pytest.raises(CorruptDatasetError, match="shard_00001.npz"):
         load_dataset(out)
     logs = []
-    fixed = generate(TINY, PROBLEM, out_dir=out, log=logs.append)
+    fixed = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append)
     assert any("shard_00001.npz" in m and "regenerating" in m for m in logs)
     np.testing.assert_array_equal(fixed.g, tiny.g)
     # Another config into the same directory is refused.
     with pytest.raises(ValueError, match="another config"):
-        generate(dataclasses.replace(TINY, seed=1), PROBLEM, out_dir=out, log=_quiet)
+        generate(dataclasses.replace(TINY, seed=1), GAIT, OCP, out_dir=out, log=_quiet)
     # save_dataset / load_dataset round trip of an in-memory dataset.
     save_dataset(tiny, str(tmp_path / "saved"), shard_size=7)
     back = load_dataset(str(tmp_path / "saved"))
@@ -199,9 +203,11 @@ def test_two_devices_give_the_same_dataset(tiny, tmp_path):
     script = textwrap.dedent(f"""
         import dataclasses, jax, numpy as np
         assert jax.local_device_count() == 2, jax.devices()
-        from vnqp.data import DataConfig, Problem, generate
+        from vnqp.data import DataConfig, generate
+        from vnqp.gait import GaitConfig
+        from vnqp.ocp import OCPConfig
         cfg = DataConfig(**{dataclasses.asdict(TINY)!r})
-        ds = generate(cfg, Problem(), log=lambda *a: None)
+        ds = generate(cfg, GaitConfig(), OCPConfig(), log=lambda *a: None)
         np.savez({str(tmp_path / 'two.npz')!r}, **ds.arrays())
     """)
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
@@ -221,18 +227,18 @@ def test_two_devices_give_the_same_dataset(tiny, tmp_path):
 ])
 def test_bad_config_fails_at_start(change, field):
     with pytest.raises(ValueError, match=field):
-        generate(dataclasses.replace(TINY, **change), PROBLEM, log=_quiet)
+        generate(dataclasses.replace(TINY, **change), GAIT, OCP, log=_quiet)
 
 
 def test_unknown_gait_fails_at_start():
     with pytest.raises(ValueError, match="gallop"):
-        generate(TINY, Problem(gait_name="gallop"), log=_quiet)
+        generate(TINY, GaitConfig(name="gallop"), OCP, log=_quiet)
 
 
 def test_straggler_compaction_gives_the_same_targets(tiny):
     """Two-pass solves (2 iterations, then the rest) reach the one-pass optimum."""
     two = generate(dataclasses.replace(TINY, compaction_iterations=2, cold_start_probe=0),
-                   PROBLEM, log=_quiet)
+                   GAIT, OCP, log=_quiet)
     assert len(two) == len(tiny)
     assert np.all(two.iterations >= 2) and np.any(tiny.iterations > 2)
     np.testing.assert_allclose(two.cost, tiny.cost, rtol=1e-9)
@@ -249,7 +255,7 @@ def test_full_expansion_targets_reduce_to_g_and_vvv(tmp_path):
     from vnqp.valuenet.model import full_targets, reduce_full
 
     cfg = dataclasses.replace(TINY, store_expansion=True, cold_start_probe=0)
-    ds = generate(cfg, PROBLEM, out_dir=str(tmp_path / "ds"), log=_quiet)
+    ds = generate(cfg, GAIT, OCP, out_dir=str(tmp_path / "ds"), log=_quiet)
     assert ds.extra["Vx1"].shape == (len(ds), 12) and ds.extra["Vxx1"].shape == (len(ds), 12, 12)
     again = load_dataset(str(tmp_path / "ds"))
     np.testing.assert_array_equal(again.extra["Vxx1"], ds.extra["Vxx1"])
@@ -267,7 +273,164 @@ def test_full_expansion_targets_reduce_to_g_and_vvv(tmp_path):
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert np.asarray(predict(ck.params, ds.features[0])[1]).shape == (6, 6)
-    plain = generate(dataclasses.replace(TINY, cold_start_probe=0), PROBLEM,
-                     log=_quiet)
+    plain = generate(dataclasses.replace(TINY, cold_start_probe=0), GAIT, OCP, log=_quiet)
     with pytest.raises(ValueError, match="store_expansion"):
         train(dataclasses.replace(tc, ckpt_dir=None), plain)
+
+
+# --- every setting reaches the problems generation solves ---------------------------------
+
+# An OCPConfig whose every field differs from the default.
+OCP_CHANGED = {"dt": 0.005, "horizon_cycles": 0.25,
+               "q": [0.5, 0.5, 2e4, 50.0, 60.0, 70.0, 20.0, 25.0, 30.0, 2.0, 3.0, 4.0],
+               "q_final_factor": 20.0, "r": 2e-3, "fz_max": 25.0, "f_xy_max": 12.0,
+               "com_height": 0.25, "max_iterations": 7, "tolerance": 1e-7, "hessian": "full"}
+GAIT_CHANGED = {"name": "pace", "cycle": 0.3, "stance_fraction": 0.6}
+
+
+def problem_carries(problem, ocp) -> dict:
+    """{field: whether ``problem`` (a CentroidalOCP) holds that setting of ``ocp``}, one
+    entry per vnqp.ocp.PROBLEM_FIELDS."""
+    from vnqp.ocp import PROBLEM_FIELDS
+
+    q = np.asarray(ocp.q)
+    contact = np.asarray(problem.contact)
+    ub = np.asarray(problem.u_ub).reshape(*contact.shape, 3)[contact]
+    lb = np.asarray(problem.u_lb).reshape(*contact.shape, 3)[contact]
+    checks = {
+        "dt": np.allclose(problem.dt, ocp.dt, rtol=1e-7, atol=0),
+        "q": np.allclose(problem.q, q, rtol=1e-7, atol=0),
+        "q_final_factor": np.allclose(problem.q_final, ocp.q_final_factor * q, rtol=1e-7),
+        "r": np.allclose(problem.r, ocp.r, rtol=1e-7, atol=0),
+        "fz_max": contact.any() and np.allclose(ub[:, 2], ocp.fz_max) and np.all(lb[:, 2] == 0),
+        "f_xy_max": np.allclose(ub[:, :2], ocp.f_xy_max) and np.allclose(lb[:, :2],
+                                                                         -ocp.f_xy_max),
+        "com_height": np.allclose(problem.x_ref[:, 2], ocp.com_height, rtol=1e-7, atol=0),
+    }
+    assert tuple(checks) == PROBLEM_FIELDS  # a new problem field needs its check here
+    return checks
+
+
+def _differ(a, b) -> bool:
+    """Whether two pytrees of arrays differ in structure, shape or any value."""
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) != len(lb) or any(
+        np.shape(x) != np.shape(y) or not np.array_equal(x, y) for x, y in zip(la, lb,
+                                                                                strict=True))
+
+
+def test_the_changed_configs_change_every_field():
+    from vnqp.ocp import PROBLEM_FIELDS, SOLVE_FIELDS
+
+    names = [f.name for f in dataclasses.fields(OCPConfig)]
+    assert set(OCP_CHANGED) == set(names) == set(PROBLEM_FIELDS) | set(SOLVE_FIELDS)
+    assert not set(PROBLEM_FIELDS) & set(SOLVE_FIELDS)
+    assert all(v != getattr(OCP, k) for k, v in OCP_CHANGED.items())
+    assert set(GAIT_CHANGED) == {f.name for f in dataclasses.fields(GaitConfig)}
+    assert all(v != getattr(GAIT, k) for k, v in GAIT_CHANGED.items())
+
+
+@pytest.mark.parametrize("field", ["dt", "q", "q_final_factor", "r", "fz_max", "f_xy_max",
+                                   "com_height"])
+def test_every_problem_field_reaches_the_generated_problems(field):
+    """Change one field of the OCP config: the long and short problems generation solves
+    (built by the functions of its batched solves) change with it and hold the new value;
+    the dataset's hash changes too."""
+    from vnqp.data import config_hash
+    from vnqp.data.solves import generation_problems
+
+    changed = dataclasses.replace(OCP, **{field: OCP_CHANGED[field]})
+    with jax.enable_x64(TINY.x64):
+        base = generation_problems(TINY, GAIT, OCP, j=1, t=3)
+        new = generation_problems(TINY, GAIT, changed, j=1, t=3)
+    for b, n in zip(base, new, strict=True):
+        assert all(problem_carries(b, OCP).values())
+        assert all(problem_carries(n, changed).values()), problem_carries(n, changed)
+        assert _differ(b, n), f"ocp.{field} did not change the problem"
+    assert config_hash(TINY, GAIT, changed) != config_hash(TINY, GAIT, OCP)
+
+
+@pytest.mark.parametrize("field", ["name", "cycle", "stance_fraction"])
+def test_every_gait_field_reaches_the_generated_problems(field):
+    from vnqp.data import config_hash
+    from vnqp.data.solves import generation_problems
+
+    changed = dataclasses.replace(GAIT, **{field: GAIT_CHANGED[field]})
+    with jax.enable_x64(TINY.x64):
+        base = generation_problems(TINY, GAIT, OCP)
+        new = generation_problems(TINY, changed, OCP)
+    for b, n in zip(base, new, strict=True):
+        assert _differ(b.contact, n.contact), f"gait.{field} did not change the schedule"
+    assert config_hash(TINY, changed, OCP) != config_hash(TINY, GAIT, OCP)
+
+
+@pytest.mark.parametrize("field", ["horizon_cycles", "max_iterations", "tolerance", "hessian"])
+def test_solve_fields_do_not_enter_the_dataset(field):
+    """The OCP's receding-horizon solve settings (vnqp.ocp.SOLVE_FIELDS) are not the
+    dataset's: its horizons, iteration caps, tolerance and Hessian are DataConfig's
+    (long/short_cycles, max_iterations_long/short, tolerance, hessian). So they leave the
+    problems, the record and the hash alone (and a sweep over them regenerates nothing)."""
+    from vnqp.data import config_hash
+    from vnqp.data.solves import generation_problems
+    from vnqp.ocp import problem_record
+
+    changed = dataclasses.replace(OCP, **{field: OCP_CHANGED[field]})
+    assert problem_record(GAIT, changed) == problem_record(GAIT, OCP)
+    assert config_hash(TINY, GAIT, changed) == config_hash(TINY, GAIT, OCP)
+    with jax.enable_x64(TINY.x64):
+        assert not _differ(generation_problems(TINY, GAIT, OCP),
+                           generation_problems(TINY, GAIT, changed))
+
+
+def test_problem_record_round_trip():
+    """A checkpoint's / manifest's problem dict <-> (GaitConfig, OCPConfig): the record
+    holds the gait and every problem field; the solve fields come from the base config."""
+    from vnqp.ocp import problem_record
+    from vnqp.ocp.config import RECORD_KEYS
+
+    gait = GaitConfig(**GAIT_CHANGED)
+    ocp = OCPConfig(**OCP_CHANGED)
+    rec = problem_record(gait, ocp)
+    assert tuple(rec) == RECORD_KEYS
+    assert json.loads(json.dumps(rec)) == rec
+    g, o = configs_from_record(rec)
+    assert g == gait and problem_record(g, o) == rec
+    assert all(getattr(o, k) == getattr(OCP, k) for k in ("horizon_cycles", "max_iterations",
+                                                         "tolerance", "hessian"))
+    g, o = configs_from_record(rec, ocp=ocp)
+    assert o == ocp and o.q is not ocp.q
+    # Keys a record lacks come from the base configs; unknown keys are refused.
+    g, o = configs_from_record({"gait_name": "bound", "cycle": 0.2})
+    assert g == GaitConfig("bound", 0.2) and o == OCP
+    with pytest.raises(ValueError, match="unknown keys"):
+        configs_from_record({**rec, "mu": 0.6})
+
+
+def test_feature_layout_names_every_block_of_phi():
+    """PHI's named slices tile φ in order, and features() puts each block where PHI says."""
+    from vnqp.data import FEATURE_NAMES, NUM_FEATURES, PHI
+
+    blocks = [getattr(PHI, f) for f in PHI._fields]
+    assert blocks[0].start == 0 and blocks[-1].stop == NUM_FEATURES == len(FEATURE_NAMES) == 32
+    assert all(a.stop == b.start for a, b in zip(blocks, blocks[1:], strict=False))
+    assert PHI.state == slice(0, 10)
+    names = np.array(FEATURE_NAMES)
+    assert list(names[PHI.pose]) == ["z", "roll", "pitch", "yaw"]
+    assert list(names[PHI.velocity]) == ["vx", "vy", "vz", "wx", "wy", "wz"]
+    assert list(names[PHI.feet][:3]) == ["FL_x", "FL_y", "FL_z"]
+    assert all(n.endswith("_contact") for n in names[PHI.contact])
+    assert list(names[PHI.command]) == ["cmd_vx", "cmd_vy"]
+    assert all(n.endswith("_time_to_switch") for n in names[PHI.time_to_switch])
+    rng = np.random.default_rng(0)
+    x, feet = rng.normal(size=12), rng.normal(size=(4, 3))
+    contact, v, tts = np.array([1, 0, 0, 1], bool), rng.normal(size=2), rng.uniform(size=4)
+    with jax.enable_x64(True):
+        phi = np.asarray(features(jnp.asarray(x), jnp.asarray(feet), jnp.asarray(contact),
+                                  jnp.asarray(v), jnp.asarray(tts)))
+    np.testing.assert_array_equal(phi[PHI.pose], x[2:6])
+    np.testing.assert_array_equal(phi[PHI.velocity], x[6:12])
+    np.testing.assert_array_equal(phi[PHI.state], x[2:12])
+    np.testing.assert_array_equal(phi[PHI.feet], (feet - x[:3]).ravel())
+    np.testing.assert_array_equal(phi[PHI.contact], contact.astype(float))
+    np.testing.assert_array_equal(phi[PHI.command], v)
+    np.testing.assert_array_equal(phi[PHI.time_to_switch], tts)

@@ -15,6 +15,7 @@ from vnqp.dynamics import CentroidalParams, centroidal_dynamics, linearize
 from vnqp.gait import bound, trot
 from vnqp.ocp import (
     BoxDDPOptions,
+    OCPConfig,
     Status,
     boxddp,
     force_bounds,
@@ -25,6 +26,7 @@ from vnqp.ocp import (
 from vnqp.robot import solo12_constants
 
 ROBOT = solo12_constants()
+OCP = OCPConfig()
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +62,7 @@ def test_dynamics_jacobians_match_finite_differences(x64):
     x = np.asarray(_x0(jnp.float64, 1))
     u = rng.uniform(-5, 15, 12)
     feet = ROBOT.nominal_feet + np.array([0.0, 0.0, 0.21]) + rng.normal(0, 0.02, (4, 3))
-    p = CentroidalParams(ROBOT.mass, jnp.linalg.inv(ROBOT.inertia), jnp.asarray(feet), 0.004)
+    p = CentroidalParams(ROBOT.mass, jnp.linalg.inv(ROBOT.inertia), jnp.asarray(feet), OCP.dt)
     fx, fu = linearize(jnp.asarray(x), jnp.asarray(u), p)
     fx_fd = _central_jacobian(lambda x_: centroidal_dynamics(jnp.asarray(x_), u, p), x, 1e-6)
     fu_fd = _central_jacobian(lambda u_: centroidal_dynamics(x, jnp.asarray(u_), p), u, 1e-6)
@@ -78,7 +80,7 @@ def test_dynamics_jacobians_match_finite_differences(x64):
 
 
 def test_cost_derivatives_match_finite_differences(x64):
-    ocp = make_problem(trot(), _x0(jnp.float64), jnp.array([0.3, 0.1]), 20)
+    ocp = make_problem(trot(), _x0(jnp.float64), jnp.array([0.3, 0.1]), OCP, horizon=20)
     rng = np.random.default_rng(2)
     us = rng.uniform(0, 10, (20, 12))
     xs = np.asarray(ocp.x_ref) + rng.normal(0, 0.05, (21, 12))
@@ -128,7 +130,7 @@ def test_lq_problem_reaches_lqr_optimum_in_one_iteration(x64):
     x0 = np.asarray(_x0(jnp.float64, 3))
     u_bar = np.tile([0.0, 0.0, ROBOT.mass * 9.81 / 4], 4)
     feet = jnp.asarray(ROBOT.nominal_feet + np.array([0, 0, 0.21]))
-    p = CentroidalParams(ROBOT.mass, jnp.linalg.inv(ROBOT.inertia), feet, 0.004)
+    p = CentroidalParams(ROBOT.mass, jnp.linalg.inv(ROBOT.inertia), feet, OCP.dt)
     # The centroidal model linearised at a standing point: a fixed affine map.
     A, B = (np.asarray(m) for m in linearize(jnp.asarray(x0), jnp.asarray(u_bar), p))
     c = np.asarray(centroidal_dynamics(jnp.asarray(x0), jnp.asarray(u_bar), p)) - A @ x0 - B @ u_bar
@@ -168,7 +170,8 @@ def test_lq_problem_reaches_lqr_optimum_in_one_iteration(x64):
 def test_bounds_hold_and_kkt_conditions_with_active_bounds(x64):
     x0 = _x0(jnp.float64, 4)
     # A tight fz_max and horizontal bound make bounds active along the trajectory.
-    ocp = make_problem(trot(), x0, jnp.array([0.6, 0.0]), 100, fz_max=16.0, f_xy_max=1.0)
+    ocp = make_problem(trot(), x0, jnp.array([0.6, 0.0]),
+                       OCPConfig(fz_max=16.0, f_xy_max=1.0), horizon=100)
     sol = solve(ocp, x0, tolerance=1e-12, max_iterations=200)
     assert bool(sol.converged), int(sol.status)
     us, lb, ub = np.asarray(sol.us), np.asarray(ocp.u_lb), np.asarray(ocp.u_ub)
@@ -201,7 +204,7 @@ def value_cases(x64):
     T = 100  # a whole trot cycle / two bound cycles: contacts switch inside the horizon
     for name, gait in (("trot", trot()), ("bound", bound())):
         x0 = _x0(jnp.float64, 5, scale=0.3)
-        ocp = make_problem(gait, x0, jnp.array([0.3, -0.2]), T, phase=0.3)
+        ocp = make_problem(gait, x0, jnp.array([0.3, -0.2]), OCP, horizon=T, phase=0.3)
         full = solve(ocp, x0, tolerance=1e-12, max_iterations=200, hessian="full")
         gn = solve(ocp, x0, tolerance=1e-12, max_iterations=200)
         assert bool(full.converged) and bool(gn.converged)
@@ -262,7 +265,8 @@ def test_vmap_equals_single_solves_and_no_retrace():
     speed = rng.uniform(0, 0.6, n)
     v = jnp.asarray(np.stack([speed * np.cos(ang), speed * np.sin(ang)], -1), jnp.float32)
     phase = jnp.asarray(rng.uniform(0, 1, n), jnp.float32)
-    build = jax.vmap(lambda x, v_, ph: make_problem(trot(), x, v_, T, phase=ph))
+    build = jax.vmap(lambda x, v_, ph: make_problem(trot(), x, v_, OCP, horizon=T,
+                                                           phase=ph))
     ocps = build(x0s, v, phase)
     traces = []
 
@@ -287,7 +291,7 @@ def test_vmap_equals_single_solves_and_no_retrace():
 
 def test_float64_reaches_tight_tolerance(x64):
     x0 = _x0(jnp.float64, 7)
-    ocp = make_problem(trot(), x0, jnp.array([0.4, 0.0]), 250)
+    ocp = make_problem(trot(), x0, jnp.array([0.4, 0.0]), OCP, horizon=250)
     sol = solve(ocp, x0, tolerance=1e-12, max_iterations=200)
     assert sol.xs.dtype == jnp.float64
     assert bool(sol.converged) and int(sol.status) == Status.CONVERGED
@@ -303,7 +307,7 @@ def test_gaits_converge_hold_height_and_follow_command(gait_name):
     T = 250
     cmds = jnp.array([[0.6, 0.0], [-0.6, 0.0], [0.0, 0.6], [0.3, -0.3]], jnp.float32)
     x0 = jnp.zeros(12, jnp.float32).at[2].set(0.21)
-    ocps = jax.vmap(lambda v: make_problem(gait, x0, v, T))(cmds)
+    ocps = jax.vmap(lambda v: make_problem(gait, x0, v, OCP, horizon=T))(cmds)
     sol = jax.jit(jax.vmap(lambda o: solve(o, x0, max_iterations=150)))(ocps)
     assert bool(jnp.all(sol.converged)), np.asarray(sol.status)
     z = np.asarray(sol.xs[:, :, 2])
@@ -311,7 +315,7 @@ def test_gaits_converge_hold_height_and_follow_command(gait_name):
     assert np.abs(z - 0.21).max() < height_tol
     # Mean horizontal velocity over the middle of the horizon (whole gait cycles, after the
     # planned velocity has converged) follows the command.
-    cycle_knots = int(round(float(gait.cycle) / 0.004))
+    cycle_knots = int(round(float(gait.cycle) / OCP.dt))
     start = 100
     stop = start + cycle_knots * ((200 - start) // cycle_knots)
     v_mean = np.asarray(sol.xs[:, start:stop, 6:8]).mean(axis=1)
@@ -323,7 +327,7 @@ def test_gaits_converge_hold_height_and_follow_command(gait_name):
 
 def test_bad_input_is_reported():
     x0 = jnp.zeros(12).at[2].set(0.21)
-    ocp = make_problem(trot(), x0, jnp.array([0.2, 0.0]), 30)
+    ocp = make_problem(trot(), x0, jnp.array([0.2, 0.0]), OCP, horizon=30)
     with pytest.raises(ValueError, match="x0 must have shape"):
         solve(ocp, jnp.zeros(11))
     with pytest.raises(ValueError, match="foot_pos"):
@@ -353,7 +357,8 @@ def test_force_bounds_from_contacts():
 def test_gpu_loop_structure_matches_cpu_loops(x64):
     """Parallel line search + unrolled box QP (the GPU defaults) reach the same optimum."""
     x0 = _x0(jnp.float64, 8)
-    ocp = make_problem(bound(), x0, jnp.array([0.4, 0.2]), 100, fz_max=20.0)
+    ocp = make_problem(bound(), x0, jnp.array([0.4, 0.2]), OCPConfig(fz_max=20.0),
+                       horizon=100)
     ref = solve(ocp, x0, tolerance=1e-12, max_iterations=200, hessian="full",
                 options=BoxDDPOptions(line_search="sequential", box_qp_unroll=False))
     gpu = solve(ocp, x0, tolerance=1e-12, max_iterations=200, hessian="full",
@@ -379,8 +384,7 @@ def test_bound_weights_let_it_pitch_instead_of_surging(x64):
     T, mid = 400, slice(100, 300)
     out = {}
     for name, q in (("default", q_default), ("bound", q_bound)):
-        qa = jnp.asarray(list(q), jnp.float64)
-        ocp = make_problem(bound(), x0, v, T, q=qa, q_final=10 * qa)
+        ocp = make_problem(bound(), x0, v, OCPConfig(q=list(q)), horizon=T)
         sol = solve(ocp, x0, max_iterations=150)
         assert bool(sol.converged), name
         e = np.asarray(sol.xs)[mid, 6:8] - np.asarray(v)

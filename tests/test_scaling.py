@@ -9,10 +9,10 @@ import sys
 
 import numpy as np
 import pytest
-from test_data import PROBLEM, TINY
+from test_data import GAIT, OCP, TINY
 
 from vnqp.data import generate, load_dataset
-from vnqp.data.parts import part_file
+from vnqp.data.store import part_file
 from vnqp.distributed import settings_from_env
 
 TWO_DEVICES = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
@@ -101,16 +101,16 @@ def _quiet(*_):
 def test_datagen_over_two_processes_merges_to_the_one_process_dataset(tmp_path):
     """Two processes (index/count set by hand, no jax.distributed): each writes only its
     own files; the last to finish merges a manifest equal to a one-process run's."""
-    one = generate(TINY, PROBLEM, out_dir=str(tmp_path / "one"), log=_quiet)
+    one = generate(TINY, GAIT, OCP, out_dir=str(tmp_path / "one"), log=_quiet)
     out = str(tmp_path / "two")
     logs = []
-    part1 = generate(TINY, PROBLEM, out_dir=out, log=logs.append, process_index=1,
+    part1 = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append, process_index=1,
                      process_count=2)
     assert not os.path.exists(os.path.join(out, "manifest.json"))  # part 0 still missing
     assert set(np.unique(part1.traj_id)) == {1, 2}  # 3 shards of 1 long: process 1 owns 1, 2
     assert set(os.listdir(out)) == {part_file(1, 2), "long_000001-000003.npz",
                                     "shard_00001.npz", "shard_00002.npz"}
-    both = generate(TINY, PROBLEM, out_dir=out, log=logs.append, process_index=0,
+    both = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append, process_index=0,
                     process_count=2)
     assert any("merged into manifest.json" in m for m in logs)
     with open(os.path.join(tmp_path, "one", "manifest.json")) as f:
@@ -133,12 +133,12 @@ def test_datagen_over_two_processes_merges_to_the_one_process_dataset(tmp_path):
                                    err_msg=name)
     # Rerunning either process reuses everything and keeps the merged manifest.
     logs.clear()
-    again = generate(TINY, PROBLEM, out_dir=out, log=logs.append, process_index=1,
+    again = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append, process_index=1,
                      process_count=2)
     assert not any("shard" in m and "converged" in m for m in logs), logs
     assert len(again) == len(one)
     with pytest.raises(ValueError, match="process_index"):
-        generate(TINY, PROBLEM, out_dir=out, process_index=2, process_count=2)
+        generate(TINY, GAIT, OCP, out_dir=out, process_index=2, process_count=2)
 
 
 @pytest.mark.parametrize("env,mode,kwargs", [
@@ -210,13 +210,13 @@ from vnqp.distributed import initialize_from_env
 info = initialize_from_env()  # from VNQP_COORDINATOR / VNQP_NUM_PROCESSES / VNQP_PROCESS_ID
 assert info.mode == "distributed" and jax.process_count() == 2 and jax.device_count() == 2
 sys.path.insert(0, sys.argv[2])
-from test_data import PROBLEM, TINY
+from test_data import GAIT, OCP, TINY
 from vnqp.data import generate
 from vnqp.valuenet import TrainConfig, ValueNetConfig, train
 from vnqp.valuenet.testing import synthetic_dataset
 
 out = sys.argv[1]
-ds = generate(TINY, PROBLEM, out_dir=f"{out}/ds", log=lambda *a: None)
+ds = generate(TINY, GAIT, OCP, out_dir=f"{out}/ds", log=lambda *a: None)
 with jax.enable_x64(True):
     cfg = TrainConfig(model=ValueNetConfig(targets="g", width=16, depth=2), epochs=4, batch_size=32,
                       learning_rate=1e-3, log_every=0, ckpt_dir=f"{out}/ckpt",
@@ -254,7 +254,7 @@ def test_real_jax_distributed_two_processes(tmp_path):
     outs = [p.communicate(timeout=600) for p in procs]
     for p, (_, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0, err[-3000:]
-    one = generate(TINY, PROBLEM, log=_quiet)
+    one = generate(TINY, GAIT, OCP, log=_quiet)
     with jax.enable_x64(True):
         ref = train(TrainConfig(model=ValueNetConfig(targets="g", width=16, depth=2), epochs=4,
                                 batch_size=32, learning_rate=1e-3, log_every=0, devices=1),

@@ -6,7 +6,8 @@ module that imports Hydra/OmegaConf.
 ``<run dir>/dataset``; rerun with the same overrides to resume. ``vnqp-train
 train_data=DIR``: ValueNet training from a dataset on disk. The config schema is
 :class:`vnqp.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
-type fails at start. Every job first calls :func:`vnqp.distributed.initialize_from_env`
+type fails at start; its defaults are the schema's (the YAML files under ``conf/`` hold
+presets). Every job first calls :func:`vnqp.distributed.initialize_from_env`
 (``jax.distributed`` across hosts when the environment says so; README "Scaling").
 """
 
@@ -20,8 +21,10 @@ from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from vnqp.config import Config, EvalConfig, GaitConfig, OCPConfig
-from vnqp.data import DataConfig
+from vnqp.config import Config, EvalConfig
+from vnqp.data.config import DataConfig
+from vnqp.gait.config import GaitConfig
+from vnqp.ocp.config import OCPConfig
 from vnqp.valuenet.config import TrainConfig
 
 CONF_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "conf")
@@ -128,7 +131,7 @@ def _datagen(cfg: DictConfig) -> None:
     info = _processes("vnqp-datagen", split_ok=True)
     c = to_config(cfg)
     out = os.path.join(c.out_dir, "dataset")
-    ds = generate(c.data, c.problem(), out_dir=out, process_index=info.index,
+    ds = generate(c.data, c.gait, c.ocp, out_dir=out, process_index=info.index,
                   process_count=info.count)
     print(f"{len(ds)} samples in {os.path.abspath(out)}")
 

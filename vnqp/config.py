@@ -1,16 +1,25 @@
-"""Typed configuration of the pipeline's stages (plain dataclasses; no Hydra here).
+"""Typed configuration of the whole pipeline (plain dataclasses; no Hydra here).
 
-The Hydra entry points (:mod:`vnqp.cli`) register these as structured-config schemas, so a
-wrong key or type fails at start naming the key, and turn the composed config back into
-these dataclasses before calling library code. :meth:`Config.validate` checks values.
+Each stage owns its config: :class:`vnqp.gait.GaitConfig`, :class:`vnqp.ocp.OCPConfig`,
+:class:`vnqp.data.DataConfig`, :class:`vnqp.valuenet.TrainConfig`; the evaluation's is here.
+:class:`Config` nests them. The Hydra entry points (:mod:`vnqp.cli`) register it as the
+structured-config schema, so a wrong key or type fails at start naming the key, and turn
+the composed config back into these dataclasses before calling library code.
+:meth:`Config.validate` checks values. The schema's defaults are the only defaults: the
+YAML group files under ``conf/`` hold presets and comments (a test composes the default
+config and compares it with ``Config()``).
 """
 
 import os
 from dataclasses import dataclass, field
 
-from vnqp.data import DataConfig, Problem
-from vnqp.gait import GAITS
+from vnqp.data.config import DataConfig
+from vnqp.gait.config import GaitConfig
+from vnqp.ocp.config import OCPConfig
 from vnqp.valuenet.config import TrainConfig
+
+__all__ = ["Config", "EvalConfig", "GaitConfig", "OCPConfig", "PushConfig", "PushGridConfig",
+           "committed_valuenets"]
 
 COMMITTED_VALUENETS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "assets",
                                    "valuenet")
@@ -22,29 +31,6 @@ def committed_valuenets() -> list[str]:
     if not os.path.isdir(root):
         return []
     return sorted(d for d in os.listdir(root) if os.path.isdir(os.path.join(root, d)))
-
-
-@dataclass
-class GaitConfig:
-    name: str = "trot"
-    cycle: float = 0.4  # [s]
-    stance_fraction: float = 0.5
-
-
-@dataclass
-class OCPConfig:
-    dt: float = 0.004  # knot interval [s]
-    horizon_cycles: float = 2.5  # horizon in gait cycles
-    q: list[float] = field(default_factory=lambda: [0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1,
-                                                    1e2, 1.0, 1.0, 1.0])
-    q_final_factor: float = 10.0
-    r: float = 1e-3
-    fz_max: float = 30.0  # [N]
-    f_xy_max: float = 18.0  # [N], mu * fz_max
-    com_height: float = 0.21  # [m]
-    max_iterations: int = 150
-    tolerance: float | None = None  # None: 1e-4 (float32) / 1e-9 (float64)
-    hessian: str = "gauss_newton"
 
 
 @dataclass
@@ -252,24 +238,8 @@ class Config:
 
     def validate(self) -> "Config":
         """Raise ValueError naming the first bad field."""
-        g, o = self.gait, self.ocp
-        if g.name not in GAITS:
-            raise ValueError(f"gait.name={g.name!r} is not a known gait ({sorted(GAITS)})")
-        if not g.cycle > 0:
-            raise ValueError(f"gait.cycle must be > 0, got {g.cycle}")
-        if not 0 < g.stance_fraction <= 1:
-            raise ValueError(f"gait.stance_fraction must be in (0, 1], got {g.stance_fraction}")
-        for name in ("dt", "horizon_cycles", "r", "fz_max", "com_height", "q_final_factor"):
-            if not getattr(o, name) > 0:
-                raise ValueError(f"ocp.{name} must be > 0, got {getattr(o, name)}")
-        if o.f_xy_max < 0:
-            raise ValueError(f"ocp.f_xy_max must be >= 0, got {o.f_xy_max}")
-        if len(o.q) != 12 or min(o.q) < 0:
-            raise ValueError(f"ocp.q must be 12 non-negative weights, got {o.q}")
-        if o.max_iterations < 1:
-            raise ValueError(f"ocp.max_iterations must be >= 1, got {o.max_iterations}")
-        if o.hessian not in ("gauss_newton", "full"):
-            raise ValueError(f"ocp.hessian must be 'gauss_newton' or 'full', got {o.hessian!r}")
+        self.gait.validate()
+        self.ocp.validate()
         for i, c in enumerate(self.commands):
             if len(c) != 2:
                 raise ValueError(f"commands[{i}] must be [vx, vy], got {c}")
@@ -290,13 +260,6 @@ class Config:
             raise ValueError(f"valuenet: {e}") from e
         return self
 
-    def problem(self) -> Problem:
-        """The gait and OCP settings dataset generation needs."""
-        g, o = self.gait, self.ocp
-        return Problem(gait_name=g.name, cycle=g.cycle, stance_fraction=g.stance_fraction,
-                       dt=o.dt, q=tuple(o.q), q_final_factor=o.q_final_factor, r=o.r,
-                       fz_max=o.fz_max, f_xy_max=o.f_xy_max, com_height=o.com_height)
-
     def horizon(self) -> int:
-        """Horizon in knots."""
-        return int(round(self.ocp.horizon_cycles * self.gait.cycle / self.ocp.dt))
+        """Horizon of the OCP's receding-horizon solves in knots (``ocp.horizon(gait)``)."""
+        return self.ocp.horizon(self.gait)

@@ -1,25 +1,3 @@
-# Small scale for a CPU: 16 long trajectories -> 2400 samples (trot). float64, full Hessian.
-num_long: 16
-seed: 0
-long_cycles: 4.0
-short_cycles: 2.5
-sample_cycles: 1.5
-v_max: 0.6
-init_pos: 0.02
-init_angle: 0.1
-init_vel: 0.3
-init_omega: 0.5
-perturb_pos: 0.0
-perturb_angle: 0.0
-perturb_vel: 0.0
-perturb_omega: 0.0
-hessian: full
-x64: true
-max_iterations_long: 200
-max_iterations_short: 100
-tolerance: null
-shard_long: 8
-batch_long: 0
-batch_short: 0
-cold_start_probe: 32
-compaction_iterations: 15
+# Dataset generation (vnqp.data.DataConfig; its defaults are the only ones): small scale for
+# a CPU, 16 long trajectories -> 2400 samples (trot), float64 solves, full value Hessian.
+# Presets set only what they change (data/paper.yaml); `vnqp --cfg job` prints every value.

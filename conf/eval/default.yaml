@@ -1,36 +1,32 @@
-# vnqp-eval's scenario (vnqp.config.EvalConfig). Experiment presets (conf/experiment/) set
-# eval.* (and gait); sweeps vary runtime arrays (commands, push forces, noise) where possible.
-checkpoint: null          # ValueNet checkpoint dir (<run dir>/checkpoints); needed for source=valuenet
-checkpoint_step: null     # epoch; null: latest
-source: valuenet          # valuenet | boxddp (receding-horizon BoxDDP, the reference)
-sim: centroidal           # centroidal | mjx
-num_robots: 0             # 0: one per command (robot i follows commands[i % len])
-seconds: 2.0
-control_hz: 500.0
-value_divisor: 1          # value source every k-th control step: 1,2,4,8,16 -> 500..31.25 Hz
-commands: [[0.3, 0.0]]    # [vx, vy] per robot [m/s]
-command_schedule: []      # rows [t, vx, vy] (t from 0, increasing), for all robots; overrides commands
-pushes: []                # [{time: 1.0, duration: 0.1, force: [fx, fy, fz], robots: []}], robots [] = all
-obstacle_height: 0.0      # [m], 0: none (mjx only)
-obstacle_distance: 0.3    # [m] ahead of the start
-noise_std: [0.0, 0.0, 0.0, 0.0]   # state-estimate noise: position m, angle rad, velocity m/s, rate rad/s
-latency: 0.0              # state-estimate delay [s]
-latency_buffer: 0         # delay buffer [control steps] (>= latency; fix it over a latency sweep)
-constrained: true         # QP friction / unilateral / fz bounds
-seed: 0
-settle: 0.5               # [s] before the velocity RMSE counts
-command_accel: 1.5        # [m/s^2] the followed command ramps to the commanded one (0: steps)
-ddp_iterations: 30        # per receding-horizon BoxDDP solve (source=boxddp)
-require_gait: true        # refuse a checkpoint that does not record its gait
-log_every: 1              # log decimation for plots / rendering (metrics use every step)
-plot_robots: 4
-render: false             # write rollout.gif (needs an OpenGL backend: README)
-render_robot: 0
-render_fps: 25
-push_grid:                # one push per robot: impulses [N s] x directions (sets the robot count)
-  impulses: []
-  directions: 8
-  time: 1.0
-  duration: 0.1
-experiment: ""            # adds that experiment's metrics and plots (vnqp.experiments; presets set it)
-timing_repeats: 0         # rerun the compiled rollout to time a control step (0: off)
+# vnqp-eval's scenario (vnqp.config.EvalConfig; its defaults are the only ones, and
+# `vnqp-eval --cfg job` prints them). Experiment presets (conf/experiment/) set eval.* (and
+# gait); sweeps vary runtime arrays (commands, push forces, noise) where possible. Keys:
+#   checkpoint        ValueNet checkpoint dir (<run dir>/checkpoints), needed for
+#                     source=valuenet; auto: the committed one of the gait
+#   checkpoint_step   epoch; null: latest
+#   source            valuenet | boxddp (receding-horizon BoxDDP, the reference)
+#   sim               centroidal | mjx
+#   num_robots        0: one per command (robot i follows commands[i % len])
+#   seconds, control_hz
+#   value_divisor     value source every k-th control step: 1,2,4,8,16 -> 500..31.25 Hz
+#   commands          [vx, vy] per robot [m/s]
+#   command_schedule  rows [t, vx, vy] (t from 0, increasing) for all robots; overrides
+#                     commands
+#   pushes            [{time, duration, force: [fx, fy, fz], robots: []}], robots [] = all
+#   obstacle_height   [m], 0: none (mjx only); obstacle_distance [m] ahead of the start
+#   noise_std         state-estimate noise: position m, angle rad, velocity m/s, rate rad/s
+#   latency           state-estimate delay [s]; latency_buffer: delay buffer [control
+#                     steps] (>= latency; fix it over a latency sweep)
+#   constrained       QP friction / unilateral / fz bounds
+#   settle            [s] before the velocity RMSE counts
+#   command_accel     [m/s^2] the followed command ramps to the commanded one (0: steps)
+#   ddp_iterations    per receding-horizon BoxDDP solve (source=boxddp)
+#   require_gait      refuse a checkpoint that does not record its gait
+#   log_every         log decimation for plots / rendering (metrics use every step)
+#   plot_robots, render (rollout.gif; needs an OpenGL backend: README), render_robot,
+#   render_fps
+#   push_grid         one push per robot: impulses [N s] x directions (sets the robot count),
+#                     time, duration
+#   experiment        adds that experiment's metrics and plots (vnqp.experiments; presets
+#                     set it)
+#   timing_repeats    rerun the compiled rollout to time a control step (0: off)

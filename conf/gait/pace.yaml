@@ -1,3 +1,2 @@
+# Pace: lateral pairs FL+HL, then FR+HR (cycle and stance fraction: GaitConfig's defaults).
 name: pace
-cycle: 0.4
-stance_fraction: 0.5

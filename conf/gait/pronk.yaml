@@ -1,3 +1,2 @@
+# Pronk: all four legs together (cycle and stance fraction: GaitConfig's defaults).
 name: pronk
-cycle: 0.4
-stance_fraction: 0.5

@@ -1,490 +1,236 @@
-"""Batch dataset generation: warm-started short-horizon BoxDDP (DESIGN §4).
+"""Dataset generation, the driver: sharded, resumable, for any number of processes.
 
-1. Sample ``num_long`` initial states (uniform within ±init ranges of standing) and
-   commands (uniform direction, |v_cmd| uniform in [0, v_max]); build the gait's schedule
-   and Raibert footholds and solve the long problems (``long_cycles``) as vmapped batches.
-2. From every knot ``t`` of a long solution's first ``sample_cycles``, solve the short
-   problem (``short_cycles``) from ``x_long[t]`` over the same footholds, warm-started
-   from the long controls ``u_long[t:]``.
-3. Keep per converged short solve the features φ(x0), the targets (g, Vvv) at knot 1, and
-   what re-poses its QP (x0, foot_pos, contact at knot 0, v_cmd), plus traj_id, knot,
-   iterations and cost. Unconverged or non-finite solves are counted, never stored.
+Work is split into ``n`` shards of ``data.shard_long`` long trajectories. Process ``p`` of
+``P`` (a single process is part 0 of 1) owns the contiguous shards ``[p·n/P, (p+1)·n/P)``,
+hence the long trajectories ``[lo, hi)`` they start from: it solves only those long
+problems (:func:`vnqp.data.solves.solve_long`, saved as ``long_<lo>-<hi>.npz``), writes
+only its shards, and records them in its own manifest part ``manifest.part<p>-of-<P>.json``
+(rewritten atomically after every shard), so no two processes write the same file and a
+killed process resumes from its part. Shards already listed in ``manifest.json`` or in any
+part of the same config are reused once their checksums verify (so a rerun with another
+process count reuses them too); a directory holding another config's dataset is refused.
 
-Work is split into shards of ``shard_long`` long trajectories; each shard depends only on
-the config (not on the order it runs in), so an interrupted run resumes shard by shard.
-Every batch axis is split over all local devices (``jax.shard_map`` over a 1-D mesh).
+When a process completes its part and finds every part complete, it merges them into
+``manifest.json`` (:func:`vnqp.data.store.merge_parts`: idempotent, so the last process to
+finish, or any rerun, can do it). Under ``jax.distributed`` the processes instead meet at
+a barrier, process 0 merges, and after a second barrier every process loads the whole
+dataset (the directory must be on a filesystem all hosts share). Without ``out_dir`` (one
+process) nothing is written and the dataset stays in memory.
+
+Each shard depends only on the config, not on the order shards run in or on the process
+count; the format on disk is :mod:`vnqp.data.store`.
 """
 
 import dataclasses
-import functools
-import hashlib
-import json
+import importlib.metadata
+import os
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding
-from jax.sharding import PartitionSpec as P
 
-from vnqp.data.features import features, value_targets
-from vnqp.gait import GAITS, Gait, get_gait, plan_footholds
-from vnqp.gait.gaits import MAX_SPEED
-from vnqp.ocp import (
-    CentroidalOCP,
-    Status,
-    force_bounds,
-    gravity_compensation,
-    problem_from_plan,
-    solve,
-)
-from vnqp.ocp.centroidal import reference_state
-from vnqp.robot import solo12_constants
-
-PERTURB_FIELDS = ("perturb_pos", "perturb_angle", "perturb_vel", "perturb_omega")
-# Stored with data.store_expansion: the value expansion at knot 1 and its point x̂_1.
-EXPANSION_FIELDS = ("Vx1", "Vxx1", "x1")
-SAMPLE_FIELDS = ("features", "g", "Vvv", "x0", "foot_pos", "contact", "v_cmd", "traj_id",
-                 "knot", "iterations", "cost")
+from vnqp import distributed
+from vnqp.data import store
+from vnqp.data.config import DataConfig, check_speed, config_hash
+from vnqp.data.solves import solve_long, solve_shard, warm_start_probe
+from vnqp.data.store import CorruptDatasetError, Dataset
+from vnqp.gait.config import GaitConfig
+from vnqp.ocp.config import OCPConfig, problem_record
 
 
-@dataclass
-class DataConfig:
-    """Dataset generation settings (the gait and OCP weights come from their own configs)."""
-
-    num_long: int = 16  # long trajectories (paper: 2048)
-    seed: int = 0
-    long_cycles: float = 4.0
-    short_cycles: float = 2.5
-    sample_cycles: float = 1.5  # knots of the long solution that start short problems
-    v_max: float = 0.6  # [m/s] largest commanded speed
-    init_pos: float = 0.02  # [m] initial CoM offset range (±)
-    init_angle: float = 0.1  # [rad]
-    init_vel: float = 0.3  # [m/s]
-    init_omega: float = 0.5  # [rad/s]
-    # Offsets (±, uniform) added to the short problems' start states x_long[t]; 0: on the
-    # long optimum. Covers the states a closed loop visits next to it.
-    perturb_pos: float = 0.0  # [m]
-    perturb_angle: float = 0.0  # [rad]
-    perturb_vel: float = 0.0  # [m/s]
-    perturb_omega: float = 0.0  # [rad/s]
-    hessian: str = "full"  # value Hessian of the targets: "full" | "gauss_newton"
-    # Also store the full expansion at knot 1 (Vx1 [12], Vxx1 [12, 12], x1 [12]): the
-    # targets of valuenet.model.targets=full (the learning ablation of (g, V^vv) vs them).
-    store_expansion: bool = False
-    x64: bool = True  # float64 solves (the targets are differences of large numbers)
-    max_iterations_long: int = 200
-    max_iterations_short: int = 100
-    tolerance: float | None = None  # None: the dtype's default (1e-9 in float64)
-    shard_long: int = 8  # long trajectories per shard
-    batch_long: int = 0  # long problems per solve call; 0: sized to the device memory
-    batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
-    cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
-    # Straggler compaction: short solves first get this many iterations (long ones 4x);
-    # those still unconverged continue in a smaller batch. 0: one pass.
-    compaction_iterations: int = 15
-
-    def validate(self) -> "DataConfig":
-        for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("batch_long", "batch_short", "cold_start_probe", "compaction_iterations"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("long_cycles", "short_cycles", "sample_cycles"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"data.{name} must be > 0, got {getattr(self, name)}")
-        if self.sample_cycles + self.short_cycles > self.long_cycles + 1e-9:
-            raise ValueError(
-                f"data.sample_cycles + data.short_cycles ({self.sample_cycles} + "
-                f"{self.short_cycles}) must not exceed data.long_cycles ({self.long_cycles}): "
-                "short problems reuse the long problem's footholds")
-        for name in ("v_max", "init_pos", "init_angle", "init_vel", "init_omega",
-                     *PERTURB_FIELDS):
-            if getattr(self, name) < 0:
-                raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
-        if self.hessian not in ("full", "gauss_newton"):
-            raise ValueError(f"data.hessian must be 'full' or 'gauss_newton', got {self.hessian!r}")
-        return self
+def part_shards(num_shards: int, index: int, count: int) -> tuple[int, int]:
+    """The shards [a, b) that process ``index`` of ``count`` generates."""
+    return index * num_shards // count, (index + 1) * num_shards // count
 
 
-@dataclass(frozen=True)
-class Problem:
-    """Everything generation needs besides DataConfig: gait and OCP settings (hashable)."""
-
-    gait_name: str = "trot"
-    cycle: float = 0.4
-    stance_fraction: float = 0.5
-    dt: float = 0.004
-    q: tuple = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
-    q_final_factor: float = 10.0
-    r: float = 1e-3
-    fz_max: float = 30.0
-    f_xy_max: float = 18.0
-    com_height: float = 0.21
-
-    def gait(self) -> Gait:
-        return get_gait(self.gait_name, cycle=self.cycle, stance_fraction=self.stance_fraction)
-
-    def knots(self, cycles: float) -> int:
-        return int(round(cycles * self.cycle / self.dt))
+def _versions() -> dict:
+    out = {}
+    for p in ("vnqp", "jax", "jaxlib", "numpy", "mujoco"):
+        try:
+            out[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return out
 
 
-def check_speed(data: DataConfig, problem: Problem) -> None:
-    """|v_cmd| must stay within what the gait supports."""
-    if problem.gait_name not in GAITS:
-        raise ValueError(f"gait.name={problem.gait_name!r} is not a known gait ({sorted(GAITS)})")
-    vmax = MAX_SPEED[problem.gait_name]
-    if data.v_max > vmax + 1e-12:
-        raise ValueError(f"data.v_max={data.v_max} m/s exceeds what gait "
-                         f"{problem.gait_name!r} supports ({vmax} m/s)")
+def new_manifest(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> dict:
+    """The manifest of a dataset before any shard: format, config and its hash, versions."""
+    return {"format": store.FORMAT, "format_version": store.FORMAT_VERSION,
+            "config": {"data": dataclasses.asdict(data), "problem": problem_record(gait, ocp)},
+            "config_hash": config_hash(data, gait, ocp), "seed": data.seed,
+            "versions": _versions(), "devices": [str(d) for d in jax.local_devices()],
+            "dtype": "float64" if data.x64 else "float32", "hessian": data.hessian,
+            "num_shards": -(-data.num_long // data.shard_long), "shards": [],
+            "complete": False}
 
 
-def config_hash(data: DataConfig, problem: Problem) -> str:
-    """Hash of every setting that changes the generated samples (not batch sizes).
+def generate(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir: str | None = None,
+             log=print, *, process_index: int | None = None,
+             process_count: int | None = None) -> Dataset:
+    """Generate the dataset of ``(data, gait, ocp)``; with ``out_dir``, write it there shard
+    by shard and resume what is there (module docstring).
 
-    Compaction is included: a continued solve restarts its regularisation, so its result
-    differs from a one-pass solve within the solve tolerance."""
-    d = dataclasses.asdict(data)
-    for k in ("batch_long", "batch_short", "cold_start_probe"):
-        d.pop(k)
-    for k in PERTURB_FIELDS:  # left out at 0, so datasets made before they existed resume
-        if d[k] == 0.0:
-            d.pop(k)
-    if not d["store_expansion"]:
-        d.pop("store_expansion")
-    blob = json.dumps({"data": d, "problem": dataclasses.asdict(problem)}, sort_keys=True)
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-# --- sampling -----------------------------------------------------------------------------
-
-
-def sample_long(data: DataConfig, problem: Problem):
-    """Initial states [N, 12] and commands [N, 2] of all long problems (NumPy, float64)."""
-    rng = np.random.default_rng(data.seed)
-    n = data.num_long
-    lim = np.array([data.init_pos] * 3 + [data.init_angle] * 3 + [data.init_vel] * 3
-                   + [data.init_omega] * 3)
-    x0 = rng.uniform(-1.0, 1.0, (n, 12)) * lim
-    x0[:, 2] += problem.com_height
-    ang = rng.uniform(0.0, 2 * np.pi, n)
-    speed = rng.uniform(0.0, data.v_max, n)
-    v_cmd = np.stack([speed * np.cos(ang), speed * np.sin(ang)], axis=-1)
-    return x0, v_cmd
-
-
-# --- device-parallel batched map ----------------------------------------------------------
-
-
-def device_map(fn: Callable, batched, replicated=(), pad_to: int = 0):
-    """``jax.vmap(fn)`` over the leading axis of the pytree ``batched``, split across all
-    local devices; ``fn(batched_item, replicated)``. Returns NumPy arrays (on the host).
-
-    ``replicated`` are passed to every call unbatched. The batch is padded (repeating the
-    last element) to at least ``pad_to`` and to a multiple of the device count, and the
-    padding cut off afterwards: fixed shapes mean one compilation for many calls.
+    ``process_index`` of ``process_count`` (default ``jax.process_index()`` of
+    ``jax.process_count()``): this process's part; several processes need ``out_dir``.
+    Returns the whole dataset once every part is complete (always, for one process), else
+    this process's part (``complete`` False in its manifest).
     """
-    n = jax.tree.leaves(batched)[0].shape[0]
-    ndev = jax.local_device_count()
-    size = max(n, pad_to)
-    pad = size - n + (-size) % ndev
-    if pad:
-        batched = jax.tree.map(
-            lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), batched)
-    call, mesh = _device_map_jit(fn, ndev)
-    if mesh is not None:
-        batched = jax.device_put(batched, NamedSharding(mesh, P("batch")))
-        replicated = jax.device_put(replicated, NamedSharding(mesh, P()))
-    out = call(batched, replicated)
-    return jax.tree.map(lambda a: np.asarray(a)[:n], out)
+    data.validate()
+    ocp.validate()
+    check_speed(data, gait)
+    index = jax.process_index() if process_index is None else process_index
+    count = jax.process_count() if process_count is None else process_count
+    if not 0 <= index < count:
+        raise ValueError(f"process_index={index} must be in [0, process_count={count})")
+    if count > 1 and out_dir is None:
+        raise ValueError("generation over several processes needs out_dir (one directory "
+                         "all of them write into)")
+    with jax.enable_x64(data.x64):
+        return _generate_part(data, gait, ocp, out_dir, log, index, count)
 
 
-@functools.cache
-def _device_map_jit(fn, ndev):
-    inner = jax.vmap(fn, in_axes=(0, None))
-
-    def call(batched, replicated):
-        return inner(batched, replicated)
-
-    if ndev == 1:
-        return jax.jit(call), None
-    mesh = Mesh(np.array(jax.local_devices()), ("batch",))
-    return jax.jit(jax.shard_map(call, mesh=mesh, in_specs=(P("batch"), P()),
-                                 out_specs=P("batch"), check_vma=False)), mesh
-
-
-def bucket(n: int, cap: int) -> int:
-    """A padded batch size for n problems: the next power of two (at least 16), at most cap."""
-    return int(min(cap, max(16, 1 << max(0, int(n - 1).bit_length()))))
+def _reuse_long(out_dir: str, entries: list, lo: int, hi: int, log) -> dict | None:
+    """Long-solution rows [lo, hi) from the first saved file covering them, else None."""
+    for e in entries:
+        if not e or not e.get("file") or "sha256" not in e:
+            continue
+        r0, r1 = e.get("range", [None, None])
+        if r0 is None or not r0 <= lo <= hi <= r1:
+            continue
+        try:
+            rows = store.read_npz(os.path.join(out_dir, e["file"]), e["sha256"])
+        except CorruptDatasetError as err:
+            log(f"[datagen] {err}; solving the long problems again")
+            continue
+        return {k: a[lo - r0:hi - r0] for k, a in rows.items()}
+    return None
 
 
-def _map_chunked(fn, inputs, replicated, chunk: int) -> dict:
-    """device_map over ``inputs`` in chunks of ``chunk`` (all padded to that size)."""
-    n = jax.tree.leaves(inputs)[0].shape[0]
-    outs = [device_map(fn, jax.tree.map(lambda x, a=a: x[a:a + chunk], inputs), replicated,
-                       pad_to=chunk) for a in range(0, n, chunk)]
-    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+def _expand(rows: dict, lo: int, n: int) -> dict:
+    """Long-solution rows [lo, lo + m) into arrays [n, ...]; other rows unconverged."""
+    out = {}
+    for k, a in rows.items():
+        full = np.zeros((n, *a.shape[1:]), a.dtype)
+        full[lo:lo + a.shape[0]] = a
+        out[k] = full
+    return out
 
 
-def auto_batch(bytes_per_problem: float, fallback: int) -> int:
-    """Problems per call that fit in ~40% of the first local device's memory (GPU), else
-    fallback."""
-    stats = jax.local_devices()[0].memory_stats() or {}
-    limit = stats.get("bytes_limit")
-    if not limit:
-        return fallback
-    per_dev = max(1, int(0.4 * limit / bytes_per_problem))
-    return per_dev * jax.local_device_count()
+def _generate_part(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir, log,
+                   index: int, count: int) -> Dataset:
+    t_start = time.perf_counter()
+    template = new_manifest(data, gait, ocp)
+    n_shards, S, N = template["num_shards"], data.shard_long, data.num_long
+    a, b = part_shards(n_shards, index, count)
+    lo, hi = a * S, min(b * S, N)
+    who = "" if count == 1 else f" part {index}/{count}"
+    disk = out_dir is not None
+    known, old_warm, legacy, old, ppath = {}, {}, None, {}, None
+    if disk:
+        os.makedirs(out_dir, exist_ok=True)
+        known, old_warm, legacy = store.known_shards(out_dir, template["config_hash"])
+        ppath = os.path.join(out_dir, store.part_file(index, count))
+        old = store.read_json(ppath) or {}
 
+    def save_part():
+        if disk:
+            store.write_json(ppath, part)
 
-def _bytes_per_problem(T: int, itemsize: int) -> float:
-    # Quadratization, gains, value expansion and scan buffers: ~12 [T, 12, 12] arrays.
-    return 12 * T * 144 * itemsize * 1.5
-
-
-# --- the solves ---------------------------------------------------------------------------
-
-
-class _Statics:
-    """Hashable static settings closed over by the jitted per-problem functions."""
-
-    def __init__(self, data: DataConfig, problem: Problem):
-        self.data, self.problem = data, problem
-        self.key = (config_hash(data, problem), data.batch_long, data.batch_short)
-
-    def __hash__(self):
-        return hash(self.key)
-
-    def __eq__(self, other):
-        return isinstance(other, _Statics) and self.key == other.key
-
-
-@functools.cache
-def _long_fn(st: _Statics, max_iterations: int):
-    d, p = st.data, st.problem
-    T = p.knots(d.long_cycles)
-    shoulders = jnp.asarray(solo12_constants().nominal_feet)
-    gait = p.gait()
-
-    def one(args, _):
-        x0, v_cmd, us_init, given = args
-        plan = plan_footholds(gait, 0.0, x0[0:3], x0[6:9], v_cmd, shoulders.astype(x0.dtype),
-                              T, p.dt)
-        qv = jnp.asarray(p.q, x0.dtype)
-        ocp = problem_from_plan(plan, v_cmd, dt=p.dt, q=qv, q_final=p.q_final_factor * qv,
-                                r=p.r, fz_max=p.fz_max, f_xy_max=p.f_xy_max,
-                                com_height=p.com_height, dtype=x0.dtype)
-        us0 = jnp.where(given, us_init,
-                        gravity_compensation(ocp.contact, ocp.mass).astype(x0.dtype))
-        sol = solve(ocp, x0, us0, max_iterations=max_iterations, tolerance=d.tolerance)
-        return {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
-                "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
-                "contact": plan.contact, "time_to_switch": plan.time_to_switch}
-
-    return one
-
-
-def perturbation(data: DataConfig, j, t, dtype):
-    """The offset [12] added to the start state of short problem (j, t); zeros when off."""
-    lim = np.repeat([data.perturb_pos, data.perturb_angle, data.perturb_vel,
-                     data.perturb_omega], 3)
-    if not lim.any():
-        return jnp.zeros(12, dtype)
-    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(data.seed + 7919), j), t)
-    return jax.random.uniform(key, (12,), dtype, -1.0, 1.0) * jnp.asarray(lim, dtype)
-
-
-def _short_problem(p: Problem, long, j, t, Ts):
-    """The short OCP from knot t of long trajectory j (footholds sliced from the long plan)."""
-    dtype = long["xs"].dtype
-    fp = jax.lax.dynamic_slice_in_dim(long["foot_pos"][j], t, Ts)
-    contact = jax.lax.dynamic_slice_in_dim(long["contact"][j], t, Ts)
-    us_warm = jax.lax.dynamic_slice_in_dim(long["us"][j], t, Ts)
-    v_cmd = long["v_cmd"][j]
-    robot = solo12_constants()
-    qv = jnp.asarray(p.q, dtype)
-    u_lb, u_ub = force_bounds(contact, p.fz_max, p.f_xy_max)
-    ocp = CentroidalOCP(
-        mass=jnp.asarray(robot.mass, dtype), inertia=jnp.asarray(robot.inertia, dtype),
-        dt=jnp.asarray(p.dt, dtype), foot_pos=fp, contact=contact,
-        x_ref=reference_state(v_cmd, Ts, p.com_height, dtype), q=qv,
-        q_final=p.q_final_factor * qv, r=jnp.full(12, p.r, dtype),
-        u_lb=u_lb.astype(dtype), u_ub=u_ub.astype(dtype))
-    return ocp, long["xs"][j, t], us_warm
-
-
-@functools.cache
-def _short_fn(st: _Statics, max_iterations: int):
-    """Per short problem: ((j, t, us_init, mode), long) -> (sample, ok, status, us).
-
-    mode 0: warm start from the long controls; 1: cold (gravity compensation); 2: ``us_init``
-    (a continuation of an earlier pass).
-    """
-    d, p = st.data, st.problem
-    Ts = p.knots(d.short_cycles)
-
-    def one(inp, long):
-        j, t, us_given, mode = inp
-        ocp, x0, us_warm = _short_problem(p, long, j, t, Ts)
-        x0 = x0 + perturbation(d, j, t, x0.dtype)
-        cold = gravity_compensation(ocp.contact, ocp.mass).astype(x0.dtype)
-        us_init = jnp.where(mode == 0, us_warm, jnp.where(mode == 1, cold, us_given))
-        sol = solve(ocp, x0, us_init, max_iterations=max_iterations,
-                    tolerance=d.tolerance, hessian=d.hessian)
-        g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
-        v_cmd = long["v_cmd"][j]
-        phi = features(x0, ocp.foot_pos[0], ocp.contact[0], v_cmd, long["time_to_switch"][j, t])
-        sample = {"features": phi, "g": g, "Vvv": Vvv, "x0": x0, "foot_pos": ocp.foot_pos[0],
-                  "contact": ocp.contact[0], "v_cmd": v_cmd, "iterations": sol.iterations,
-                  "cost": sol.cost}
-        if d.store_expansion:
-            sample.update(Vx1=sol.Vx[1], Vxx1=sol.Vxx[1], x1=sol.xs[1])
-        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for k, v in sample.items()
-                                    if k not in ("contact", "iterations")]))
-        return {"sample": sample, "ok": sol.converged & finite, "status": sol.status,
-                "us": sol.us}
-
-    return one
-
-
-def _first_pass(max_iterations: int, compaction: int) -> int:
-    return max_iterations if compaction <= 0 else min(compaction, max_iterations)
-
-
-def _merge(first: dict, second: dict, redo: np.ndarray) -> dict:
-    """Write the second pass's results into the first's at ``redo``; iterations add up."""
-    def put(a, b, path):
-        a = a.copy()
-        if path and path[-1] == "iterations":
-            a[redo] = a[redo] + b
-        else:
-            a[redo] = b
-        return a
-
-    flat_a = jax.tree_util.tree_flatten_with_path(first)
-    flat_b = jax.tree.leaves(second)
-    leaves = [put(a, b, tuple(getattr(k, "key", k) for k in path))
-              for (path, a), b in zip(flat_a[0], flat_b, strict=True)]
-    return jax.tree.unflatten(flat_a[1], leaves)
-
-
-def solve_long(data: DataConfig, problem: Problem, log=print, lo: int = 0,
-               hi: int | None = None) -> dict:
-    """Long problems [lo, hi) (default all), in batches: dict of NumPy arrays [hi - lo, ...].
-
-    Straggler compaction: a first pass of ``compaction_iterations``; problems still at
-    their iteration limit continue (warm-started from where they stopped) in a second,
-    smaller batch, so one slow problem does not hold up a whole batch.
-    """
-    dtype = jnp.float64 if data.x64 else jnp.float32
-    hi = data.num_long if hi is None else hi
-    x0, v_cmd = (a[lo:hi] for a in sample_long(data, problem))
-    st = _Statics(data, problem)
-    T = problem.knots(data.long_cycles)
-    batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
-    first = _first_pass(data.max_iterations_long, 4 * data.compaction_iterations)
-    batch = min(batch, bucket(data.num_long, batch))
-    fn = _long_fn(st, first)
-    parts = []
-    t0 = time.perf_counter()
-    for a in range(0, hi - lo, batch):  # batch shapes as for all N: one compilation
-        b = min(a + batch, hi - lo)
-        n = b - a
-        inp = (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
-               jnp.zeros((n, 1, 12), dtype), jnp.zeros(n, bool))
-        out = device_map(fn, inp, pad_to=batch)
-        redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
-        if redo.size and first < data.max_iterations_long:
-            rest = _long_fn(st, data.max_iterations_long - first)
-            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.ones(redo.size, bool))
-            out = _merge(out, _map_chunked(rest, inp2, (), bucket(redo.size, batch)), redo)
-        parts.append(out)
-        rate = b / (time.perf_counter() - t0)
-        log(f"[datagen] long problems {b}/{hi - lo} ({rate:.1f}/s), converged "
-            f"{np.mean(np.concatenate([p['converged'] for p in parts])):.1%}, "
-            f"{redo.size} continued past {first} iterations")
-    long = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "status"}
-    long["x0"], long["v_cmd"] = x0.astype(long["xs"].dtype), v_cmd.astype(long["xs"].dtype)
-    return long
-
-
-def solve_shard(data: DataConfig, problem: Problem, long: dict, lo: int, hi: int,
-                warm: bool = True, limit: int | None = None):
-    """Short solves from long trajectories [lo, hi): (samples dict, counts dict).
-
-    Long trajectories that did not converge start no short problems; their knots count as
-    failures. ``limit``: solve only the first ``limit`` short problems (for probes).
-    Stragglers are compacted as in :func:`solve_long`.
-    """
-    st = _Statics(data, problem)
-    K = problem.knots(data.sample_cycles)
-    Ts = problem.knots(data.short_cycles)
-    ok_long = np.asarray(long["converged"][lo:hi])
-    js = np.repeat(np.arange(lo, hi)[ok_long], K)
-    ts = np.tile(np.arange(K), int(ok_long.sum()))
-    if limit is not None:
-        js, ts = js[:limit], ts[:limit]
-    batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
-    dev_long = {k: jnp.asarray(long[k]) for k in ("xs", "us", "foot_pos", "contact",
-                                                   "time_to_switch", "v_cmd")}
-    first = _first_pass(data.max_iterations_short, data.compaction_iterations)
-    dtype = dev_long["xs"].dtype
-    if js.size == 0:
-        results = []
+    part = {**template, "process": {"index": index, "count": count, "shards": [a, b],
+                                    "long_range": [lo, hi]}}
+    # Owned shards already on disk (checksums verified) are kept.
+    parts, todo = {}, []
+    for i in range(a, b):
+        if i in known:
+            try:
+                parts[i] = store.read_npz(os.path.join(out_dir, known[i]["file"]),
+                                          known[i]["sha256"])
+                continue
+            except CorruptDatasetError as e:
+                log(f"[datagen] {e}; regenerating")
+        todo.append(i)
+    if parts:
+        log(f"[datagen] resuming{who}: {len(parts)}/{b - a} shards verified on disk")
+    # Stage 1: the long problems (or their saved solutions), only if a shard needs them.
+    if "long" in old:
+        part["long"], part["warm_start"] = old["long"], old.get("warm_start", {"n": 0})
+    elif legacy is not None and legacy["range"] == [lo, hi]:
+        part["long"] = legacy
+    long = None
+    if todo:
+        rows = _reuse_long(out_dir, [old.get("long"), legacy], lo, hi, log) if disk else None
+        if rows is not None:
+            long = _expand(rows, lo, N)
+            log(f"[datagen] resuming{who}: long solutions verified")
+    if todo and long is None:
+        t0 = time.perf_counter()
+        rows = solve_long(data, gait, ocp, log, lo, hi)
+        part["long"] = {"file": None, "range": [lo, hi],
+                        "failed": int((~rows["converged"]).sum()),
+                        "mean_iterations": float(rows["iterations"].mean()),
+                        "seconds": time.perf_counter() - t0}
+        if disk:
+            name = store.long_file(lo, hi)
+            part["long"].update(file=name,
+                                sha256=store.write_npz(os.path.join(out_dir, name), rows))
+        long = _expand(rows, lo, N)
+        part["warm_start"] = (warm_start_probe(data, gait, ocp, long) if index == 0
+                              else {"n": 0})
+        save_part()
+        if index == 0:
+            log(f"[datagen] warm start: {part['warm_start']}")
+    # Every owned shard was on disk already (e.g. from a run with another process count).
+    part.setdefault("long", {"file": None, "range": [lo, hi], "mean_iterations": float("nan")})
+    part.setdefault("warm_start", old_warm if index == 0 else {"n": 0})
+    # Stage 2: the shards of short problems.
+    t_shards, new_samples, new_shards = time.perf_counter(), 0, 0
+    for i in range(a, b):
+        if i not in todo:
+            part["shards"].append(known[i])
+            continue
+        s_lo, s_hi = i * S, min((i + 1) * S, N)
+        samples, counts = solve_shard(data, gait, ocp, long, s_lo, s_hi)
+        entry = {"index": i, "file": store.shard_file(i), "long": [s_lo, s_hi], **counts}
+        if disk:
+            entry["sha256"] = store.write_shard(os.path.join(out_dir, entry["file"]), samples)
+        part["shards"].append(entry)
+        parts[i] = samples
+        new_samples += counts["samples"]
+        new_shards += 1
+        store.summarise(part)
+        save_part()
+        elapsed = time.perf_counter() - t_shards
+        rate = new_samples / elapsed if elapsed > 0 else float("nan")
+        eta = elapsed / new_shards * (len(todo) - new_shards)
+        log(f"[datagen]{who} shard {i + 1 - a}/{b - a}: {counts['samples']}/"
+            f"{counts['attempted']} converged "
+            f"({counts['samples'] / max(1, counts['attempted']):.1%}), "
+            f"{rate:.1f} samples/s, ETA {eta:.0f} s")
+    part["complete"] = True
+    part["seconds"] = time.perf_counter() - t_start
+    store.summarise(part)
+    part["counts"]["long"] = hi - lo
+    save_part()
+    # Merge the parts into the dataset's manifest.
+    if not disk:
+        merged = store.merge_manifests([part])
+    elif distributed.process_info().mode == "distributed":
+        distributed.barrier("vnqp.data: parts written")
+        if index == 0:
+            store.merge_parts(out_dir, count)
+        distributed.barrier("vnqp.data: manifest merged")
+        return store.load_dataset(out_dir)
     else:
-        chunk = min(batch, bucket(js.size, batch))
-        n = js.size
-        # First pass: us_init comes from the long solution (mode 0) or gravity (mode 1); the
-        # [n, 1, 12] placeholder broadcasts.
-        inp = (np.asarray(js), np.asarray(ts), np.zeros((n, 1, 12), dtype),
-               np.full(n, 0 if warm else 1))
-        out = _map_chunked(_short_fn(st, first), inp, dev_long, chunk)
-        # Stragglers of the whole shard continue together, warm-started where they stopped.
-        redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
-        if redo.size and first < data.max_iterations_short:
-            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.full(redo.size, 2))
-            more = _map_chunked(_short_fn(st, data.max_iterations_short - first), inp2,
-                                dev_long, bucket(redo.size, batch))
-            out = _merge(out, more, redo)
-        results = [out]
-    attempted = (hi - lo) * K if limit is None else js.size
-    if not results:
-        return {}, {"attempted": attempted, "failed": attempted, "samples": 0,
-                    "failed_long": int((~ok_long).sum())}
-    s = {k: np.concatenate([r["sample"][k] for r in results]) for k in results[0]["sample"]}
-    ok = np.concatenate([r["ok"] for r in results])
-    s["traj_id"], s["knot"] = js.astype(np.int32), ts.astype(np.int32)
-    s = {k: v[ok] for k, v in s.items()}
-    s["contact"] = s["contact"].astype(bool)
-    s["iterations"] = s["iterations"].astype(np.int32)
-    n_ok = int(ok.sum())
-    return s, {"attempted": attempted, "failed": attempted - n_ok, "samples": n_ok,
-               "failed_long": int((~ok_long).sum()),
-               "mean_iterations": float(s["iterations"].mean()) if n_ok else float("nan")}
-
-
-def warm_start_probe(data: DataConfig, problem: Problem, long: dict) -> dict:
-    """Iterations of the first ``cold_start_probe`` short problems, warm vs cold start.
-
-    Compared over the problems that converged both ways.
-    """
-    n = data.cold_start_probe
-    if n == 0:
-        return {"n": 0}
-    probe = dataclasses.replace(data, batch_short=n)
-    warm, _ = solve_shard(probe, problem, long, 0, data.num_long, warm=True, limit=n)
-    cold, _ = solve_shard(probe, problem, long, 0, data.num_long, warm=False, limit=n)
-    if not warm or not cold:
-        return {"n": 0}
-    def by_problem(s):
-        return {(int(a), int(b)): int(i)
-                for a, b, i in zip(s["traj_id"], s["knot"], s["iterations"], strict=True)}
-
-    w, c = by_problem(warm), by_problem(cold)
-    both = sorted(set(w) & set(c))
-    return {"n": len(both),
-            "warm_mean_iterations": float(np.mean([w[k] for k in both])) if both else None,
-            "cold_mean_iterations": float(np.mean([c[k] for k in both])) if both else None}
+        merged = store.merge_parts(out_dir, count)
+    if merged is None:
+        log(f"[datagen]{who} complete; manifest.json is merged when every part is")
+        own = [parts[i] for i in sorted(parts) if parts[i]]
+        return store.concat(own, part) if own else store.empty_dataset(part)
+    c = merged["counts"]
+    if count > 1:
+        log(f"[datagen] all {count} parts complete: merged into manifest.json")
+    log(f"[datagen] done: {c['samples']} samples from {c['long']} long trajectories, "
+        f"{c['failed']} failed ({c['failed_long']} long), {merged['seconds']:.1f} s")
+    if sorted(parts) == list(range(n_shards)):  # every shard in memory: no need to reload
+        return store.concat([parts[i] for i in range(n_shards)], merged)
+    return store.load_dataset(out_dir)

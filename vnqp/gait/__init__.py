@@ -1,5 +1,6 @@
 """Gaits as data, contact schedules and the Raibert pattern generator (DESIGN §2)."""
 
+from vnqp.gait.config import GaitConfig
 from vnqp.gait.gaits import (
     GAITS,
     Gait,
@@ -16,6 +17,7 @@ __all__ = [
     "GAITS",
     "FootPlan",
     "Gait",
+    "GaitConfig",
     "bound",
     "contact_schedule",
     "get_gait",

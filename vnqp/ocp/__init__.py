@@ -10,7 +10,15 @@ from vnqp.ocp.centroidal import (
     solve,
     trajectory_cost,
 )
-from vnqp.ocp.config import DEFAULT_Q, OCPConfig, problem_from_config
+from vnqp.ocp.config import (
+    DEFAULT_Q,
+    PROBLEM_FIELDS,
+    SOLVE_FIELDS,
+    OCPConfig,
+    configs_from_record,
+    problem_from_config,
+    problem_record,
+)
 from vnqp.ocp.ddp import (
     BoxDDPOptions,
     BoxDDPSolution,
@@ -26,15 +34,19 @@ __all__ = [
     "CentroidalOCP",
     "DEFAULT_Q",
     "OCPConfig",
+    "PROBLEM_FIELDS",
+    "SOLVE_FIELDS",
     "Status",
     "box_qp",
     "boxddp",
+    "configs_from_record",
     "default_tolerance",
     "force_bounds",
     "gravity_compensation",
     "make_problem",
     "problem_from_config",
     "problem_from_plan",
+    "problem_record",
     "reference_state",
     "solve",
     "trajectory_cost",

@@ -16,14 +16,9 @@ import numpy as np
 from vnqp.dynamics import GRAVITY, NU, NX, CentroidalParams, centroidal_dynamics
 from vnqp.gait import FootPlan, Gait, plan_footholds
 from vnqp.ocp import ddp as _ddp
+from vnqp.ocp.config import OCPConfig, problem_from_config
 from vnqp.ocp.ddp import BoxDDPOptions, BoxDDPSolution, boxddp
 from vnqp.robot import solo12_constants
-
-COM_HEIGHT = 0.21
-DEFAULT_Q = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
-DEFAULT_R = 1e-3
-FZ_MAX = 30.0
-F_XY_MAX = 18.0  # μ · fz_max with μ = 0.6
 
 
 class CentroidalOCP(NamedTuple):
@@ -73,7 +68,7 @@ def _terminal_cost(x, p: _Params):
     return 0.5 * jnp.sum(p.ocp.q_final * dx * dx)
 
 
-def force_bounds(contact, fz_max=FZ_MAX, f_xy_max=F_XY_MAX):
+def force_bounds(contact, fz_max, f_xy_max):
     """Box bounds from contact flags: stance ``|F_x|, |F_y| ≤ f_xy_max``, ``0 ≤ F_z ≤ fz_max``;
     swing ``F = 0``. contact [..., 4] -> (u_lb, u_ub) [..., 12]."""
     c = jnp.asarray(contact, bool)[..., None]
@@ -94,37 +89,43 @@ def gravity_compensation(contact, mass):
     return f.reshape(c.shape[:-1] + (NU,))
 
 
-def reference_state(v_cmd, horizon: int, com_height=COM_HEIGHT, dtype=None):
+def reference_state(v_cmd, horizon: int, com_height, dtype=None):
     """``x̂ = [0, 0, h, 0, 0, 0, v_x, v_y, 0, 0, 0, 0]`` at every knot: [T+1, 12]."""
     v = jnp.asarray(v_cmd, dtype)
     x = jnp.zeros(NX, v.dtype).at[2].set(com_height).at[6].set(v[0]).at[7].set(v[1])
     return jnp.broadcast_to(x, (horizon + 1, NX))
 
 
-def make_problem(gait: Gait, x0, v_cmd, horizon: int, *, mass=None, inertia=None,
-                 shoulders=None, phase=0.0, dt=0.004, q=DEFAULT_Q, q_final=None, r=DEFAULT_R,
-                 fz_max=FZ_MAX, f_xy_max=F_XY_MAX, com_height=COM_HEIGHT) -> CentroidalOCP:
-    """A locomotion OCP from state ``x0`` [12] under command ``v_cmd`` [2] (jit/vmap-able).
+def make_problem(gait: Gait, x0, v_cmd, ocp: OCPConfig, *, horizon: int | None = None,
+                 phase=0.0, shoulders=None, robot=None) -> CentroidalOCP:
+    """A locomotion OCP from state ``x0`` [12] under command ``v_cmd`` [2] with every
+    setting of ``ocp`` (jit/vmap-able).
 
     Footholds come from the Raibert pattern generator along the planned CoM
-    (:func:`vnqp.gait.plan_footholds`); ``q_final`` defaults to ``10 q``. ``mass``,
-    ``inertia`` [3, 3] and ``shoulders`` [4, 3] (the neutral footholds relative to the CoM)
-    default to Solo12's (:func:`vnqp.robot.solo12_constants`: ``nominal_feet``).
+    (:func:`vnqp.gait.plan_footholds`) from gait ``phase`` [cycles], over ``horizon`` knots
+    (None: ``ocp.horizon(gait)``) of ``ocp.dt``; then :func:`vnqp.ocp.problem_from_config`.
+    ``robot`` (:class:`vnqp.robot.RobotConstants`; None: Solo12's) gives the mass, inertia
+    and, unless ``shoulders`` [4, 3] is given, the neutral footholds relative to the CoM
+    (``nominal_feet``).
     """
+    if not isinstance(ocp, OCPConfig):
+        raise TypeError(f"make_problem(gait, x0, v_cmd, ocp): ocp must be an OCPConfig, got "
+                        f"{type(ocp).__name__} (pass the horizon as horizon=)")
     if shoulders is None:
-        shoulders = solo12_constants().nominal_feet
+        shoulders = (solo12_constants() if robot is None else robot).nominal_feet
+    horizon = ocp.horizon(gait) if horizon is None else horizon
     x0 = jnp.asarray(x0)
     plan = plan_footholds(gait, phase, x0[0:3], x0[6:9], jnp.asarray(v_cmd, x0.dtype),
-                          shoulders, horizon, dt)
-    return problem_from_plan(plan, v_cmd, mass=mass, inertia=inertia, dt=dt, q=q,
-                             q_final=q_final, r=r, fz_max=fz_max, f_xy_max=f_xy_max,
-                             com_height=com_height, dtype=x0.dtype)
+                          shoulders, horizon, ocp.dt)
+    return problem_from_config(plan, v_cmd, ocp, robot=robot, dtype=x0.dtype)
 
 
-def problem_from_plan(plan: FootPlan, v_cmd, *, mass=None, inertia=None, dt=0.004, q=DEFAULT_Q,
-                      q_final=None, r=DEFAULT_R, fz_max=FZ_MAX, f_xy_max=F_XY_MAX,
-                      com_height=COM_HEIGHT, dtype=None) -> CentroidalOCP:
-    """The OCP over a foothold plan (horizon = the plan's), reference ``x̂`` from ``v_cmd``."""
+def problem_from_plan(plan: FootPlan, v_cmd, *, mass, inertia, dt, q, q_final, r, fz_max,
+                      f_xy_max, com_height, dtype=None) -> CentroidalOCP:
+    """The OCP over a foothold plan (horizon = the plan's), reference ``x̂`` from ``v_cmd``,
+    from the problem's numbers one by one (``mass``/``inertia`` None: Solo12's); ``q``,
+    ``q_final``, ``r``: scalars or [12]. Use :func:`vnqp.ocp.problem_from_config`, which
+    takes the settings whole; this is its array-level body."""
     if mass is None or inertia is None:
         robot = solo12_constants()
         mass = robot.mass if mass is None else mass
@@ -132,7 +133,7 @@ def problem_from_plan(plan: FootPlan, v_cmd, *, mass=None, inertia=None, dt=0.00
     dtype = dtype or plan.foot_pos.dtype
     horizon = plan.foot_pos.shape[0]
     q = jnp.broadcast_to(jnp.asarray(q, dtype), (NX,))
-    q_final = 10.0 * q if q_final is None else jnp.broadcast_to(jnp.asarray(q_final, dtype), (NX,))
+    q_final = jnp.broadcast_to(jnp.asarray(q_final, dtype), (NX,))
     u_lb, u_ub = force_bounds(plan.contact, fz_max, f_xy_max)
     return CentroidalOCP(
         mass=jnp.asarray(mass, dtype), inertia=jnp.asarray(inertia, dtype),

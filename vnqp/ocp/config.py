@@ -1,14 +1,31 @@
-"""The OCP's settings, one JAX-free dataclass (DESIGN §3), and the problem built from them.
+"""The OCP's settings, one JAX-free dataclass (DESIGN §3), the problem built from them, and
+the record of a problem that datasets and checkpoints carry.
 
 Every consumer of the OCP (dataset generation, the BoxDDP value source, the main job's demo
 and reference loops, the force QP's knot interval) takes an :class:`OCPConfig` whole and
-builds its problem with :func:`problem_from_config`, so no setting is dropped on the way.
+builds its problem with :func:`problem_from_config` (or :func:`vnqp.ocp.make_problem`,
+which plans the footholds first), so no setting is dropped on the way. The defaults here
+are the only place the knot interval, the weights and the force bounds are written.
+
+A dataset's manifest (``config.problem``) and a ValueNet checkpoint (``problem``) record the
+gait and the problem settings as one flat dict, :func:`problem_record`; read one back with
+:func:`configs_from_record`.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
+
+from vnqp.gait.config import GaitConfig
 
 DEFAULT_Q = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
 HESSIANS = ("gauss_newton", "full")
+# The fields that define the centroidal problem (its arrays): recorded with a dataset and a
+# checkpoint, and hashed into the dataset's identity.
+PROBLEM_FIELDS = ("dt", "q", "q_final_factor", "r", "fz_max", "f_xy_max", "com_height")
+# The fields of a receding-horizon solve (the BoxDDP value source, the main job's demo
+# solves). Dataset generation has its own (DataConfig: long/short horizons, iteration caps,
+# tolerance, Hessian), so these do not enter a dataset.
+SOLVE_FIELDS = ("horizon_cycles", "max_iterations", "tolerance", "hessian")
 
 
 @dataclass
@@ -17,9 +34,11 @@ class OCPConfig:
 
     Attributes:
       dt: knot interval [s] (the learned value is the value one knot ahead).
-      horizon_cycles: horizon of the short problems (and of the BoxDDP source) in gait cycles.
+      horizon_cycles: horizon of a receding-horizon solve (the BoxDDP source, the demo
+        solves) in gait cycles.
       q: 12 state weights [c, rpy, ċ, ω]; q_final_factor: terminal weights = factor · q.
-      r: force weight. fz_max: normal-force bound [N]; f_xy_max: tangential box [N].
+      r: force weight. fz_max: normal-force bound [N]; f_xy_max: tangential box [N]
+        (μ · fz_max with μ = 0.6).
       com_height: reference CoM height [m].
       max_iterations, tolerance (None: per dtype): BoxDDP stopping rules of one solve.
       hessian: value Hessian of the solves (``gauss_newton`` | ``full``).
@@ -39,7 +58,11 @@ class OCPConfig:
 
     def horizon(self, gait) -> int:
         """Horizon in knots for ``gait`` (anything with ``cycle`` [s])."""
-        return int(round(self.horizon_cycles * float(gait.cycle) / self.dt))
+        return self.knots(self.horizon_cycles, gait)
+
+    def knots(self, cycles: float, gait) -> int:
+        """``cycles`` gait cycles of ``gait`` (anything with ``cycle`` [s]) in knots."""
+        return int(round(cycles * float(gait.cycle) / self.dt))
 
     def validate(self) -> "OCPConfig":
         """Raise ValueError naming the first bad field (``ocp.<name>``)."""
@@ -57,9 +80,48 @@ class OCPConfig:
         return self
 
 
+# The record's keys: the gait's (``name`` recorded as ``gait_name``), then PROBLEM_FIELDS.
+RECORD_KEYS = ("gait_name", "cycle", "stance_fraction", *PROBLEM_FIELDS)
+
+
+def problem_record(gait: GaitConfig, ocp: OCPConfig) -> dict:
+    """The flat dict a dataset's manifest (``config.problem``) and a checkpoint (``problem``)
+    record: ``gait_name, cycle, stance_fraction`` and :data:`PROBLEM_FIELDS` (numbers as
+    floats, ``q`` a list), in the order :data:`RECORD_KEYS`. Its JSON is part of the dataset
+    hash (:func:`vnqp.data.config_hash`)."""
+    rec = {"gait_name": str(gait.name), "cycle": float(gait.cycle),
+           "stance_fraction": float(gait.stance_fraction)}
+    for name in PROBLEM_FIELDS:
+        v = getattr(ocp, name)
+        rec[name] = [float(x) for x in v] if name == "q" else float(v)
+    return rec
+
+
+def configs_from_record(record: dict, gait: GaitConfig | None = None,
+                        ocp: OCPConfig | None = None) -> tuple[GaitConfig, OCPConfig]:
+    """``(GaitConfig, OCPConfig)`` of a :func:`problem_record` dict (the inverse:
+    ``problem_record(*configs_from_record(r)) == r``). Keys the record lacks, and the OCP's
+    :data:`SOLVE_FIELDS` (never recorded), come from ``gait`` / ``ocp`` (None: the
+    defaults). An unknown key raises ValueError."""
+    unknown = sorted(set(record) - set(RECORD_KEYS))
+    if unknown:
+        raise ValueError(f"problem record has unknown keys {unknown} (known: {RECORD_KEYS})")
+    gait = gait or GaitConfig()
+    ocp = ocp or OCPConfig()
+    g = dataclasses.replace(
+        gait, name=record.get("gait_name", gait.name), cycle=record.get("cycle", gait.cycle),
+        stance_fraction=record.get("stance_fraction", gait.stance_fraction))
+    o = dataclasses.replace(ocp, **{k: list(record[k]) if k == "q" else record[k]
+                                    for k in PROBLEM_FIELDS if k in record})
+    if "q" not in record:
+        o.q = list(ocp.q)  # a copy: the result never shares its list with ``ocp``
+    return g, o
+
+
 def problem_from_config(plan, v_cmd, ocp: OCPConfig, *, robot=None, dtype=None):
-    """The centroidal OCP over foothold ``plan`` (:class:`vnqp.gait.FootPlan`) under command
-    ``v_cmd`` [2] with every setting of ``ocp``; ``robot``: mass and inertia
+    """The centroidal OCP over foothold ``plan`` (:class:`vnqp.gait.FootPlan`; only its
+    ``foot_pos`` [T, 4, 3] and ``contact`` [T, 4] are read) under command ``v_cmd`` [2] with
+    every setting of ``ocp`` (:data:`PROBLEM_FIELDS`); ``robot``: mass and inertia
     (:class:`vnqp.robot.RobotConstants`; None: Solo12's)."""
     import jax.numpy as jnp
 

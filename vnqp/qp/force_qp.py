@@ -22,6 +22,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from vnqp.dynamics import velocity_input_matrix
+from vnqp.ocp.config import OCPConfig
 from vnqp.qp.linalg import as_one_loop, inv3, matmul
 from vnqp.qp.psd import project_psd_min
 from vnqp.qp.solvers import (
@@ -40,6 +41,7 @@ from vnqp.qp.solvers import (
 )
 
 SOLVERS = ("ipm", "ipm_lapack", "jaxopt")
+_OCP = OCPConfig()  # the knot interval, force bound and weight the value is learned with
 
 
 def _robot_inertia():
@@ -55,8 +57,9 @@ class ForceQPParams:
 
     Attributes:
       mass: total mass [kg]; inertia: [3, 3] world-frame inertia about the CoM [kg m²];
-      dt: knot interval of the learned value [s] (0.004); mu: friction coefficient;
-      fz_max: normal-force bound [N]; r: force weight, scalar or [12];
+      dt: knot interval of the learned value [s] (default: the OCP's, ``OCPConfig().dt``);
+      mu: friction coefficient; fz_max: normal-force bound [N]; r: force weight, scalar or
+      [12] (defaults: the OCP's);
       psd_floor: eigenvalue floor of the projection of ``H``;
       constrained: False drops friction, unilateral and fz bounds (ablation);
       solver: ``"ipm"`` (default, interior point + active-set polish; on CPU fused into one
@@ -69,10 +72,10 @@ class ForceQPParams:
 
     mass: float = 2.5
     inertia: jax.Array = struct.field(default_factory=_robot_inertia)  # Solo12's
-    dt: float = 0.004
+    dt: float = _OCP.dt
     mu: float = 0.6
-    fz_max: float = 30.0
-    r: jax.Array | float = 1e-3
+    fz_max: float = _OCP.fz_max
+    r: jax.Array | float = _OCP.r
     psd_floor: float = 1e-6
     constrained: bool = struct.field(pytree_node=False, default=True)
     solver: str = struct.field(pytree_node=False, default="ipm")

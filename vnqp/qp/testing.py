@@ -4,24 +4,26 @@ The reference takes an active set from OSQP (or any solver), solves the equality
 on it exactly in float64 numpy, checks primal feasibility and the multiplier signs, and
 repairs the active set (add the most violated row / drop the most negative multiplier) until
 the point is certified. Apex feet (F_i = 0) are handled as in :mod:`vnqp.qp.solvers`.
-Only numpy/scipy/osqp/proxsuite here; nothing on the jitted path imports this module.
+Only numpy/scipy/osqp/proxsuite maths here; nothing on the jitted path imports this module.
 """
 
 from typing import NamedTuple
 
 import numpy as np
 
+from vnqp.ocp.config import OCPConfig
 from vnqp.robot import solo12_constants
 
 MASS = 2.5
 INERTIA = np.asarray(solo12_constants().inertia)  # ForceQPParams' default
 NOMINAL_FEET = np.array([[0.19, 0.15, 0.0], [0.19, -0.15, 0.0], [-0.19, 0.15, 0.0],
                          [-0.19, -0.15, 0.0]])
-COM_HEIGHT = 0.21
-DT = 0.004
+_OCP = OCPConfig()  # ForceQPParams' defaults: the OCP's knot interval, force bound, weight
+COM_HEIGHT = _OCP.com_height
+DT = _OCP.dt
 MU = 0.6
-FZ_MAX = 30.0
-R = 1e-3
+FZ_MAX = _OCP.fz_max
+R = _OCP.r
 
 
 class Instances(NamedTuple):

@@ -22,7 +22,8 @@ class ValueNetConfig:
     the training split (the paper is silent on input scaling; ``False`` feeds raw φ).
     ``normalize_targets``: regress standardised targets (the paper's choice; ``False``
     regresses them in physical units, an ablation). ``drop_foot_positions``: zero φ's foot
-    positions (entries 10:22) in training and prediction (an ablation of φ).
+    positions (``φ[PHI.feet]``, :data:`vnqp.data.features.PHI`) in training and prediction
+    (an ablation of φ).
     Hashable (``unsafe_hash``) because it is a static field of :class:`ValueNetParams`;
     do not mutate an instance that is in use.
     """
@@ -80,7 +81,7 @@ class TrainConfig:
     ckpt_dir: str | None = None
     log_dir: str | None = None
     restart: bool = False
-    log_every: int = 1
+    log_every: int = 16
     scan_unroll: int = 1
     devices: int = 0
     # Fine-tuning: start from this checkpoint's weights and keep its normalisers (a ckpt_dir;

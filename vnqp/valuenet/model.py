@@ -7,14 +7,14 @@ matrix ``A`` in physical units, so the controller always gets a symmetric V^vv.
 The first six outputs ``a`` depend on ``ValueNetConfig.targets``:
 
 - ``"g"`` (the paper): ``a = g``, the linear coefficient of the value in ``v_{t+1}``.
-- ``"velocity"`` (default): ``a = Δv = −V^vv⁻¹ g − v``, where ``v = φ[4:10]`` is the current
-  CoM and angular velocity, so ``v + Δv`` is the next velocity the value prefers, and
-  :func:`predict` returns ``g = −V^vv (v + Δv)``. The same information, but
-  ``g ≈ −V^vv v̂₁`` is dominated by a large term the controller does not need to learn
-  (``|V^vv|`` ~ 1e2–1e4, so an error of 1 in g moves the QP's velocity target by ~1e-3
-  m/s, i.e. about 0.6 N of force at dt = 4 ms). On a 9600-sample trot dataset the QP forces
-  from predicted targets were 3× closer to those from the true ones with ``"velocity"``
-  (mean |ΔF| 4.7 N vs 14.9 N, same net and schedule; README).
+- ``"velocity"`` (default): ``a = Δv = −V^vv⁻¹ g − v``, where ``v = φ[PHI.velocity]`` is the
+  current CoM and angular velocity (:data:`vnqp.data.features.PHI`), so ``v + Δv`` is the
+  next velocity the value prefers, and :func:`predict` returns ``g = −V^vv (v + Δv)``. The
+  same information, but ``g ≈ −V^vv v̂₁`` is dominated by a large term the controller does
+  not need to learn (``|V^vv|`` ~ 1e2–1e4, so an error of 1 in g moves the QP's velocity
+  target by ~1e-3 m/s, i.e. about 0.6 N of force at dt = 4 ms). On a 9600-sample trot
+  dataset the QP forces from predicted targets were 3× closer to those from the true ones
+  with ``"velocity"`` (mean |ΔF| 4.7 N vs 14.9 N, same net and schedule; README).
 """
 
 import functools
@@ -25,6 +25,8 @@ import numpy as np
 from flax import linen as nn
 from flax import struct
 
+from vnqp.data.features import PHI
+from vnqp.ocp.config import OCPConfig
 from vnqp.valuenet.config import ValueNetConfig
 from vnqp.valuenet.normalizer import Normalizer
 
@@ -34,7 +36,9 @@ TARGET_LAYOUT = "g[6] + V^vv[6,6] row-major (42)"
 N_X = 12
 N_FULL = N_X + N_X * N_X  # 156
 FULL_LAYOUT = "V^x - V^xx x_hat [12] + V^xx[12,12] row-major (156), CoM x/y relative to x0"
-FULL_DT = 0.004  # [s] the OCP knot interval the "full" reduction assumes (s_1 = s_0 + dt v_0)
+# [s] the OCP knot interval the "full" reduction assumes (s_1 = s_0 + dt v_0): the default
+# one; training refuses a dataset of another (vnqp.valuenet.training).
+FULL_DT = OCPConfig().dt
 
 
 def n_targets(config: ValueNetConfig) -> int:
@@ -63,7 +67,7 @@ def reduce_full(phi, y):
     a, m = y[..., :N_X], y[..., N_X:].reshape(*y.shape[:-1], N_X, N_X)
     m = 0.5 * (m + jnp.swapaxes(m, -1, -2))
     phi = jnp.asarray(phi, y.dtype)
-    z_ang, vel = phi[..., 0:4], phi[..., 4:10]  # z, roll, pitch, yaw; ċ, ω
+    z_ang, vel = phi[..., PHI.pose], phi[..., PHI.velocity]  # z, roll, pitch, yaw; ċ, ω
     s0 = jnp.concatenate([jnp.zeros_like(z_ang[..., :2]), z_ang], axis=-1)
     s1 = s0 + FULL_DT * vel
     g = a[..., 6:] + jnp.einsum("...ij,...j->...i", m[..., 6:, :6], s1)
@@ -117,17 +121,13 @@ class ValueNetParams:
         return self.features.dim
 
 
-VELOCITY_FEATURES = slice(4, 10)  # φ's [vx, vy, vz, wx, wy, wz] (vnqp.data.features)
-FOOT_FEATURES = slice(10, 22)  # φ's foot positions relative to the CoM
-
-
 def input_features(config: ValueNetConfig, phi):
     """φ [..., F] as the network sees it: foot positions zeroed under
     ``config.drop_foot_positions`` (numpy in, numpy out; jax in, jax out)."""
     if not config.drop_foot_positions:
         return phi
     mask = np.ones(phi.shape[-1], np.float64)
-    mask[FOOT_FEATURES] = 0.0
+    mask[PHI.feet] = 0.0
     return phi * mask.astype(phi.dtype)
 
 
@@ -141,8 +141,8 @@ def encode_targets(config: ValueNetConfig, phi: np.ndarray, g: np.ndarray,
     g, vvv = np.asarray(g, np.float64), np.asarray(vvv, np.float64)
     if config.targets == "velocity":
         phi = np.asarray(phi, np.float64)
-        if phi.shape[-1] < VELOCITY_FEATURES.stop:
-            raise ValueError(f"targets='velocity' needs φ[4:10] = velocities; φ has "
+        if phi.shape[-1] < PHI.velocity.stop:
+            raise ValueError(f"targets='velocity' needs φ[PHI.velocity] = velocities; φ has "
                              f"{phi.shape[-1]} entries")
         sym = 0.5 * (vvv + np.swapaxes(vvv, -1, -2))
         lam_min = np.linalg.eigvalsh(sym)[..., 0]
@@ -151,7 +151,7 @@ def encode_targets(config: ValueNetConfig, phi: np.ndarray, g: np.ndarray,
             raise ValueError(f"targets='velocity' needs positive definite V^vv; {bad.size} "
                              f"samples are not (first: index {bad[0]}, smallest eigenvalue "
                              f"{lam_min[bad[0]]:.3g}); use valuenet.model.targets=g")
-        a = -np.linalg.solve(sym, g[..., None])[..., 0] - phi[..., VELOCITY_FEATURES]
+        a = -np.linalg.solve(sym, g[..., None])[..., 0] - phi[..., PHI.velocity]
     else:
         a = g
     return np.concatenate([a, vvv.reshape(*vvv.shape[:-2], N_G * N_G)], axis=-1)
@@ -165,7 +165,7 @@ def decode_targets(config: ValueNetConfig, phi, y):
     a, m = unpack_targets(y)
     vvv = 0.5 * (m + jnp.swapaxes(m, -1, -2))
     if config.targets == "velocity":
-        v = jnp.asarray(phi, y.dtype)[..., VELOCITY_FEATURES]
+        v = jnp.asarray(phi, y.dtype)[..., PHI.velocity]
         return -jnp.einsum("...ij,...j->...i", vvv, v + a), vvv
     return a, vvv
 

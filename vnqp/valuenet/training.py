@@ -45,6 +45,7 @@ import orbax.checkpoint as ocp
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from vnqp.ocp.config import configs_from_record, problem_record
 from vnqp.valuenet.config import LEGACY_MODEL_DEFAULTS, TrainConfig, ValueNetConfig
 from vnqp.valuenet.model import (
     FULL_DT,
@@ -98,7 +99,9 @@ class Checkpoint(NamedTuple):
     dataset_hash: str
     metrics: list[dict]
     path: str
-    problem: dict | None = None  # the dataset's gait/OCP settings (None: not recorded)
+    # The dataset's gait and problem settings, a vnqp.ocp.problem_record dict (None: not
+    # recorded); vnqp.ocp.configs_from_record turns it into (GaitConfig, OCPConfig).
+    problem: dict | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -496,6 +499,14 @@ def _fmt_time(s: float) -> str:
 # ----------------------------------------------------------------------------- training
 
 
+def dataset_problem(dataset) -> dict | None:
+    """The dataset's recorded gait and problem settings (its manifest's ``config.problem``)
+    as a :func:`vnqp.ocp.problem_record` dict, checked by a round trip through
+    :func:`vnqp.ocp.configs_from_record` (unknown keys raise); None when not recorded."""
+    raw = (getattr(dataset, "manifest", None) or {}).get("config", {}).get("problem")
+    return None if raw is None else problem_record(*configs_from_record(raw))
+
+
 def _full_targets_of(dataset) -> np.ndarray:
     """The "full" targets [N, 156] from a dataset generated with data.store_expansion."""
     extra = getattr(dataset, "extra", None) or {}
@@ -503,8 +514,8 @@ def _full_targets_of(dataset) -> np.ndarray:
     if missing:
         raise ValueError(f"valuenet.model.targets=full needs a dataset generated with "
                          f"data.store_expansion=true (missing {missing})")
-    dt = ((getattr(dataset, "manifest", None) or {}).get("config", {}).get("problem", {})
-          .get("dt", FULL_DT))
+    problem = dataset_problem(dataset)
+    dt = FULL_DT if problem is None else configs_from_record(problem)[1].dt
     if abs(dt - FULL_DT) > 1e-12:
         raise ValueError(f"valuenet.model.targets=full assumes the knot interval {FULL_DT} s; "
                          f"the dataset's is {dt}")
@@ -568,6 +579,7 @@ def train(cfg: TrainConfig, dataset, *,
     if len(val_idx):
         x_va, y_va = _replicated((x_va, y_va), mesh)
     is_main = jax.process_index() == 0  # writes logs and metrics files
+    problem = dataset_problem(dataset)
 
     init_key, shuffle_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
     net = init_net(cfg.model, F, init_key, dtype)
@@ -630,8 +642,7 @@ def train(cfg: TrainConfig, dataset, *,
                 "val_traj": [int(t) for t in np.unique(data.traj_id[val_idx])],
                 "metrics": [dict(m) for m in history],  # a copy: the save may be async
                 # The dataset's gait/OCP settings (vnqp-eval checks the gait against them).
-                "problem": (getattr(dataset, "manifest", None) or {}).get(
-                    "config", {}).get("problem"),
+                "problem": problem,
             }
             mngr.save(epoch, args=ocp.args.Composite(
                 params=ocp.args.StandardSave(net), opt_state=ocp.args.StandardSave(opt_state),

@@ -1,0 +1,103 @@
+"""Dataset generation's settings (one JAX-free dataclass) and a dataset's identity.
+
+A dataset is defined by ``(DataConfig, GaitConfig, OCPConfig)``: the sampling and solve
+settings here, the gait (:class:`vnqp.gait.GaitConfig`) and the problem's settings
+(:class:`vnqp.ocp.OCPConfig`, its :data:`vnqp.ocp.config.PROBLEM_FIELDS`; the OCP's
+receding-horizon solve settings do not enter a dataset, whose solves are set here).
+"""
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+
+from vnqp.gait.config import GaitConfig
+from vnqp.ocp.config import OCPConfig, problem_record
+
+PERTURB_FIELDS = ("perturb_pos", "perturb_angle", "perturb_vel", "perturb_omega")
+
+
+@dataclass
+class DataConfig:
+    """Dataset generation settings (the gait and the problem come from their own configs)."""
+
+    num_long: int = 16  # long trajectories (paper: 2048)
+    seed: int = 0
+    long_cycles: float = 4.0
+    short_cycles: float = 2.5
+    sample_cycles: float = 1.5  # knots of the long solution that start short problems
+    v_max: float = 0.6  # [m/s] largest commanded speed
+    init_pos: float = 0.02  # [m] initial CoM offset range (±)
+    init_angle: float = 0.1  # [rad]
+    init_vel: float = 0.3  # [m/s]
+    init_omega: float = 0.5  # [rad/s]
+    # Offsets (±, uniform) added to the short problems' start states x_long[t]; 0: on the
+    # long optimum. Covers the states a closed loop visits next to it.
+    perturb_pos: float = 0.0  # [m]
+    perturb_angle: float = 0.0  # [rad]
+    perturb_vel: float = 0.0  # [m/s]
+    perturb_omega: float = 0.0  # [rad/s]
+    hessian: str = "full"  # value Hessian of the targets: "full" | "gauss_newton"
+    # Also store the full expansion at knot 1 (Vx1 [12], Vxx1 [12, 12], x1 [12]): the
+    # targets of valuenet.model.targets=full (the learning ablation of (g, V^vv) vs them).
+    store_expansion: bool = False
+    x64: bool = True  # float64 solves (the targets are differences of large numbers)
+    max_iterations_long: int = 200
+    max_iterations_short: int = 100
+    tolerance: float | None = None  # None: the dtype's default (1e-9 in float64)
+    shard_long: int = 8  # long trajectories per shard
+    batch_long: int = 0  # long problems per solve call; 0: sized to the device memory
+    batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
+    cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
+    # Straggler compaction: short solves first get this many iterations (long ones 4x);
+    # those still unconverged continue in a smaller batch. 0: one pass.
+    compaction_iterations: int = 15
+
+    def validate(self) -> "DataConfig":
+        for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("batch_long", "batch_short", "cold_start_probe", "compaction_iterations"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("long_cycles", "short_cycles", "sample_cycles"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"data.{name} must be > 0, got {getattr(self, name)}")
+        if self.sample_cycles + self.short_cycles > self.long_cycles + 1e-9:
+            raise ValueError(
+                f"data.sample_cycles + data.short_cycles ({self.sample_cycles} + "
+                f"{self.short_cycles}) must not exceed data.long_cycles ({self.long_cycles}): "
+                "short problems reuse the long problem's footholds")
+        for name in ("v_max", "init_pos", "init_angle", "init_vel", "init_omega",
+                     *PERTURB_FIELDS):
+            if getattr(self, name) < 0:
+                raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
+        if self.hessian not in ("full", "gauss_newton"):
+            raise ValueError(f"data.hessian must be 'full' or 'gauss_newton', got {self.hessian!r}")
+        return self
+
+
+def check_speed(data: DataConfig, gait: GaitConfig) -> None:
+    """|v_cmd| must stay within what the gait supports (raises ValueError)."""
+    gait.validate()
+    if data.v_max > gait.max_speed() + 1e-12:
+        raise ValueError(f"data.v_max={data.v_max} m/s exceeds what gait {gait.name!r} "
+                         f"supports ({gait.max_speed()} m/s)")
+
+
+def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
+    """Hash of every setting that changes the generated samples (not batch sizes): the data
+    settings and the :func:`vnqp.ocp.problem_record` of (gait, ocp).
+
+    Compaction is included: a continued solve restarts its regularisation, so its result
+    differs from a one-pass solve within the solve tolerance."""
+    d = dataclasses.asdict(data)
+    for k in ("batch_long", "batch_short", "cold_start_probe"):
+        d.pop(k)
+    for k in PERTURB_FIELDS:  # left out at 0, so datasets made before they existed resume
+        if d[k] == 0.0:
+            d.pop(k)
+    if not d["store_expansion"]:
+        d.pop("store_expansion")
+    blob = json.dumps({"data": d, "problem": problem_record(gait, ocp)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -1,0 +1,392 @@
+"""Batched BoxDDP solves of dataset generation (DESIGN §4).
+
+1. Sample ``num_long`` initial states (uniform within ±init ranges of standing) and
+   commands (uniform direction, |v_cmd| uniform in [0, v_max]); plan the gait's schedule
+   and Raibert footholds and solve the long problems (``long_cycles``) as vmapped batches.
+2. From every knot ``t`` of a long solution's first ``sample_cycles``, solve the short
+   problem (``short_cycles``) from ``x_long[t]`` over the same footholds, warm-started
+   from the long controls ``u_long[t:]``.
+3. Keep per converged short solve the features φ(x0), the targets (g, Vvv) at knot 1, and
+   what re-poses its QP (x0, foot_pos, contact at knot 0, v_cmd), plus traj_id, knot,
+   iterations and cost. Unconverged or non-finite solves are counted, never stored.
+
+Every problem, long or short, is built by :func:`vnqp.ocp.problem_from_config` from the
+dataset's :func:`vnqp.ocp.problem_record`, so what the manifest records is what was solved.
+Each function here depends only on the config and its range of long trajectories, not on
+the order it runs in (the driver, :mod:`vnqp.data.generate`, resumes shard by shard).
+Every batch axis is split over all local devices (``jax.shard_map`` over a 1-D mesh).
+"""
+
+import dataclasses
+import functools
+import time
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from vnqp.data.config import DataConfig, config_hash
+from vnqp.data.features import features, value_targets
+from vnqp.gait import FootPlan, GaitConfig, plan_footholds
+from vnqp.ocp import (
+    OCPConfig,
+    Status,
+    configs_from_record,
+    gravity_compensation,
+    problem_from_config,
+    problem_record,
+    solve,
+)
+from vnqp.robot import solo12_constants
+
+# --- sampling -----------------------------------------------------------------------------
+
+
+def sample_long(data: DataConfig, ocp: OCPConfig):
+    """Initial states [N, 12] (about standing at ``ocp.com_height``) and commands [N, 2] of
+    all long problems (NumPy, float64)."""
+    rng = np.random.default_rng(data.seed)
+    n = data.num_long
+    lim = np.array([data.init_pos] * 3 + [data.init_angle] * 3 + [data.init_vel] * 3
+                   + [data.init_omega] * 3)
+    x0 = rng.uniform(-1.0, 1.0, (n, 12)) * lim
+    x0[:, 2] += ocp.com_height
+    ang = rng.uniform(0.0, 2 * np.pi, n)
+    speed = rng.uniform(0.0, data.v_max, n)
+    v_cmd = np.stack([speed * np.cos(ang), speed * np.sin(ang)], axis=-1)
+    return x0, v_cmd
+
+
+# --- device-parallel batched map ----------------------------------------------------------
+
+
+def device_map(fn: Callable, batched, replicated=(), pad_to: int = 0):
+    """``jax.vmap(fn)`` over the leading axis of the pytree ``batched``, split across all
+    local devices; ``fn(batched_item, replicated)``. Returns NumPy arrays (on the host).
+
+    ``replicated`` are passed to every call unbatched. The batch is padded (repeating the
+    last element) to at least ``pad_to`` and to a multiple of the device count, and the
+    padding cut off afterwards: fixed shapes mean one compilation for many calls.
+    """
+    n = jax.tree.leaves(batched)[0].shape[0]
+    ndev = jax.local_device_count()
+    size = max(n, pad_to)
+    pad = size - n + (-size) % ndev
+    if pad:
+        batched = jax.tree.map(
+            lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), batched)
+    call, mesh = _device_map_jit(fn, ndev)
+    if mesh is not None:
+        batched = jax.device_put(batched, NamedSharding(mesh, P("batch")))
+        replicated = jax.device_put(replicated, NamedSharding(mesh, P()))
+    out = call(batched, replicated)
+    return jax.tree.map(lambda a: np.asarray(a)[:n], out)
+
+
+@functools.cache
+def _device_map_jit(fn, ndev):
+    inner = jax.vmap(fn, in_axes=(0, None))
+
+    def call(batched, replicated):
+        return inner(batched, replicated)
+
+    if ndev == 1:
+        return jax.jit(call), None
+    mesh = Mesh(np.array(jax.local_devices()), ("batch",))
+    return jax.jit(jax.shard_map(call, mesh=mesh, in_specs=(P("batch"), P()),
+                                 out_specs=P("batch"), check_vma=False)), mesh
+
+
+def bucket(n: int, cap: int) -> int:
+    """A padded batch size for n problems: the next power of two (at least 16), at most cap."""
+    return int(min(cap, max(16, 1 << max(0, int(n - 1).bit_length()))))
+
+
+def _map_chunked(fn, inputs, replicated, chunk: int) -> dict:
+    """device_map over ``inputs`` in chunks of ``chunk`` (all padded to that size)."""
+    n = jax.tree.leaves(inputs)[0].shape[0]
+    outs = [device_map(fn, jax.tree.map(lambda x, a=a: x[a:a + chunk], inputs), replicated,
+                       pad_to=chunk) for a in range(0, n, chunk)]
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def auto_batch(bytes_per_problem: float, fallback: int) -> int:
+    """Problems per call that fit in ~40% of the first local device's memory (GPU), else
+    fallback."""
+    stats = jax.local_devices()[0].memory_stats() or {}
+    limit = stats.get("bytes_limit")
+    if not limit:
+        return fallback
+    per_dev = max(1, int(0.4 * limit / bytes_per_problem))
+    return per_dev * jax.local_device_count()
+
+
+def _bytes_per_problem(T: int, itemsize: int) -> float:
+    # Quadratization, gains, value expansion and scan buffers: ~12 [T, 12, 12] arrays.
+    return 12 * T * 144 * itemsize * 1.5
+
+
+# --- the solves ---------------------------------------------------------------------------
+
+
+class _Statics:
+    """Hashable static settings closed over by the jitted per-problem functions: the data
+    settings and the gait and OCP rebuilt from the problem record (a snapshot: the
+    caller's configs may change afterwards)."""
+
+    def __init__(self, data: DataConfig, gait: GaitConfig, ocp: OCPConfig):
+        self.data = dataclasses.replace(data)
+        self.gait, self.ocp = configs_from_record(problem_record(gait, ocp))
+        self.key = (config_hash(data, gait, ocp), data.batch_long, data.batch_short)
+
+    def __hash__(self):
+        return hash(self.key)
+
+    def __eq__(self, other):
+        return isinstance(other, _Statics) and self.key == other.key
+
+
+def _long_problem(st: _Statics, x0, v_cmd):
+    """(plan, problem) of the long problem from x0 [12] under v_cmd [2]."""
+    T = st.ocp.knots(st.data.long_cycles, st.gait)
+    shoulders = jnp.asarray(solo12_constants().nominal_feet, x0.dtype)
+    plan = plan_footholds(st.gait.gait(), 0.0, x0[0:3], x0[6:9], v_cmd, shoulders, T,
+                          st.ocp.dt)
+    return plan, problem_from_config(plan, v_cmd, st.ocp, dtype=x0.dtype)
+
+
+@functools.cache
+def _long_fn(st: _Statics, max_iterations: int):
+    d = st.data
+
+    def one(args, _):
+        x0, v_cmd, us_init, given = args
+        plan, problem = _long_problem(st, x0, v_cmd)
+        us0 = jnp.where(given, us_init,
+                        gravity_compensation(problem.contact, problem.mass).astype(x0.dtype))
+        sol = solve(problem, x0, us0, max_iterations=max_iterations, tolerance=d.tolerance)
+        return {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
+                "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
+                "contact": plan.contact, "time_to_switch": plan.time_to_switch}
+
+    return one
+
+
+def perturbation(data: DataConfig, j, t, dtype):
+    """The offset [12] added to the start state of short problem (j, t); zeros when off."""
+    lim = np.repeat([data.perturb_pos, data.perturb_angle, data.perturb_vel,
+                     data.perturb_omega], 3)
+    if not lim.any():
+        return jnp.zeros(12, dtype)
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.key(data.seed + 7919), j), t)
+    return jax.random.uniform(key, (12,), dtype, -1.0, 1.0) * jnp.asarray(lim, dtype)
+
+
+def _short_problem(ocp: OCPConfig, long, j, t, Ts):
+    """The short OCP from knot t of long trajectory j: the long plan's footholds and
+    contacts from knot t (its CoM plan is not needed), problem built from ``ocp``."""
+    dtype = long["xs"].dtype
+    plan = FootPlan(
+        foot_pos=jax.lax.dynamic_slice_in_dim(long["foot_pos"][j], t, Ts),
+        contact=jax.lax.dynamic_slice_in_dim(long["contact"][j], t, Ts),
+        time_to_switch=jax.lax.dynamic_slice_in_dim(long["time_to_switch"][j], t, Ts),
+        com_plan=None, vel_plan=None)
+    us_warm = jax.lax.dynamic_slice_in_dim(long["us"][j], t, Ts)
+    problem = problem_from_config(plan, long["v_cmd"][j], ocp, dtype=dtype)
+    return problem, long["xs"][j, t], us_warm
+
+
+def generation_problems(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, j: int = 0,
+                        t: int = 0):
+    """(long, short): the OCPs generation poses for long trajectory ``j`` and its short
+    problem from knot ``t``, built by the functions the batched solves use, without solving
+    (inspection and tests: every setting of ``ocp`` reaches them). Under the dataset's
+    dtype (``jax.enable_x64(data.x64)`` is the caller's)."""
+    st = _Statics(data, gait, ocp)
+    dtype = jnp.float64 if data.x64 else jnp.float32
+    x0, v_cmd = (jnp.asarray(a[j], dtype) for a in sample_long(data, st.ocp))
+    plan, long_problem = _long_problem(st, x0, v_cmd)
+    T = long_problem.horizon
+    long = {"xs": jnp.zeros((1, T + 1, 12), dtype), "us": jnp.zeros((1, T, 12), dtype),
+            "foot_pos": plan.foot_pos[None], "contact": plan.contact[None],
+            "time_to_switch": plan.time_to_switch[None], "v_cmd": v_cmd[None]}
+    short, _, _ = _short_problem(st.ocp, long, 0, t, st.ocp.knots(data.short_cycles, st.gait))
+    return long_problem, short
+
+
+@functools.cache
+def _short_fn(st: _Statics, max_iterations: int):
+    """Per short problem: ((j, t, us_init, mode), long) -> (sample, ok, status, us).
+
+    mode 0: warm start from the long controls; 1: cold (gravity compensation); 2: ``us_init``
+    (a continuation of an earlier pass).
+    """
+    d = st.data
+    Ts = st.ocp.knots(d.short_cycles, st.gait)
+
+    def one(inp, long):
+        j, t, us_given, mode = inp
+        problem, x0, us_warm = _short_problem(st.ocp, long, j, t, Ts)
+        x0 = x0 + perturbation(d, j, t, x0.dtype)
+        cold = gravity_compensation(problem.contact, problem.mass).astype(x0.dtype)
+        us_init = jnp.where(mode == 0, us_warm, jnp.where(mode == 1, cold, us_given))
+        sol = solve(problem, x0, us_init, max_iterations=max_iterations,
+                    tolerance=d.tolerance, hessian=d.hessian)
+        g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
+        v_cmd = long["v_cmd"][j]
+        phi = features(x0, problem.foot_pos[0], problem.contact[0], v_cmd,
+                       long["time_to_switch"][j, t])
+        sample = {"features": phi, "g": g, "Vvv": Vvv, "x0": x0,
+                  "foot_pos": problem.foot_pos[0], "contact": problem.contact[0],
+                  "v_cmd": v_cmd, "iterations": sol.iterations, "cost": sol.cost}
+        if d.store_expansion:
+            sample.update(Vx1=sol.Vx[1], Vxx1=sol.Vxx[1], x1=sol.xs[1])
+        finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for k, v in sample.items()
+                                    if k not in ("contact", "iterations")]))
+        return {"sample": sample, "ok": sol.converged & finite, "status": sol.status,
+                "us": sol.us}
+
+    return one
+
+
+def _first_pass(max_iterations: int, compaction: int) -> int:
+    return max_iterations if compaction <= 0 else min(compaction, max_iterations)
+
+
+def _merge(first: dict, second: dict, redo: np.ndarray) -> dict:
+    """Write the second pass's results into the first's at ``redo``; iterations add up."""
+    def put(a, b, path):
+        a = a.copy()
+        if path and path[-1] == "iterations":
+            a[redo] = a[redo] + b
+        else:
+            a[redo] = b
+        return a
+
+    flat_a = jax.tree_util.tree_flatten_with_path(first)
+    flat_b = jax.tree.leaves(second)
+    leaves = [put(a, b, tuple(getattr(k, "key", k) for k in path))
+              for (path, a), b in zip(flat_a[0], flat_b, strict=True)]
+    return jax.tree.unflatten(flat_a[1], leaves)
+
+
+def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo: int = 0,
+               hi: int | None = None) -> dict:
+    """Long problems [lo, hi) (default all), in batches: dict of NumPy arrays [hi - lo, ...].
+
+    Straggler compaction: a first pass of ``compaction_iterations``; problems still at
+    their iteration limit continue (warm-started from where they stopped) in a second,
+    smaller batch, so one slow problem does not hold up a whole batch.
+    """
+    dtype = jnp.float64 if data.x64 else jnp.float32
+    hi = data.num_long if hi is None else hi
+    st = _Statics(data, gait, ocp)
+    x0, v_cmd = (a[lo:hi] for a in sample_long(data, st.ocp))
+    T = st.ocp.knots(data.long_cycles, st.gait)
+    batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
+    first = _first_pass(data.max_iterations_long, 4 * data.compaction_iterations)
+    batch = min(batch, bucket(data.num_long, batch))
+    fn = _long_fn(st, first)
+    parts = []
+    t0 = time.perf_counter()
+    for a in range(0, hi - lo, batch):  # batch shapes as for all N: one compilation
+        b = min(a + batch, hi - lo)
+        n = b - a
+        inp = (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
+               jnp.zeros((n, 1, 12), dtype), jnp.zeros(n, bool))
+        out = device_map(fn, inp, pad_to=batch)
+        redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
+        if redo.size and first < data.max_iterations_long:
+            rest = _long_fn(st, data.max_iterations_long - first)
+            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.ones(redo.size, bool))
+            out = _merge(out, _map_chunked(rest, inp2, (), bucket(redo.size, batch)), redo)
+        parts.append(out)
+        rate = b / (time.perf_counter() - t0)
+        log(f"[datagen] long problems {b}/{hi - lo} ({rate:.1f}/s), converged "
+            f"{np.mean(np.concatenate([p['converged'] for p in parts])):.1%}, "
+            f"{redo.size} continued past {first} iterations")
+    long = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "status"}
+    long["x0"], long["v_cmd"] = x0.astype(long["xs"].dtype), v_cmd.astype(long["xs"].dtype)
+    return long
+
+
+def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, lo: int,
+                hi: int, warm: bool = True, limit: int | None = None):
+    """Short solves from long trajectories [lo, hi): (samples dict, counts dict).
+
+    Long trajectories that did not converge start no short problems; their knots count as
+    failures. ``limit``: solve only the first ``limit`` short problems (for probes).
+    Stragglers are compacted as in :func:`solve_long`.
+    """
+    st = _Statics(data, gait, ocp)
+    K = st.ocp.knots(data.sample_cycles, st.gait)
+    Ts = st.ocp.knots(data.short_cycles, st.gait)
+    ok_long = np.asarray(long["converged"][lo:hi])
+    js = np.repeat(np.arange(lo, hi)[ok_long], K)
+    ts = np.tile(np.arange(K), int(ok_long.sum()))
+    if limit is not None:
+        js, ts = js[:limit], ts[:limit]
+    batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
+    dev_long = {k: jnp.asarray(long[k]) for k in ("xs", "us", "foot_pos", "contact",
+                                                   "time_to_switch", "v_cmd")}
+    first = _first_pass(data.max_iterations_short, data.compaction_iterations)
+    dtype = dev_long["xs"].dtype
+    if js.size == 0:
+        results = []
+    else:
+        chunk = min(batch, bucket(js.size, batch))
+        n = js.size
+        # First pass: us_init comes from the long solution (mode 0) or gravity (mode 1); the
+        # [n, 1, 12] placeholder broadcasts.
+        inp = (np.asarray(js), np.asarray(ts), np.zeros((n, 1, 12), dtype),
+               np.full(n, 0 if warm else 1))
+        out = _map_chunked(_short_fn(st, first), inp, dev_long, chunk)
+        # Stragglers of the whole shard continue together, warm-started where they stopped.
+        redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
+        if redo.size and first < data.max_iterations_short:
+            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.full(redo.size, 2))
+            more = _map_chunked(_short_fn(st, data.max_iterations_short - first), inp2,
+                                dev_long, bucket(redo.size, batch))
+            out = _merge(out, more, redo)
+        results = [out]
+    attempted = (hi - lo) * K if limit is None else js.size
+    if not results:
+        return {}, {"attempted": attempted, "failed": attempted, "samples": 0,
+                    "failed_long": int((~ok_long).sum())}
+    s = {k: np.concatenate([r["sample"][k] for r in results]) for k in results[0]["sample"]}
+    ok = np.concatenate([r["ok"] for r in results])
+    s["traj_id"], s["knot"] = js.astype(np.int32), ts.astype(np.int32)
+    s = {k: v[ok] for k, v in s.items()}
+    s["contact"] = s["contact"].astype(bool)
+    s["iterations"] = s["iterations"].astype(np.int32)
+    n_ok = int(ok.sum())
+    return s, {"attempted": attempted, "failed": attempted - n_ok, "samples": n_ok,
+               "failed_long": int((~ok_long).sum()),
+               "mean_iterations": float(s["iterations"].mean()) if n_ok else float("nan")}
+
+
+def warm_start_probe(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict) -> dict:
+    """Iterations of the first ``cold_start_probe`` short problems, warm vs cold start.
+
+    Compared over the problems that converged both ways.
+    """
+    n = data.cold_start_probe
+    if n == 0:
+        return {"n": 0}
+    probe = dataclasses.replace(data, batch_short=n)
+    warm, _ = solve_shard(probe, gait, ocp, long, 0, data.num_long, warm=True, limit=n)
+    cold, _ = solve_shard(probe, gait, ocp, long, 0, data.num_long, warm=False, limit=n)
+    if not warm or not cold:
+        return {"n": 0}
+    def by_problem(s):
+        return {(int(a), int(b)): int(i)
+                for a, b, i in zip(s["traj_id"], s["knot"], s["iterations"], strict=True)}
+
+    w, c = by_problem(warm), by_problem(cold)
+    both = sorted(set(w) & set(c))
+    return {"n": len(both),
+            "warm_mean_iterations": float(np.mean([w[k] for k in both])) if both else None,
+            "cold_mean_iterations": float(np.mean([c[k] for k in both])) if both else None}
