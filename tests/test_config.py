@@ -1,11 +1,16 @@
 """Hydra configs: every group composes, schemas reject bad keys/types, values are validated,
-and the main job runs at a tiny scale through the real entry point."""
+the YAML files restate no defaults, every OCP setting reaches its consumers, the knot
+interval is written once, and the main job runs at a tiny scale through the real entry
+point."""
 
+import ast
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
@@ -13,6 +18,7 @@ from omegaconf.errors import ValidationError
 
 from vnqp.cli import CONF_DIR, compose_config, to_config
 from vnqp.config import Config
+from vnqp.ocp import problem_record
 
 GROUPS = {"gait": ["trot", "bound", "pace", "pronk"], "ocp": ["default"],
           "data": ["default", "paper"],
@@ -48,7 +54,7 @@ def test_bound_preset_sets_its_own_ocp_weights():
     default = to_config(_compose([])).ocp.q
     b = to_config(_compose(["gait=bound"]))
     assert b.gait.cycle == 0.2 and b.ocp.q[4] == 10.0 and b.ocp.q[9:] == [0.01] * 3
-    assert b.ocp.q[6:8] == [30.0, 30.0] and b.problem().q == tuple(b.ocp.q)
+    assert b.ocp.q[6:8] == [30.0, 30.0] and problem_record(b.gait, b.ocp)["q"] == b.ocp.q
     assert to_config(_compose(["gait=pace"])).ocp.q == default
     assert compose_config(["gait=bound"]) == b  # the scripts' entry to the same config
     mine = [0.0, 0.0, 1.0] + [2.0] * 9
@@ -156,3 +162,186 @@ def test_main_job_summary_says_which_net_walks():
     assert "MJX Solo12, committed bound ValueNet: falls 0/2" in text and "[0.040, -]" in text
     m["closed_loop"]["valuenet"][0]["fell"] = False
     assert "own ValueNet" not in summary(m)
+
+
+# --- the schema's defaults are the only defaults ------------------------------------------
+
+STAGE_GROUPS = ("gait", "ocp", "data", "valuenet", "eval")
+
+
+def test_composed_default_config_is_the_schema_default():
+    """``vnqp`` with no overrides runs Config(): the YAML files change nothing."""
+    assert compose_config([]) == Config()
+
+
+def _leaves(d, prefix=""):
+    for k, v in (d or {}).items():
+        if isinstance(v, dict):
+            yield from _leaves(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def _schema_default(path: str):
+    obj = Config()
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+@pytest.mark.parametrize("path", sorted(str(p.relative_to(CONF_DIR)) for g in STAGE_GROUPS
+                                        for p in (Path(CONF_DIR) / g).glob("*.yaml")))
+def test_stage_group_files_restate_no_defaults(path):
+    """A stage's group file (conf/<group>/*.yaml) sets only what its preset changes: a value
+    equal to the schema's default would be a second copy that can drift (a gait preset's
+    ``name`` is its identity and may equal the default)."""
+    import yaml
+
+    text = (Path(CONF_DIR) / path).read_text()
+    doc = yaml.safe_load(text) or {}
+    doc.pop("defaults", None)
+    group = path.split("/")[0]
+    if "@package _global_" not in text:
+        doc = {group: doc}
+    restated = [(k, v) for k, v in _leaves(doc)
+                if k != "gait.name" and v == _schema_default(k)]
+    assert not restated, f"{path} restates schema defaults: {restated}"
+
+
+# --- every OCP setting reaches its consumers ----------------------------------------------
+
+
+def test_every_ocp_field_reaches_the_boxddp_source(monkeypatch):
+    """vnqp.sim.sources.ddp_source builds its problem with problem_from_config from the
+    OCPConfig it is given, whole: with every field changed from its default the problem it
+    solves holds each problem field, its horizon is ocp.horizon(gait) knots of ocp.dt, and
+    the solve gets ocp.hessian."""
+    import jax
+    import jax.numpy as jnp
+    from test_data import OCP_CHANGED, problem_carries
+
+    import vnqp.ocp
+    from vnqp.gait import GaitConfig
+    from vnqp.ocp import OCPConfig
+    from vnqp.robot import solo12_constants
+    from vnqp.sim.sources import SourceInput, ddp_source
+
+    built, solves = [], []
+    real_problem, real_solve = vnqp.ocp.problem_from_config, vnqp.ocp.solve
+
+    def problem_from_config(plan, v_cmd, ocp, **kw):
+        built.append((ocp, real_problem(plan, v_cmd, ocp, **kw)))
+        return built[-1][1]
+
+    def solve(problem, x0, us_init=None, **kw):
+        solves.append(kw)
+        return real_solve(problem, x0, us_init, **{**kw, "max_iterations": 2})
+
+    monkeypatch.setattr(vnqp.ocp, "problem_from_config", problem_from_config)
+    monkeypatch.setattr(vnqp.ocp, "solve", solve)
+    gait = GaitConfig().gait()
+    ocp = OCPConfig(**OCP_CHANGED)
+    robot = solo12_constants()
+    with jax.enable_x64(True):
+        shoulders = jnp.asarray(robot.nominal_feet)
+        src = ddp_source(gait, ocp, shoulders, max_iterations=3)
+        x = jnp.zeros(12).at[2].set(ocp.com_height)
+        ctx = SourceInput(t=jnp.asarray(0.0), vel_plan=jnp.zeros(3), feet=shoulders + x[:3],
+                          contact=jnp.ones(4, bool), v_cmd=jnp.array([0.2, 0.0]),
+                          step=jnp.asarray(0), aux=src.init(None, jnp.float64))
+        g, Vvv, _ = src.evaluate(x, None, ctx)
+    assert len(built) == 1 and built[0][0] is ocp
+    problem = built[0][1]
+    carried = problem_carries(problem, ocp)
+    assert all(carried.values()), carried
+    assert problem.horizon == ocp.horizon(gait) == 20
+    assert solves[0]["hessian"] == ocp.hessian
+    assert np.isfinite(np.asarray(g)).all() and np.asarray(Vvv).shape == (6, 6)
+
+
+def test_the_boxddp_source_solves_to_the_ocp_tolerance(monkeypatch):
+    """ocp.tolerance reaches the source's solves (ocp.max_iterations is the source's own
+    max_iterations argument, eval.ddp_iterations). Fails while vnqp/sim/sources.py drops it
+    (``solve(problem, x, ctx.aux, max_iterations=..., hessian=ocp.hessian)``); the fix is
+    to pass ``tolerance=ocp.tolerance`` there."""
+    import jax
+    import jax.numpy as jnp
+
+    import vnqp.ocp
+    from vnqp.gait import GaitConfig
+    from vnqp.ocp import OCPConfig
+    from vnqp.robot import solo12_constants
+    from vnqp.sim.sources import SourceInput, ddp_source
+
+    solves, real_solve = [], vnqp.ocp.solve
+
+    def solve(problem, x0, us_init=None, **kw):
+        solves.append(kw)
+        return real_solve(problem, x0, us_init, **{**kw, "max_iterations": 1})
+
+    monkeypatch.setattr(vnqp.ocp, "solve", solve)
+    gait = GaitConfig().gait()
+    ocp = OCPConfig(horizon_cycles=0.25, tolerance=1e-7)
+    robot = solo12_constants()
+    with jax.enable_x64(True):
+        shoulders = jnp.asarray(robot.nominal_feet)
+        src = ddp_source(gait, ocp, shoulders, max_iterations=3)
+        x = jnp.zeros(12).at[2].set(ocp.com_height)
+        ctx = SourceInput(t=jnp.asarray(0.0), vel_plan=jnp.zeros(3), feet=shoulders + x[:3],
+                          contact=jnp.ones(4, bool), v_cmd=jnp.array([0.2, 0.0]),
+                          step=jnp.asarray(0), aux=src.init(None, jnp.float64))
+        src.evaluate(x, None, ctx)
+    assert solves[0].get("tolerance") == ocp.tolerance
+
+
+# The main job's reference loop (vnqp.pipeline) is being rewritten onto ddp_source +
+# problem_from_config; its "every field reaches it" test belongs with that rewrite.
+
+
+# --- the knot interval is written once ----------------------------------------------------
+
+KNOT_INTERVAL = 0.004
+# (file under vnqp/, name of an assignment whose literal is allowed; None: the whole file)
+ALLOWED_KNOT_LITERALS = {("ocp/config.py", None), ("gait/pattern.py", "V_ALPHA_DT")}
+
+
+def knot_interval_literals(root: Path) -> list[str]:
+    """``file:line`` of every float literal equal to the knot interval in ``root/**/*.py``
+    outside :data:`ALLOWED_KNOT_LITERALS`."""
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        if (rel, None) in ALLOWED_KNOT_LITERALS:
+            continue
+        tree = ast.parse(path.read_text(), filename=str(path))
+        allowed = set()
+        for node in ast.walk(tree):
+            targets = (node.targets if isinstance(node, ast.Assign)
+                       else [node.target] if isinstance(node, ast.AnnAssign) else [])
+            if any(isinstance(t, ast.Name) and (rel, t.id) in ALLOWED_KNOT_LITERALS
+                   for t in targets):
+                allowed |= {id(n) for n in ast.walk(node)}
+        found += [f"{rel}:{n.lineno}" for n in ast.walk(tree)
+                  if isinstance(n, ast.Constant) and type(n.value) is float
+                  and n.value == KNOT_INTERVAL and id(n) not in allowed]
+    return found
+
+
+def test_no_literal_knot_interval_outside_the_ocp_config():
+    """The knot interval is written once, as OCPConfig.dt's default; every other module
+    takes it from an OCPConfig (gait/pattern.py's V_ALPHA_DT is the interval v_alpha is
+    defined for, DESIGN §2: a definition, not a setting)."""
+    import vnqp
+
+    assert knot_interval_literals(Path(vnqp.__file__).parent) == []
+
+
+def test_the_knot_interval_scan_finds_literals(tmp_path):
+    """The scan above sees a literal in any spelling, and only V_ALPHA_DT's is allowed."""
+    (tmp_path / "gait").mkdir()
+    (tmp_path / "gait" / "pattern.py").write_text("V_ALPHA_DT = 0.004\nDT = 4e-3\n")
+    (tmp_path / "ocp").mkdir()
+    (tmp_path / "ocp" / "config.py").write_text("dt: float = 0.004\n")
+    (tmp_path / "loop.py").write_text("def f(dt=0.004):\n    return 1 / 0.004, 0.0040\n")
+    assert knot_interval_literals(tmp_path) == ["gait/pattern.py:2", "loop.py:1", "loop.py:2",
+                                                "loop.py:2"]
