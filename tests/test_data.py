@@ -199,6 +199,37 @@ def test_kill_resume_and_corrupt_shard(tiny, tmp_path):
         assert json.load(f)["num_shards"] == -(-len(tiny) // 7)
 
 
+def test_resumes_a_directory_written_before_the_parts(tiny, tmp_path):
+    """A half-written single-process directory of the old layout (manifest.json with its
+    long solutions in long.npz, no manifest part) resumes: its shards and long solutions
+    are reused after their checksums verify, the rest is generated, and the result is the
+    dataset of one uninterrupted run."""
+    from vnqp.data import store
+
+    out = str(tmp_path / "old")
+    generate(TINY, GAIT, OCP, out_dir=out, log=_quiet)
+    with open(os.path.join(out, "manifest.json")) as f:
+        m = json.load(f)
+    (lg,) = m["long"]["parts"]
+    os.rename(os.path.join(out, lg["file"]), os.path.join(out, "long.npz"))
+    m["long"] = {k: lg[k] for k in ("failed", "mean_iterations", "seconds", "sha256")}
+    m.pop("processes")
+    m["shards"], m["complete"] = m["shards"][:1], False
+    store.write_json(os.path.join(out, "manifest.json"), m)
+    os.remove(os.path.join(out, store.part_file(0, 1)))
+    for i in (1, 2):
+        os.remove(os.path.join(out, store.shard_file(i)))
+    logs = []
+    again = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append)
+    assert any("1/3 shards verified" in m for m in logs), logs
+    assert any("long solutions verified" in m for m in logs), logs
+    assert not any(m.startswith("[datagen] shard 1/") for m in logs)
+    assert sum(m.startswith("[datagen] shard") for m in logs) == 2
+    for name, a in tiny.arrays().items():
+        np.testing.assert_array_equal(a, getattr(again, name), err_msg=name)
+    assert load_dataset(out).manifest["counts"] == tiny.manifest["counts"]
+
+
 def test_two_devices_give_the_same_dataset(tiny, tmp_path):
     script = textwrap.dedent(f"""
         import dataclasses, jax, numpy as np
