@@ -300,6 +300,7 @@ def test_full_expansion_targets_reduce_to_g_and_vvv(tmp_path):
                      ckpt_dir=str(tmp_path / "ck"))
     res = train(tc, ds)
     ck = load_checkpoint(tc.ckpt_dir, model=model)
+    assert ck.problem == ds.manifest["config"]["problem"]  # the record travels with the net
     for a, b in zip(predict(ck.params, ds.features[:4]), predict(res.params, ds.features[:4]),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -435,6 +436,23 @@ def test_problem_record_round_trip():
     assert g == GaitConfig("bound", 0.2) and o == OCP
     with pytest.raises(ValueError, match="unknown keys"):
         configs_from_record({**rec, "mu": 0.6})
+
+
+
+@pytest.mark.parametrize("gait", ["trot", "bound"])
+def test_committed_checkpoints_problem_round_trips(gait):
+    """The committed ValueNets' recorded problem reads back into configs and out unchanged
+    (read from the checkpoint's JSON item directly)."""
+    from vnqp.config import COMMITTED_VALUENETS
+    from vnqp.ocp import problem_record
+
+    (meta,) = [os.path.join(r, "metadata") for r, _, files in
+               os.walk(os.path.join(COMMITTED_VALUENETS, gait)) if r.endswith("meta")
+               and "metadata" in files]
+    with open(meta) as f:
+        rec = json.load(f)["problem"]
+    g, o = configs_from_record(rec)
+    assert g.name == gait and problem_record(g, o) == rec
 
 
 def test_feature_layout_names_every_block_of_phi():
