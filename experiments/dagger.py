@@ -101,7 +101,6 @@ def main(argv=None):
     from vnqp.valuenet import load_checkpoint, train
 
     cfg = compose_config([f"gait={a.gait}"])
-    problem = cfg.problem()
     base = [load_dataset(p) for p in a.data]
     record = {**environment(), "args": vars(a), "rounds": []}
     ckpt = os.path.abspath(a.checkpoint)
@@ -124,7 +123,7 @@ def main(argv=None):
             row["collect"] = {**info, "seconds": time.perf_counter() - t0}
             print(f"[dagger] round {k}: {info['states']} states from {info['robots']} robots "
                   f"({info['fell']} fell)", flush=True)
-            ds = label_states(states, problem, cfg.data)
+            ds = label_states(states, cfg.gait, cfg.ocp, cfg.data)
             save_dataset(ds, lab_dir)
         labels.append(ds)
         row["labels"] = {"samples": len(ds), "seconds": time.perf_counter() - t0}

@@ -27,10 +27,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vnqp.data.dataset import Dataset
+from vnqp.data.config import DataConfig
 from vnqp.data.features import features, value_targets
-from vnqp.data.generate import SAMPLE_FIELDS, DataConfig, Problem, _map_chunked, bucket
-from vnqp.ocp import gravity_compensation, problem_from_plan, solve
+from vnqp.data.solves import _map_chunked, bucket
+from vnqp.data.store import SAMPLE_FIELDS, Dataset
+from vnqp.gait import GaitConfig
+from vnqp.ocp import OCPConfig, gravity_compensation, problem_from_config, problem_record, solve
 from vnqp.robot import solo12_constants
 
 STATE_FIELDS = ("x", "phi", "clock", "vel_plan", "plan_feet", "contact", "v_cmd", "traj_id",
@@ -66,11 +68,11 @@ def visited_states(log, fall_height: float = 0.12, fall_tilt: float = 0.6,
             "traj_id": (robot + traj_offset).astype(np.int32), "knot": knot.astype(np.int32)}
 
 
-def _label_fn(problem: Problem, data: DataConfig):
+def _label_fn(gait_cfg: GaitConfig, ocp: OCPConfig, data: DataConfig):
     from vnqp.sim.sources import SourceInput, plan_from
 
-    Ts = problem.knots(data.short_cycles)
-    gait = problem.gait()
+    gait = gait_cfg.gait()
+    Ts = int(round(data.short_cycles * float(gait.cycle) / ocp.dt))
 
     def one(s, _):
         x = s["x"]
@@ -78,14 +80,10 @@ def _label_fn(problem: Problem, data: DataConfig):
         cs = SourceInput(s["clock"], s["vel_plan"], s["plan_feet"], s["contact"], s["v_cmd"],
                          jnp.zeros((), jnp.int32), jnp.zeros((), dtype))
         shoulders = jnp.asarray(solo12_constants().nominal_feet, dtype)
-        plan = plan_from(gait, x, cs, shoulders, Ts, problem.dt)
-        qv = jnp.asarray(problem.q, dtype)
-        ocp = problem_from_plan(plan, s["v_cmd"], dt=problem.dt, q=qv,
-                                q_final=problem.q_final_factor * qv, r=problem.r,
-                                fz_max=problem.fz_max, f_xy_max=problem.f_xy_max,
-                                com_height=problem.com_height, dtype=dtype)
-        us0 = gravity_compensation(ocp.contact, ocp.mass).astype(dtype)
-        sol = solve(ocp, x, us0, max_iterations=data.max_iterations_long,
+        plan = plan_from(gait, x, cs, shoulders, Ts, ocp.dt)
+        problem = problem_from_config(plan, s["v_cmd"], ocp, dtype=dtype)
+        us0 = gravity_compensation(problem.contact, problem.mass).astype(dtype)
+        sol = solve(problem, x, us0, max_iterations=data.max_iterations_long,
                     tolerance=data.tolerance, hessian=data.hessian)
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         phi = features(x, plan.foot_pos[0], plan.contact[0], s["v_cmd"],
@@ -100,8 +98,8 @@ def _label_fn(problem: Problem, data: DataConfig):
     return one
 
 
-def label_states(states: dict, problem: Problem, data: DataConfig | None = None,
-                 log=print, batch: int = 256) -> Dataset:
+def label_states(states: dict, gait: GaitConfig, ocp: OCPConfig,
+                 data: DataConfig | None = None, log=print, batch: int = 256) -> Dataset:
     """BoxDDP labels at ``states`` (:func:`visited_states`): a :class:`Dataset` of the
     converged solves; its manifest records the config, the counts and ``source: dagger``.
     Solves in float64 when ``data.x64`` (as the generated datasets)."""
@@ -115,7 +113,7 @@ def label_states(states: dict, problem: Problem, data: DataConfig | None = None,
         inp = {k: jnp.asarray(states[k], dtype) for k in ("x", "clock", "vel_plan",
                                                           "plan_feet", "v_cmd")}
         inp["contact"] = jnp.asarray(states["contact"], bool)
-        out = _map_chunked(_label_fn(problem, data), inp, (), bucket(n, batch))
+        out = _map_chunked(_label_fn(gait, ocp, data), inp, (), bucket(n, batch))
     ok = np.asarray(out.pop("ok"), bool)
     arrays = {**out, "x0": np.asarray(states["x"], np.float64),
               "v_cmd": np.asarray(states["v_cmd"], np.float64),
@@ -130,7 +128,7 @@ def label_states(states: dict, problem: Problem, data: DataConfig | None = None,
         f"({n / max(dt, 1e-9):.1f} solves/s, {dt:.0f} s)")
     manifest = {"source": "dagger", "counts": counts, "seconds": dt,
                 "config": {"data": dataclasses.asdict(data),
-                           "problem": dataclasses.asdict(problem)}}
+                           "problem": problem_record(gait, ocp)}}
     return Dataset(**{k: arrays[k] for k in SAMPLE_FIELDS}, manifest=manifest)
 
 

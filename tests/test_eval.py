@@ -1,7 +1,6 @@
 """vnqp-eval: the eval config, the app end to end against a direct closed-loop rollout,
 checkpoint checks, scenario features (pushes, schedules, value hold) and rendering."""
 
-import dataclasses
 import json
 import os
 import subprocess
@@ -17,9 +16,8 @@ from hydra import compose, initialize_config_dir
 from vnqp.apps import checkpoints, evaluate
 from vnqp.apps.cli import CONF_DIR, to_config
 from vnqp.apps.config import Config, EvalConfig
-from vnqp.data import Problem
-from vnqp.gait import trot
-from vnqp.ocp import OCPConfig
+from vnqp.gait import GaitConfig, trot
+from vnqp.ocp import OCPConfig, problem_record
 from vnqp.qp import QPStatus
 from vnqp.robot import solo12_constants
 from vnqp.sim import (
@@ -54,7 +52,7 @@ def _compose(overrides):
 def _checkpoint(path, gait="trot", cycle=0.4, feature_dim=32):
     """A tiny ValueNet trained 2 epochs on synthetic data whose manifest names ``gait``."""
     ds = synthetic_dataset(8, 20, feature_dim=feature_dim)
-    problem = dataclasses.asdict(Problem(gait_name=gait, cycle=cycle))
+    problem = problem_record(GaitConfig(name=gait, cycle=cycle), OCPConfig())
     data = types.SimpleNamespace(**ds._asdict(), manifest={"config": {"problem": problem}})
     cfg = TrainConfig(model=ValueNetConfig(width=16, depth=2), epochs=2, batch_size=32,
                       val_fraction=0.25, log_every=0, ckpt_dir=str(path))
@@ -191,12 +189,12 @@ def test_wrong_gait_or_feature_layout_is_rejected(tmp_path):
 def test_checkpoint_without_gait_uses_the_dataset_beside_it(tmp_path, ckpt):
     """Old checkpoints store no gait: it is read from <run>/dataset/manifest.json when that
     dataset's hash is the checkpoint's, refused otherwise (unless require_gait=false)."""
-    from vnqp.data.dataset import manifest_hash
+    from vnqp.data.store import manifest_hash
 
     run = tmp_path / "run"
     ds = synthetic_dataset(8, 20)
     manifest = {"config_hash": "abc", "shards": [{"sha256": "x"}], "counts": {"samples": 160},
-                "config": {"problem": dataclasses.asdict(Problem(gait_name="pace"))}}
+                "config": {"problem": problem_record(GaitConfig(name="pace"), OCPConfig())}}
     data = types.SimpleNamespace(**{**ds._asdict(), "manifest_hash": manifest_hash(manifest)})
     train(TrainConfig(model=ValueNetConfig(width=8, depth=1), epochs=1, batch_size=32,
                       log_every=0, ckpt_dir=str(run / "checkpoints")), data)

@@ -6,12 +6,12 @@ knot interval it was trained for against the config (:class:`EvalSetupError` nam
 differs).
 """
 
-import dataclasses
 import json
 import os
 
 from vnqp.apps.config import Config
 from vnqp.data.features import NUM_FEATURES
+from vnqp.ocp import problem_record
 from vnqp.valuenet.committed import COMMITTED_VALUENETS, committed_valuenets
 
 GAIT_FIELDS = ("gait_name", "cycle", "stance_fraction", "dt")  # must match the checkpoint's
@@ -43,7 +43,7 @@ def checkpoint_problem(ckpt) -> tuple[dict | None, str]:
     (``<run>/dataset`` next to ``<run>/checkpoints``) whose hash is the checkpoint's."""
     if getattr(ckpt, "problem", None):
         return dict(ckpt.problem), "checkpoint"
-    from vnqp.data.dataset import manifest_hash
+    from vnqp.data.store import manifest_hash
 
     path = os.path.join(os.path.dirname(ckpt.path.rstrip("/")), "dataset", "manifest.json")
     if os.path.exists(path):
@@ -78,7 +78,7 @@ def load_valuenet(cfg: Config):
         raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r} cannot be restored "
                              f"({type(e).__name__}: {first})") from e
     problem, where = checkpoint_problem(ckpt)
-    want = dataclasses.asdict(cfg.problem())
+    want = problem_record(cfg.gait, cfg.ocp)
     info = {"path": ckpt.path, "epoch": ckpt.epoch, "step": ckpt.step,
             "dataset_hash": ckpt.dataset_hash, "problem": problem, "problem_from": where,
             "warnings": []}

@@ -1,25 +1,25 @@
-"""Typed configuration of the pipeline's stages (plain dataclasses; no Hydra here).
+"""Typed configuration of the whole pipeline (plain dataclasses; no Hydra here).
 
-The Hydra entry points (:mod:`vnqp.apps.cli`) register these as structured-config schemas, so a
-wrong key or type fails at start naming the key, and turn the composed config back into
-these dataclasses before calling library code. :meth:`Config.validate` checks values.
+Each stage owns its config: :class:`vnqp.gait.GaitConfig`, :class:`vnqp.ocp.OCPConfig`,
+:class:`vnqp.data.DataConfig`, :class:`vnqp.valuenet.TrainConfig`; the evaluation's is here.
+:class:`Config` nests them. The Hydra entry points (:mod:`vnqp.apps.cli`) register it as the
+structured-config schema, so a wrong key or type fails at start naming the key, and turn
+the composed config back into these dataclasses before calling library code.
+:meth:`Config.validate` checks values. The schema's defaults are the only defaults: the
+YAML group files under ``conf/`` hold presets and comments (a test composes the default
+config and compares it with ``Config()``).
 """
 
 import os
 from dataclasses import dataclass, field
 
-from vnqp.data import DataConfig, Problem
-from vnqp.gait import GAITS
+from vnqp.data.config import DataConfig
+from vnqp.gait.config import GaitConfig
 from vnqp.ocp.config import OCPConfig
 from vnqp.valuenet.committed import committed_valuenets
 from vnqp.valuenet.config import TrainConfig
 
-
-@dataclass
-class GaitConfig:
-    name: str = "trot"
-    cycle: float = 0.4  # [s]
-    stance_fraction: float = 0.5
+__all__ = ["Config", "EvalConfig", "GaitConfig", "OCPConfig", "PushConfig", "PushGridConfig"]
 
 
 @dataclass
@@ -227,14 +227,8 @@ class Config:
 
     def validate(self) -> "Config":
         """Raise ValueError naming the first bad field."""
-        g, o = self.gait, self.ocp
-        if g.name not in GAITS:
-            raise ValueError(f"gait.name={g.name!r} is not a known gait ({sorted(GAITS)})")
-        if not g.cycle > 0:
-            raise ValueError(f"gait.cycle must be > 0, got {g.cycle}")
-        if not 0 < g.stance_fraction <= 1:
-            raise ValueError(f"gait.stance_fraction must be in (0, 1], got {g.stance_fraction}")
-        o.validate()
+        self.gait.validate()
+        self.ocp.validate()
         for i, c in enumerate(self.commands):
             if len(c) != 2:
                 raise ValueError(f"commands[{i}] must be [vx, vy], got {c}")
@@ -255,20 +249,10 @@ class Config:
             raise ValueError(f"valuenet: {e}") from e
         return self
 
-    def problem(self) -> Problem:
-        """The gait and OCP settings dataset generation needs."""
-        g, o = self.gait, self.ocp
-        return Problem(gait_name=g.name, cycle=g.cycle, stance_fraction=g.stance_fraction,
-                       dt=o.dt, q=tuple(o.q), q_final_factor=o.q_final_factor, r=o.r,
-                       fz_max=o.fz_max, f_xy_max=o.f_xy_max, com_height=o.com_height)
-
     def gait_model(self):
         """The :class:`vnqp.gait.Gait` of ``gait`` (its name, cycle and stance fraction)."""
-        from vnqp.gait import get_gait
-
-        g = self.gait
-        return get_gait(g.name, cycle=g.cycle, stance_fraction=g.stance_fraction)
+        return self.gait.gait()
 
     def horizon(self) -> int:
-        """Horizon in knots."""
-        return int(round(self.ocp.horizon_cycles * self.gait.cycle / self.ocp.dt))
+        """Horizon of the OCP's receding-horizon solves in knots (``ocp.horizon(gait)``)."""
+        return self.ocp.horizon(self.gait)

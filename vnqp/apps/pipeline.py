@@ -21,7 +21,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from vnqp.apps.config import Config
-from vnqp.gait import get_gait
 from vnqp.ocp import make_problem, solve
 from vnqp.robot import FOOT_NAMES
 from vnqp.valuenet.committed import COMMITTED_VALUENETS
@@ -31,15 +30,12 @@ def solve_commands(cfg: Config):
     """Solve the OCP from standing for each command: returns (ocps, solutions), batched."""
     o = cfg.ocp
     dtype = jnp.float64 if cfg.x64 else jnp.float32
-    gait = get_gait(cfg.gait.name, cycle=cfg.gait.cycle, stance_fraction=cfg.gait.stance_fraction)
-    T = cfg.horizon()
+    gait = cfg.gait_model()
     x0 = jnp.zeros(12, dtype).at[2].set(o.com_height)
     cmds = jnp.asarray(cfg.commands, dtype)
-    q = jnp.asarray(o.q, dtype)
 
     def one(v):
-        ocp = make_problem(gait, x0, v, T, dt=o.dt, q=q, q_final=o.q_final_factor * q, r=o.r,
-                           fz_max=o.fz_max, f_xy_max=o.f_xy_max, com_height=o.com_height)
+        ocp = make_problem(gait, x0, v, o)
         return ocp, solve(ocp, x0, max_iterations=o.max_iterations, tolerance=o.tolerance,
                           hessian=o.hessian)
 
@@ -88,7 +84,8 @@ def run(cfg: Config) -> dict:
     metrics = {"environment": environment(), "ocp": run_ocp_demo(cfg)}
     timings["ocp_demo_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    dataset = generate(cfg.data, cfg.problem(), out_dir=os.path.join(cfg.out_dir, "dataset"))
+    dataset = generate(cfg.data, cfg.gait, cfg.ocp,
+                       out_dir=os.path.join(cfg.out_dir, "dataset"))
     timings["datagen_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     metrics.update(train_and_evaluate(cfg, dataset))

@@ -28,6 +28,7 @@ from flax import struct
 from vnqp.data.features import features
 from vnqp.gait import Gait, contact_schedule
 from vnqp.gait.pattern import raibert_foothold, relax_velocity
+from vnqp.ocp.config import OCPConfig
 from vnqp.qp import ForceQPParams, QPStatus, solve_force_qp
 from vnqp.sim.impedance import leg_torques, swing_trajectory
 from vnqp.sim.sources import SourceInput, ValueSource, plan_from
@@ -73,7 +74,7 @@ class ControllerParams:
     command_accel: float = struct.field(pytree_node=False, default=0.0)
     control_dt: float = struct.field(pytree_node=False, default=0.002)
     latency_buffer: int = struct.field(pytree_node=False, default=0)
-    knot_dt: float = struct.field(pytree_node=False, default=0.004)
+    knot_dt: float = struct.field(pytree_node=False, default=OCPConfig().dt)
 
 
 @dataclass

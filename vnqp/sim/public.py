@@ -217,17 +217,12 @@ class Info(NamedTuple):
 
 
 def problem_settings(problem: dict):
-    """(gait, OCP settings) recorded in a checkpoint's ``problem`` dict."""
-    import dataclasses
+    """(gait, OCP settings) recorded in a checkpoint's ``problem`` dict
+    (:func:`vnqp.ocp.configs_from_record`)."""
+    from vnqp.ocp.config import configs_from_record
 
-    from vnqp.gait import get_gait
-    from vnqp.ocp.config import OCPConfig
-
-    gait = get_gait(problem["gait_name"], cycle=float(problem["cycle"]),
-                    stance_fraction=float(problem["stance_fraction"]))
-    names = {f.name for f in dataclasses.fields(OCPConfig)}
-    ocp = OCPConfig(**{k: v for k, v in problem.items() if k in names})
-    return gait, ocp.validate()
+    gait, ocp = configs_from_record(problem)
+    return gait.validate().gait(), ocp.validate()
 
 
 class Controller:

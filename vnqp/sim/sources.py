@@ -89,9 +89,10 @@ def ddp_source(gait: Gait, ocp, shoulders, *, max_iterations: int = 50,
 
     ``ocp``: the OCP settings (:class:`vnqp.ocp.OCPConfig`: knot interval, weights, bounds,
     horizon, tolerance, Hessian), taken whole; ``max_iterations`` per solve is the source's
-    own budget (a warm-started solve every control step), not ``ocp.max_iterations``. Warm-started from the previous step's controls shifted by
-    ``shift`` knots (the control period over the knot interval). Its aux holds those
-    controls [horizon, 12]; ``init(us0)`` takes an initial warm start (zeros: cold).
+    own budget (a warm-started solve every control step), not ``ocp.max_iterations``.
+    Warm-started from the previous step's controls shifted by ``shift`` knots (the control
+    period over the knot interval). Its aux holds those controls [horizon, 12];
+    ``init(us0)`` takes an initial warm start (zeros: cold).
     """
     from vnqp.ocp import problem_from_config, solve
 
@@ -115,15 +116,18 @@ def ddp_source(gait: Gait, ocp, shoulders, *, max_iterations: int = 50,
 def tracking_source(robot, *, com_height: float | None = None, kv: float = 5.0,
                     kp_z: float = 100.0, kd_z: float = 20.0, kp_att: float = 100.0,
                     kd_att: float = 20.0, scale: float = 1e5, angular_weight: float = 1.0,
-                    dt: float = 0.004) -> ValueSource:
+                    dt: float | None = None) -> ValueSource:
     """A hand-made value for debugging and benchmarks: ``V(v') = ½ s (v' − v*)ᵀ W (v' − v*)``
     with ``W = blockdiag(m I₃, w_ang I)`` (the kinetic-energy metric for ``w_ang = 1``) and
     ``v* = v + dt a*``, the velocity after one knot of PD accelerations:
     ``a*_xy = k_v (v_cmd − ċ_xy)``, ``a*_z = k_pz (h − c_z) − k_dz ċ_z``,
     ``α̇* = −k_p,att rpy − k_d,att ω``. Returns ``g = −s W v*``, ``V^vv = s W``; the aux is
     passed through. ``robot``: :class:`vnqp.robot.RobotConstants` (mass, inertia, CoM
-    height).
+    height); ``dt``: None is the OCP's default knot interval.
     """
+    from vnqp.ocp.config import OCPConfig
+
+    dt = OCPConfig().dt if dt is None else dt
     h = robot.com_height if com_height is None else com_height
     W = scale * jnp.asarray(np.block([
         [robot.mass * np.eye(3), np.zeros((3, 3))],
