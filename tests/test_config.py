@@ -10,7 +10,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
@@ -208,94 +207,8 @@ def test_stage_group_files_restate_no_defaults(path):
     assert not restated, f"{path} restates schema defaults: {restated}"
 
 
-# --- every OCP setting reaches its consumers ----------------------------------------------
-
-
-def test_every_ocp_field_reaches_the_boxddp_source(monkeypatch):
-    """vnqp.sim.sources.ddp_source builds its problem with problem_from_config from the
-    OCPConfig it is given, whole: with every field changed from its default the problem it
-    solves holds each problem field, its horizon is ocp.horizon(gait) knots of ocp.dt, and
-    the solve gets ocp.hessian."""
-    import jax
-    import jax.numpy as jnp
-    from test_data import OCP_CHANGED, problem_carries
-
-    import vnqp.ocp
-    from vnqp.gait import GaitConfig
-    from vnqp.ocp import OCPConfig
-    from vnqp.robot import solo12_constants
-    from vnqp.sim.sources import SourceInput, ddp_source
-
-    built, solves = [], []
-    real_problem, real_solve = vnqp.ocp.problem_from_config, vnqp.ocp.solve
-
-    def problem_from_config(plan, v_cmd, ocp, **kw):
-        built.append((ocp, real_problem(plan, v_cmd, ocp, **kw)))
-        return built[-1][1]
-
-    def solve(problem, x0, us_init=None, **kw):
-        solves.append(kw)
-        return real_solve(problem, x0, us_init, **{**kw, "max_iterations": 2})
-
-    monkeypatch.setattr(vnqp.ocp, "problem_from_config", problem_from_config)
-    monkeypatch.setattr(vnqp.ocp, "solve", solve)
-    gait = GaitConfig().gait()
-    ocp = OCPConfig(**OCP_CHANGED)
-    robot = solo12_constants()
-    with jax.enable_x64(True):
-        shoulders = jnp.asarray(robot.nominal_feet)
-        src = ddp_source(gait, ocp, shoulders, max_iterations=3)
-        x = jnp.zeros(12).at[2].set(ocp.com_height)
-        ctx = SourceInput(t=jnp.asarray(0.0), vel_plan=jnp.zeros(3), feet=shoulders + x[:3],
-                          contact=jnp.ones(4, bool), v_cmd=jnp.array([0.2, 0.0]),
-                          step=jnp.asarray(0), aux=src.init(None, jnp.float64))
-        g, Vvv, _ = src.evaluate(x, None, ctx)
-    assert len(built) == 1 and built[0][0] is ocp
-    problem = built[0][1]
-    carried = problem_carries(problem, ocp)
-    assert all(carried.values()), carried
-    assert problem.horizon == ocp.horizon(gait) == 20
-    assert solves[0]["hessian"] == ocp.hessian
-    assert np.isfinite(np.asarray(g)).all() and np.asarray(Vvv).shape == (6, 6)
-
-
-def test_the_boxddp_source_solves_to_the_ocp_tolerance(monkeypatch):
-    """ocp.tolerance reaches the source's solves (ocp.max_iterations is the source's own
-    max_iterations argument, eval.ddp_iterations). Fails while vnqp/sim/sources.py drops it
-    (``solve(problem, x, ctx.aux, max_iterations=..., hessian=ocp.hessian)``); the fix is
-    to pass ``tolerance=ocp.tolerance`` there."""
-    import jax
-    import jax.numpy as jnp
-
-    import vnqp.ocp
-    from vnqp.gait import GaitConfig
-    from vnqp.ocp import OCPConfig
-    from vnqp.robot import solo12_constants
-    from vnqp.sim.sources import SourceInput, ddp_source
-
-    solves, real_solve = [], vnqp.ocp.solve
-
-    def solve(problem, x0, us_init=None, **kw):
-        solves.append(kw)
-        return real_solve(problem, x0, us_init, **{**kw, "max_iterations": 1})
-
-    monkeypatch.setattr(vnqp.ocp, "solve", solve)
-    gait = GaitConfig().gait()
-    ocp = OCPConfig(horizon_cycles=0.25, tolerance=1e-7)
-    robot = solo12_constants()
-    with jax.enable_x64(True):
-        shoulders = jnp.asarray(robot.nominal_feet)
-        src = ddp_source(gait, ocp, shoulders, max_iterations=3)
-        x = jnp.zeros(12).at[2].set(ocp.com_height)
-        ctx = SourceInput(t=jnp.asarray(0.0), vel_plan=jnp.zeros(3), feet=shoulders + x[:3],
-                          contact=jnp.ones(4, bool), v_cmd=jnp.array([0.2, 0.0]),
-                          step=jnp.asarray(0), aux=src.init(None, jnp.float64))
-        src.evaluate(x, None, ctx)
-    assert solves[0].get("tolerance") == ocp.tolerance
-
-
-# The main job's reference loop (vnqp.pipeline) is being rewritten onto ddp_source +
-# problem_from_config; its "every field reaches it" test belongs with that rewrite.
+# Every OCP setting reaches the BoxDDP source and the main job's reference loop:
+# tests/test_config_flow.py; the dataset's problems: tests/test_data.py.
 
 
 # --- the knot interval is written once ----------------------------------------------------

@@ -173,7 +173,7 @@ def test_wrong_gait_or_feature_layout_is_rejected(tmp_path):
         checkpoints.load_valuenet(cfg)
     cfg = to_config(_compose([f"eval.checkpoint={bound}", "gait=bound", *TINY]))
     ck, info = checkpoints.load_valuenet(cfg)
-    assert info["problem"]["gait_name"] == "bound" and info["problem_from"] == "checkpoint"
+    assert info["problem"]["gait_name"] == "bound"
 
     other = tmp_path / "f20"
     _checkpoint(other, feature_dim=20)
@@ -186,30 +186,19 @@ def test_wrong_gait_or_feature_layout_is_rejected(tmp_path):
         checkpoints.load_valuenet(cfg)
 
 
-def test_checkpoint_without_gait_uses_the_dataset_beside_it(tmp_path, ckpt):
-    """Old checkpoints store no gait: it is read from <run>/dataset/manifest.json when that
-    dataset's hash is the checkpoint's, refused otherwise (unless require_gait=false)."""
-    from vnqp.data.store import manifest_hash
-
-    run = tmp_path / "run"
+def test_checkpoint_without_gait_is_refused(tmp_path):
+    """A checkpoint whose training data recorded no problem settings is refused (unless
+    eval.require_gait=false, which evaluates it with the config's gait and says so)."""
     ds = synthetic_dataset(8, 20)
-    manifest = {"config_hash": "abc", "shards": [{"sha256": "x"}], "counts": {"samples": 160},
-                "config": {"problem": problem_record(GaitConfig(name="pace"), OCPConfig())}}
-    data = types.SimpleNamespace(**{**ds._asdict(), "manifest_hash": manifest_hash(manifest)})
+    data = types.SimpleNamespace(**ds._asdict(), manifest={})
     train(TrainConfig(model=ValueNetConfig(width=8, depth=1), epochs=1, batch_size=32,
-                      log_every=0, ckpt_dir=str(run / "checkpoints")), data)
-    cfg = to_config(_compose([f"eval.checkpoint={run / 'checkpoints'}", *TINY]))
+                      log_every=0, ckpt_dir=str(tmp_path / "checkpoints")), data)
+    cfg = to_config(_compose([f"eval.checkpoint={tmp_path / 'checkpoints'}", *TINY]))
     with pytest.raises(checkpoints.EvalSetupError, match="records no gait"):
         checkpoints.load_valuenet(cfg)
     cfg.eval.require_gait = False
     _, info = checkpoints.load_valuenet(cfg)
     assert info["problem"] is None and "records no gait" in info["warnings"][0]
-    cfg.eval.require_gait = True
-    (run / "dataset").mkdir()
-    (run / "dataset" / "manifest.json").write_text(json.dumps(manifest))
-    with pytest.raises(checkpoints.EvalSetupError, match="gait_name: checkpoint 'pace'"):
-        checkpoints.load_valuenet(cfg)
-
 
 # ----------------------------------------------------------------------------- scenario
 

@@ -294,14 +294,17 @@ def test_normalize_targets_off_is_the_identity_normaliser():
                                rtol=1e-9, atol=1e-9)
 
 
-def test_ablation_defaults_keep_old_fingerprints():
-    from vnqp.valuenet import TrainConfig
+def test_fingerprint_records_every_model_switch():
+    """Checkpoint format 2: the fingerprint (what a resume must match) holds every model
+    field, the ablation switches included, and a switch changes it."""
+    from vnqp.valuenet import TrainConfig, ValueNetConfig
 
     fp = TrainConfig().fingerprint()
-    assert "normalize_targets" not in fp["model"] and "drop_foot_positions" not in fp["model"]
+    assert set(fp["model"]) == {f.name for f in dataclasses.fields(ValueNetConfig)}
     off = TrainConfig()
     off.model = dataclasses.replace(off.model, normalize_targets=False)
     assert off.fingerprint()["model"]["normalize_targets"] is False
+    assert off.fingerprint() != fp
 
 
 def test_reduced_vs_full_targets_claim():

@@ -6,7 +6,6 @@ knot interval it was trained for against the config (:class:`EvalSetupError` nam
 differs).
 """
 
-import json
 import os
 
 from vnqp.apps.config import Config
@@ -37,23 +36,6 @@ def resolve_checkpoint(cfg: Config) -> str | None:
     return None
 
 
-def checkpoint_problem(ckpt) -> tuple[dict | None, str]:
-    """The gait/OCP settings the checkpoint's dataset was generated with, and where they
-    were found: stored in the checkpoint, or the manifest of a dataset directory beside it
-    (``<run>/dataset`` next to ``<run>/checkpoints``) whose hash is the checkpoint's."""
-    if getattr(ckpt, "problem", None):
-        return dict(ckpt.problem), "checkpoint"
-    from vnqp.data.store import manifest_hash
-
-    path = os.path.join(os.path.dirname(ckpt.path.rstrip("/")), "dataset", "manifest.json")
-    if os.path.exists(path):
-        with open(path) as f:
-            man = json.load(f)
-        if manifest_hash(man) == ckpt.dataset_hash:
-            return dict(man["config"]["problem"]), path
-    return None, ""
-
-
 def load_valuenet(cfg: Config):
     """Restore ``cfg.eval.checkpoint`` and check that it fits ``cfg``: the feature layout
     (φ of :mod:`vnqp.data.features`) and the gait it was trained for.
@@ -77,14 +59,13 @@ def load_valuenet(cfg: Config):
         first = (str(e).splitlines() or [""])[0][:300]
         raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r} cannot be restored "
                              f"({type(e).__name__}: {first})") from e
-    problem, where = checkpoint_problem(ckpt)
+    problem = dict(ckpt.problem) if ckpt.problem else None
     want = problem_record(cfg.gait, cfg.ocp)
     info = {"path": ckpt.path, "epoch": ckpt.epoch, "step": ckpt.step,
-            "dataset_hash": ckpt.dataset_hash, "problem": problem, "problem_from": where,
-            "warnings": []}
+            "dataset_hash": ckpt.dataset_hash, "problem": problem, "warnings": []}
     if problem is None:
-        msg = (f"checkpoint {ckpt.path} records no gait (trained before checkpoints stored "
-               f"it, and no matching dataset manifest beside it)")
+        msg = (f"checkpoint {ckpt.path} records no gait (its training data recorded no "
+               f"problem settings)")
         if ev.require_gait:
             raise EvalSetupError(msg + "; set eval.require_gait=false to evaluate it with "
                                  f"gait={cfg.gait.name} anyway")

@@ -10,8 +10,6 @@ ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "elu", "softplus")
 TARGET_KINDS = ("g", "velocity", "full")
 
 
-# Model switches added after the first checkpoints: older checkpoints were trained at these.
-LEGACY_MODEL_DEFAULTS = {"normalize_targets": True, "drop_foot_positions": False}
 
 
 @dataclass(unsafe_hash=True)
@@ -114,11 +112,6 @@ class TrainConfig:
         for k in ("epochs", "checkpoint_every", "max_to_keep", "ckpt_dir", "log_dir",
                   "restart", "log_every", "scan_unroll", "devices"):
             d.pop(k)
-        # Ablation switches at their defaults are left out, so runs from before they
-        # existed keep their fingerprint (and resume).
-        for k, default in LEGACY_MODEL_DEFAULTS.items():
-            if d["model"][k] == default:
-                d["model"].pop(k)
         if d["init_from"] is None:
             d.pop("init_from")
         return d

@@ -46,7 +46,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from vnqp.ocp.config import configs_from_record, problem_record
-from vnqp.valuenet.config import LEGACY_MODEL_DEFAULTS, TrainConfig, ValueNetConfig
+from vnqp.valuenet.config import TrainConfig, ValueNetConfig
 from vnqp.valuenet.model import (
     FULL_DT,
     FULL_LAYOUT,
@@ -64,7 +64,7 @@ from vnqp.valuenet.model import (
 )
 from vnqp.valuenet.normalizer import Normalizer, fit_normalizer
 
-CHECKPOINT_FORMAT = "vnqp.valuenet/1"
+CHECKPOINT_FORMAT = "vnqp.valuenet/2"  # 2: the whole model config recorded
 TARGET_NAMES = ([f"g{i}" for i in range(N_G)]
                 + [f"V{i}{j}" for i in range(N_G) for j in range(N_G)])
 FULL_NAMES = ([f"a{i}" for i in range(N_X)]
@@ -316,9 +316,7 @@ def _check_meta(meta: dict, path: str, *, fingerprint: dict | None = None,
         diffs.append(f"target_layout: checkpoint {meta.get('target_layout')!r}, expected "
                      f"{want_layout!r}")
     if model is not None:
-        # Checkpoints from before an ablation switch existed were trained at its default.
-        stored = {**LEGACY_MODEL_DEFAULTS, **meta["config"]["model"]}
-        diffs += _diff(stored, dataclasses.asdict(model), "model.")
+        diffs += _diff(meta["config"]["model"], dataclasses.asdict(model), "model.")
     if fingerprint is not None:
         diffs += [d for d in _diff(meta["fingerprint"], fingerprint)
                   if model is None or not d.startswith("model.")]
