@@ -176,20 +176,18 @@ def reference_eval(cfg: Config) -> dict:
     import dataclasses
 
     from vnqp.apps import evaluate
-    from vnqp.apps.config import GaitConfig
+    from vnqp.ocp import configs_from_record
     from vnqp.valuenet import load_checkpoint
 
     out = {}
     for name in cfg.reference_gaits:
         path = os.path.join(COMMITTED_VALUENETS, name)
-        problem = load_checkpoint(path).problem or {}
-        gait = GaitConfig(name=name, cycle=problem.get("cycle", cfg.gait.cycle),
-                          stance_fraction=problem.get("stance_fraction",
-                                                      cfg.gait.stance_fraction))
+        # The net's own gait and OCP settings (bound's weights come with the bound net).
+        gait, ocp = configs_from_record(load_checkpoint(path).problem, cfg.gait, cfg.ocp)
         ev = dataclasses.replace(cfg.eval, checkpoint=path, source="valuenet", sim="mjx",
                                  seconds=cfg.eval_seconds,
                                  commands=[list(c) for c in cfg.commands])
-        sub = dataclasses.replace(cfg, gait=gait, eval=ev,
+        sub = dataclasses.replace(cfg, gait=gait, ocp=ocp, eval=ev,
                                   out_dir=os.path.join(cfg.out_dir, f"mjx_{name}"))
         m = evaluate.run(sub)
         out[name] = {"checkpoint": path, "out_dir": sub.out_dir, "aggregate": m["aggregate"],
