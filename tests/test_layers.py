@@ -2,7 +2,8 @@
 
 Layers (DESIGN §8, as built), lowest first; a module may import its own layer and those
 below: robot and the utilities (benchmarking, distributed) → dynamics → gait → ocp → data →
-valuenet → qp → sim → apps. Read from the source with ``ast`` (every import, also those
+valuenet → qp → sim → apps; the package's own ``__init__`` (the public facade, e.g.
+``vnqp.Controller``) may import any of them. Read from the source with ``ast`` (every import, also those
 inside functions), so a lazy upward import is caught too.
 """
 
@@ -10,8 +11,8 @@ import ast
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "vnqp"
-LAYERS = [("robot", "benchmarking", "distributed", "__init__"), ("dynamics",), ("gait",),
-          ("ocp",), ("data",), ("valuenet",), ("qp",), ("sim",), ("apps",)]
+LAYERS = [("robot", "benchmarking", "distributed"), ("dynamics",), ("gait",), ("ocp",),
+          ("data",), ("valuenet",), ("qp",), ("sim",), ("apps",), ("__init__",)]
 LEVEL = {name: i for i, names in enumerate(LAYERS) for name in names}
 
 

@@ -329,9 +329,9 @@ def test_paper_architecture_learns_paper_shaped_data():
     assert res.metrics[-1]["val_r2_g"] > 0.97 and res.metrics[-1]["val_r2_vvv"] > 0.9
 
 
-def test_checkpoint_from_before_the_ablation_switches_loads():
-    """The committed trot net predates normalize_targets / drop_foot_positions: it matches a
-    config at their defaults and is refused, naming the field, for another value."""
+def test_committed_checkpoint_records_the_ablation_switches():
+    """The committed trot net (format 2: the whole model config recorded) matches a config
+    at the switches' defaults and is refused, naming the field, for another value."""
     path = os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets", "valuenet", "trot")
     ck = load_checkpoint(path, model=ValueNetConfig())
     assert ck.params.config.drop_foot_positions is False

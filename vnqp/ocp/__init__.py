@@ -5,6 +5,7 @@ from vnqp.ocp.centroidal import (
     force_bounds,
     gravity_compensation,
     make_problem,
+    problem_from_config,
     problem_from_plan,
     reference_state,
     solve,
@@ -16,7 +17,6 @@ from vnqp.ocp.config import (
     SOLVE_FIELDS,
     OCPConfig,
     configs_from_record,
-    problem_from_config,
     problem_record,
 )
 from vnqp.ocp.ddp import (

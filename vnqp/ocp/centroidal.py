@@ -16,7 +16,7 @@ import numpy as np
 from vnqp.dynamics import GRAVITY, NU, NX, CentroidalParams, centroidal_dynamics
 from vnqp.gait import FootPlan, Gait, plan_footholds
 from vnqp.ocp import ddp as _ddp
-from vnqp.ocp.config import OCPConfig, problem_from_config
+from vnqp.ocp.config import OCPConfig
 from vnqp.ocp.ddp import BoxDDPOptions, BoxDDPSolution, boxddp
 from vnqp.robot import solo12_constants
 
@@ -209,3 +209,17 @@ def trajectory_cost(ocp: CentroidalOCP, xs, us):
     """Cost [] of a trajectory (xs [T+1, 12], us [T, 12]) under ``ocp``."""
     params = _Params(ocp, jnp.linalg.inv(ocp.inertia))
     return _ddp.trajectory_cost(_cost, _terminal_cost, xs, us, params)
+
+
+def problem_from_config(plan, v_cmd, ocp: OCPConfig, *, robot=None, dtype=None):
+    """The centroidal OCP over foothold ``plan`` (:class:`vnqp.gait.FootPlan`; only its
+    ``foot_pos`` [T, 4, 3] and ``contact`` [T, 4] are read) under command ``v_cmd`` [2] with
+    every setting of ``ocp`` (:data:`PROBLEM_FIELDS`); ``robot``: mass and inertia
+    (:class:`vnqp.robot.RobotConstants`; None: Solo12's)."""
+    dtype = dtype or plan.foot_pos.dtype
+    q = jnp.asarray(ocp.q, dtype)
+    return problem_from_plan(
+        plan, v_cmd, mass=None if robot is None else robot.mass,
+        inertia=None if robot is None else robot.inertia, dt=ocp.dt, q=q,
+        q_final=ocp.q_final_factor * q, r=ocp.r, fz_max=ocp.fz_max, f_xy_max=ocp.f_xy_max,
+        com_height=ocp.com_height, dtype=dtype)

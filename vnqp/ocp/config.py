@@ -3,7 +3,7 @@ the record of a problem that datasets and checkpoints carry.
 
 Every consumer of the OCP (dataset generation, the BoxDDP value source, the main job's demo
 and reference loops, the force QP's knot interval) takes an :class:`OCPConfig` whole and
-builds its problem with :func:`problem_from_config` (or :func:`vnqp.ocp.make_problem`,
+builds its problem with :func:`vnqp.ocp.problem_from_config` (or :func:`vnqp.ocp.make_problem`,
 which plans the footholds first), so no setting is dropped on the way. The defaults here
 are the only place the knot interval, the weights and the force bounds are written.
 
@@ -116,21 +116,3 @@ def configs_from_record(record: dict, gait: GaitConfig | None = None,
     if "q" not in record:
         o.q = list(ocp.q)  # a copy: the result never shares its list with ``ocp``
     return g, o
-
-
-def problem_from_config(plan, v_cmd, ocp: OCPConfig, *, robot=None, dtype=None):
-    """The centroidal OCP over foothold ``plan`` (:class:`vnqp.gait.FootPlan`; only its
-    ``foot_pos`` [T, 4, 3] and ``contact`` [T, 4] are read) under command ``v_cmd`` [2] with
-    every setting of ``ocp`` (:data:`PROBLEM_FIELDS`); ``robot``: mass and inertia
-    (:class:`vnqp.robot.RobotConstants`; None: Solo12's)."""
-    import jax.numpy as jnp
-
-    from vnqp.ocp.centroidal import problem_from_plan
-
-    dtype = dtype or plan.foot_pos.dtype
-    q = jnp.asarray(ocp.q, dtype)
-    return problem_from_plan(
-        plan, v_cmd, mass=None if robot is None else robot.mass,
-        inertia=None if robot is None else robot.inertia, dt=ocp.dt, q=q,
-        q_final=ocp.q_final_factor * q, r=ocp.r, fz_max=ocp.fz_max, f_xy_max=ocp.f_xy_max,
-        com_height=ocp.com_height, dtype=dtype)
