@@ -180,12 +180,15 @@ def test_bounds_hold_and_kkt_conditions_with_active_bounds(x64):
     free = (us > lb) & (us < ub)
     assert at_lb.sum() > 10 and at_ub.sum() > 10, "the problem must have active bounds"
 
-    def total(u):
-        xs = [x0]
-        for t in range(u.shape[0]):
-            p = CentroidalParams(ocp.mass, jnp.linalg.inv(ocp.inertia), ocp.foot_pos[t], ocp.dt)
-            xs.append(centroidal_dynamics(xs[-1], u[t], p))
-        return trajectory_cost(ocp, jnp.stack(xs), u)
+    def total(u):  # the rollout written out independently of BoxDDP's (a scan, quick to compile)
+        def step(x, inp):
+            feet, ut = inp
+            p = CentroidalParams(ocp.mass, jnp.linalg.inv(ocp.inertia), feet, ocp.dt)
+            x = centroidal_dynamics(x, ut, p)
+            return x, x
+
+        _, xs = jax.lax.scan(step, x0, (ocp.foot_pos, u))
+        return trajectory_cost(ocp, jnp.concatenate([x0[None], xs]), u)
 
     grad = np.asarray(jax.jit(jax.grad(total))(sol.us))
     scale = np.abs(grad).max()

@@ -65,6 +65,46 @@ def _close(cell: str, value) -> bool:
     return np.isclose(float(cell), float(value), rtol=1e-12, atol=0)
 
 
+def test_summary_of_written_runs(tmp_path):
+    """The sweep table from run directories as Hydra and the main job leave them (job
+    number, overrides, metrics.json): one row per run in job order, the overrides as
+    columns, metrics flattened, list metrics averaged in the Markdown, a killed run named."""
+    from vnqp.apps.sweep import summarize
+
+    sweep = tmp_path / "sweep"
+    runs = {"b": (1, "bound", [0.1, 0.3]), "a": (0, "trot", [0.2, 0.4])}
+    for name, (num, gait, rmse) in runs.items():
+        hydra = sweep / name / ".hydra"
+        hydra.mkdir(parents=True)
+        (hydra / "overrides.yaml").write_text(yaml.safe_dump([f"gait={gait}",
+                                                             "data.num_long=4"]))
+        (hydra / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"job": {"num": num}}}))
+        metrics = {"dataset": {"samples": 10 * (num + 1)}, "valuenet": {"epochs": 3},
+                   "closed_loop": {"valuenet": [{"v_cmd": [0.2, 0.0], "velocity_rmse": r}
+                                                for r in rmse]}}
+        (sweep / name / "metrics.json").write_text(json.dumps(metrics))
+    summarize(str(sweep))
+    rows = _read_csv(sweep / "summary.csv")
+    assert [r["gait"] for r in rows] == ["trot", "bound"]  # job order, not path order
+    assert [r["dataset.samples"] for r in rows] == ["10", "20"]
+    assert rows[0]["closed_loop.valuenet.1.velocity_rmse"] == "0.4"
+    assert rows[0]["closed_loop.valuenet.0.v_cmd"] == "[0.2, 0.0]"
+    md = (sweep / "summary.md").read_text()
+    assert "`data.num_long=4`" in md  # shared by all runs: above the table
+    header = next(line for line in md.splitlines() if line.startswith("| job"))
+    cols = [c.strip() for c in header.strip("|").split("|")]
+    assert "data.num_long" not in cols
+    body = [[c.strip() for c in line.strip("|").split("|")]
+            for line in md.splitlines()[md.splitlines().index(header) + 2:]
+            if line.startswith("|")]
+    rmse = cols.index("closed_loop.valuenet.*.velocity_rmse (mean)")
+    np.testing.assert_allclose([float(b[rmse]) for b in body], [0.3, 0.2], rtol=1e-6)
+    os.remove(sweep / "b" / "metrics.json")
+    summarize(str(sweep))
+    assert [r["status"] for r in _read_csv(sweep / "summary.csv")] == ["ok", "no metrics.json"]
+
+
+@pytest.mark.slow  # two main jobs through the joblib launcher: ~2.5 min on 2 cores
 def test_joblib_multirun_writes_the_sweep_summary(tmp_path):
     sweep = tmp_path / "sweep"
     job = [o for o in TINY_JOB if not o.startswith("eval_exact_seconds=")]
