@@ -53,25 +53,29 @@ def _capture(monkeypatch, cfg: Config):
     return seen
 
 
-@pytest.mark.parametrize("field", sorted(CHANGED))
-def test_every_ocp_field_reaches_the_boxddp_source_and_its_warm_start(field, monkeypatch):
-    base = _capture(monkeypatch, Config())
-    cfg = Config(ocp=dataclasses.replace(OCPConfig(), **{field: CHANGED[field]}))
-    got = _capture(monkeypatch, cfg)
-    assert len(base) == len(got) == 2  # the warm start, then one receding-horizon solve
+def test_every_ocp_field_reaches_the_boxddp_source_and_its_warm_start(monkeypatch):
+    """With every OCPConfig field changed at once, the problems of the warm start and of the
+    receding-horizon solve hold each problem setting (checked by value, the same check as
+    the dataset's), have ``ocp.horizon(gait)`` knots, and the solves get the solve
+    settings (``max_iterations`` of the warm start; the source's own per-step budget is
+    ``eval.ddp_iterations``)."""
+    from test_data import problem_carries
 
-    def differs(a, b):
-        (pa, ka), (pb, kb) = a, b
-        if field in ("max_iterations", "tolerance", "hessian"):
-            return ka.get(field) != kb.get(field)
-        return any(np.shape(u) != np.shape(w) or not np.allclose(u, w)
-                   for u, w in zip(pa, pb, strict=True))
-
-    which = [differs(a, b) for a, b in zip(base, got, strict=True)]
-    if field == "max_iterations":  # the source's own per-step budget is eval.ddp_iterations
-        assert which == [True, False]
-    else:
-        assert all(which), (field, which)
+    ocp = OCPConfig(**CHANGED)
+    cfg = Config(ocp=ocp)
+    (warm, kw_warm), (step, kw_step) = _capture(monkeypatch, cfg)
+    for problem in (warm, step):
+        carried = problem_carries(problem, ocp)
+        assert all(carried.values()), carried
+        assert problem.foot_pos.shape[0] == ocp.horizon(cfg.gait_model())
+    assert kw_warm["max_iterations"] == ocp.max_iterations
+    assert kw_step["max_iterations"] == cfg.eval.ddp_iterations
+    for kw in (kw_warm, kw_step):
+        assert kw["tolerance"] == ocp.tolerance and kw["hessian"] == ocp.hessian
+    # And the defaults do not already hold the changed values (the check can fail).
+    (warm0, kw0), _ = _capture(monkeypatch, Config())
+    assert not any(problem_carries(warm0, ocp).values())
+    assert (kw0["tolerance"], kw0["hessian"]) != (ocp.tolerance, ocp.hessian)
 
 
 def test_the_main_jobs_reference_loop_passes_the_config_whole(monkeypatch):

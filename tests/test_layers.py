@@ -3,8 +3,8 @@
 Layers (DESIGN §8, as built), lowest first; a module may import its own layer and those
 below: robot and the utilities (benchmarking, distributed) → dynamics → gait → ocp → data →
 valuenet → qp → sim → apps; the package's own ``__init__`` (the public facade, e.g.
-``vnqp.Controller``) may import any of them. Read from the source with ``ast`` (every import, also those
-inside functions), so a lazy upward import is caught too.
+``vnqp.Controller``) may import any of them. Read from the source with ``ast`` (every
+import, also those inside functions), so a lazy upward import is caught too.
 """
 
 import ast

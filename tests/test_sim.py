@@ -33,10 +33,8 @@ def test_controller_features_match_the_dataset_plan():
     gait = trot()
     x0 = jnp.zeros(12).at[2].set(0.21).at[6].set(0.2).at[7].set(-0.1)
     v_cmd = jnp.array([0.4, 0.1])
-    seen = {}
 
     def probe(x, phi, ctx: SourceInput):
-        seen["phi"] = phi
         return jnp.zeros(6), jnp.eye(6), ctx.aux
 
     src = ValueSource(probe, lambda aux, dtype: jnp.zeros(()))
@@ -47,10 +45,11 @@ def test_controller_features_match_the_dataset_plan():
     # A robot whose stance feet stand where the dataset's plan puts them.
     feet = plan.foot_pos[0].at[:, 2].add(ROBOT.foot_radius)
     est = ctl.Estimate(x0, feet, jnp.zeros((4, 3)), jnp.zeros((4, 3)))
-    cs = ctl.init(params, src, est, v_cmd, jax.random.PRNGKey(0))
-    ctl.step(params, src, cs, est, v_cmd, jnp.zeros((), jnp.int32))
+    _, out = jax.jit(lambda e: ctl.step(
+        params, src, ctl.init(params, src, e, v_cmd, jax.random.PRNGKey(0)), e, v_cmd,
+        jnp.zeros((), jnp.int32)))(est)
     ref = features(x0, plan.foot_pos[0], plan.contact[0], v_cmd, plan.time_to_switch[0])
-    np.testing.assert_allclose(seen["phi"], ref, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(out.phi, ref, rtol=1e-6, atol=1e-7)  # what the source saw
 
 
 @pytest.fixture(scope="module")
