@@ -252,6 +252,7 @@ def test_float64_bias_and_step():
 # --- the batched entry point ----------------------------------------------------------------
 
 
+@pytest.mark.slow  # a second (vmapped) compile of the whole step (~40 s)
 def test_step_batch_equals_single_steps(ctrl):
     """step_batch on 2 robots at different states equals two single-robot steps."""
     lay = ctrl.layout

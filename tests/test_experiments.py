@@ -201,6 +201,7 @@ def tiny_runs(tmp_path_factory):
     return root, runs
 
 
+@pytest.mark.slow  # app smoke test: three experiment runs through vnqp-eval (~80 s)
 def test_tiny_runs_write_experiment_metrics_and_plots(tiny_runs):
     root, runs = tiny_runs
     p = runs["push"]["experiment"]
@@ -223,6 +224,7 @@ def test_tiny_runs_write_experiment_metrics_and_plots(tiny_runs):
         assert m["config"]["eval"]["experiment"] == name and "seed" in m
 
 
+@pytest.mark.slow  # shares the tiny runs above
 def test_report_regenerates_from_run_dirs(tiny_runs, tmp_path):
     root, runs = tiny_runs
     spec = importlib.util.spec_from_file_location("report", REPORT)
