@@ -59,12 +59,6 @@ def _robot_inertia():
     return jnp.asarray(solo12_constants().inertia)
 
 
-def _robot_mass():
-    from vnqp.robot import solo12_constants
-
-    return solo12_constants().mass
-
-
 @struct.dataclass
 class ForceQPParams:
     """Parameters of the force QP (a pytree; ``constrained``, ``solver``, ``max_iter`` and
@@ -89,7 +83,7 @@ class ForceQPParams:
         :func:`vnqp.qp.solvers.default_tol`).
     """
 
-    mass: float = struct.field(default_factory=_robot_mass)  # Solo12's
+    mass: float = 2.5
     inertia: jax.Array = struct.field(default_factory=_robot_inertia)  # Solo12's
     dt: float = _OCP.dt
     mu: float = 0.6

@@ -14,10 +14,8 @@ import numpy as np
 from vnqp.ocp.config import OCPConfig
 from vnqp.robot import solo12_constants
 
-MASS = solo12_constants().mass  # ForceQPParams' default
+MASS = 2.5
 INERTIA = np.asarray(solo12_constants().inertia)  # ForceQPParams' default
-# Centre of the random instances' footholds (a round stance about Solo12's size; the
-# instances are test data, not the robot's constants).
 NOMINAL_FEET = np.array([[0.19, 0.15, 0.0], [0.19, -0.15, 0.0], [-0.19, 0.15, 0.0],
                          [-0.19, -0.15, 0.0]])
 _OCP = OCPConfig()  # ForceQPParams' defaults: the OCP's knot interval, force bound, weight
