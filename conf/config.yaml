@@ -7,6 +7,8 @@ defaults:
   # after ocp: a gait preset may set its own OCP weights (gait/bound.yaml)
   - gait: trot
   - data: default
+  # after gait: a sampling scheme (conf/sampling/) overrides the gait preset's data.*
+  - sampling: null
   - valuenet: default
   - eval: default
   - experiment: null

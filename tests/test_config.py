@@ -82,7 +82,7 @@ TINY_JOB = ["ocp.horizon_cycles=0.5", "commands=[[0.2,0.0],[0.0,-0.2]]", "data.n
             "data.long_cycles=1", "data.short_cycles=0.5", "data.sample_cycles=0.5",
             "data.cold_start_probe=8", "valuenet.epochs=3", "valuenet.model.width=16",
             "valuenet.batch_size=32", "valuenet.val_fraction=0.25", "eval_seconds=0.4",
-            "eval_exact_seconds=0.2", "reference_gaits=[]"]
+            "eval_exact_seconds=0.2", "mjx_seconds=0.1", "reference_gaits=[]"]
 
 
 def test_main_job_runs_tiny(tmp_path):
@@ -106,6 +106,14 @@ def test_main_job_runs_tiny(tmp_path):
     assert all(not r["fell"] for r in loop["boxddp"])  # the exact value keeps it up
     assert "closed loop (centroidal, boxddp" in out.stdout
     assert (tmp_path / "dataset" / "manifest.json").exists()
+    # This run's net on MJX, one robot per command (reference_gaits=[]: no committed nets).
+    mjx = metrics["closed_loop_mjx"]
+    assert mjx["committed"] == {} and list(mjx["own"]) == ["trot"]
+    own = mjx["own"]["trot"]
+    assert own["commands"] == [[0.2, 0.0], [0.0, -0.2]] and own["epoch"] == 3
+    assert own["falls"] == sum(own["fell"]) and len(own["velocity_rmse"]) == 2
+    assert (tmp_path / "mjx_own_trot" / "metrics.json").exists()
+    assert "MJX Solo12, this run's trot ValueNet, 0.1 s per command" in out.stdout
     # Rerunning the same command resumes: nothing is regenerated or retrained.
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert again.returncode == 0, again.stderr[-3000:]
@@ -142,25 +150,27 @@ def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):
 
 
 def test_main_job_summary_says_which_net_walks():
-    """The printed summary names the falls of the run's own net and, when it falls, says
-    that the MJX lines come from the committed nets."""
+    """The printed summary says per MJX net whether it walked, naming the commands it fell
+    on, with its RMSE per command ('-' where there is none)."""
     from vnqp.apps.pipeline import summary
 
     ocp = {"gait": "trot", "solves": [], "horizon": 250, "dtype": "float32",
            "solve_seconds_incl_compile": 1.0}
     row = {"v_cmd": [0.3, 0.0], "velocity_rmse": 2.0, "height_min": 0.1, "height_max": 0.3}
+    net = {"falls": 1, "commands": [[0.3, 0.0], [-0.6, 0.0]], "fell": [False, True],
+           "velocity_rmse": [0.041, None]}
     m = {"ocp": ocp, "dataset": {"samples": 2400},
          "valuenet": {"epochs": 1, "train_l1": 0.1, "val_l1": 0.2, "val_rel_l1_g": 0.3,
                       "val_rel_l1_Vvv": 0.4}, "qp_force": {},
          "closed_loop": {"valuenet": [{**row, "fell": True}, {**row, "fell": False}]},
-         "reference_nets": {"bound": {"aggregate": {"falls": 0, "robots": 2}, "robots": [
-             {"velocity_rmse": 0.14, "velocity_rmse_cycle": 0.04},
-             {"velocity_rmse": 0.15, "velocity_rmse_cycle": None}]}}}
+         "closed_loop_mjx": {"seconds": 10.0, "own": {"trot": net}, "committed": {
+             "bound": {**net, "falls": 0, "fell": [False, False],
+                       "velocity_rmse": [0.03, 0.02]}}}}
     text = summary(m)
-    assert "own ValueNet (2400 samples) falls on 1/2 commands" in text
-    assert "MJX Solo12, committed bound ValueNet: falls 0/2" in text and "[0.040, -]" in text
-    m["closed_loop"]["valuenet"][0]["fell"] = False
-    assert "own ValueNet" not in summary(m)
+    assert ("MJX Solo12, this run's trot ValueNet, 10 s per command: FELL on 1/2 commands "
+            "((-0.60, +0.00)); velocity RMSE per command [0.041, -] m/s") in text
+    assert ("MJX Solo12, committed bound ValueNet, 10 s per command: walked all 2 commands; "
+            "velocity RMSE per command [0.030, 0.020] m/s") in text
 
 
 # --- the schema's defaults are the only defaults ------------------------------------------

@@ -126,6 +126,22 @@ def test_perturbed_starts(tiny):
     _check_against_direct_solves(pert, cfg, 2)
 
 
+def test_knot_stride_keeps_every_kth_sample(tiny):
+    """knot_stride=k starts short problems only at knots 0, k, 2k, ...: the same problems,
+    so the same samples as those of the stride-1 dataset at these knots."""
+    cfg = dataclasses.replace(TINY, knot_stride=3, cold_start_probe=0)
+    sub = generate(cfg, GAIT, OCP, log=_quiet)
+    assert sub.manifest["config_hash"] != tiny.manifest["config_hash"]
+    knots = OCP.knots(TINY.sample_cycles, GAIT)
+    assert sub.manifest["counts"]["attempted"] == TINY.num_long * len(range(0, knots, 3))
+    assert set(sub.knot.tolist()) <= set(range(0, knots, 3))
+    ref = {(int(j), int(t)): i for i, (j, t) in enumerate(zip(tiny.traj_id, tiny.knot,
+                                                              strict=True))}
+    idx = [ref[(int(j), int(t))] for j, t in zip(sub.traj_id, sub.knot, strict=True)]
+    np.testing.assert_allclose(sub.g, tiny.g[idx], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(sub.Vvv, tiny.Vvv[idx], rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize("name", ["paper_h200/dataset_manifest_trot.json",
                                   "paper_h200/dataset_manifest_bound.json",
                                   "bound_h200/dataset_manifest_opt.json"])
@@ -254,7 +270,7 @@ def test_two_devices_give_the_same_dataset(tiny, tmp_path):
 @pytest.mark.parametrize("change,field", [
     ({"num_long": -1}, "data.num_long"), ({"shard_long": 0}, "data.shard_long"),
     ({"sample_cycles": 2.0}, "data.sample_cycles"), ({"hessian": "exact"}, "data.hessian"),
-    ({"v_max": 0.9}, "data.v_max"),
+    ({"v_max": 0.9}, "data.v_max"), ({"knot_stride": 0}, "data.knot_stride"),
 ])
 def test_bad_config_fails_at_start(change, field):
     with pytest.raises(ValueError, match=field):
@@ -277,6 +293,7 @@ def test_straggler_compaction_gives_the_same_targets(tiny):
     np.testing.assert_allclose(two.Vvv, tiny.Vvv, rtol=1e-5, atol=1e-6 * np.abs(tiny.Vvv).max())
 
 
+@pytest.mark.slow  # the full-expansion targets are an ablation's; ~18 s
 def test_full_expansion_targets_reduce_to_g_and_vvv(tmp_path):
     """data.store_expansion keeps (V^x₁, V^xx₁, x̂₁); the "full" targets built from them
     reduce, at the sample's own state (s₁ = s₀ + dt v₀), to the stored (g, V^vv) — the

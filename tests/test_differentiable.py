@@ -67,6 +67,7 @@ def test_centroidal_gradient_matches_finite_differences(centroidal):
         assert r.rel_err < RTOL, r
 
 
+@pytest.mark.slow  # ~27 s; gradients through the closed loop: the test above
 def test_valuenet_direction_gradient(x64):
     """Directional derivative along a random unit direction of the ValueNet's weights."""
     from vnqp.valuenet import ValueNetConfig, fit_normalizer, init_net
@@ -92,6 +93,7 @@ def test_valuenet_direction_gradient(x64):
     assert abs(row.autodiff) > 1e-9 and row.rel_err < RTOL, row
 
 
+@pytest.mark.slow  # ~13 s; its gradient is checked by finite differences above
 def test_tuning_step_reduces_objective(centroidal):
     f, theta = centroidal
     res = tn.tune(f, theta, steps=2, learning_rate=0.05)

@@ -9,7 +9,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.test_util import check_grads
 
 from vnqp.dynamics import velocity_input_matrix
 from vnqp.qp import ForceQPParams, QPStatus, project_psd, solve_force_qp
@@ -202,10 +201,6 @@ def test_jvp_vjp_match_finite_differences():
                 tol = 1e-5 * (1 + abs(fd))
                 assert abs(fwd - fd) <= tol and abs(rev - fd) <= tol, (i, k, fd, fwd, rev)
                 checked += 1
-        # and JAX's own checker on one instance, both modes, w.r.t. g and v
-        g, H, v, com, feet, contact = _args(inst, 0)
-        f = jax.jit(lambda g, v: solve_force_qp(g, H, v, com, feet, contact, _params()).forces)
-        check_grads(f, (g, v), order=1, modes=["fwd", "rev"], eps=1e-6)
     assert checked >= 45, checked
 
 

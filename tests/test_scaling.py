@@ -65,6 +65,7 @@ np.savez(out, **res)
 """
 
 
+@pytest.mark.slow  # ~20 s; data-parallel training also runs in the GPU scripts
 def test_data_parallel_training_matches_one_device(tmp_path):
     script = tmp_path / "dp.py"
     script.write_text(_DP_SCRIPT)

@@ -72,6 +72,7 @@ def exact_loop():
         return jax.tree.map(np.asarray, res.log), finalize(res.acc)
 
 
+@pytest.mark.slow  # ~42 s; the BoxDDP-fed loop also runs in the main-job test (no fall)
 def test_closed_loop_with_exact_value_tracks_the_command(exact_loop):
     log, m = exact_loop
     assert not m["fell"][0]

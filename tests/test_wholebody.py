@@ -2,6 +2,8 @@
 polynomials, MuJoCo C kinematics, MuJoCo's contact forces, and a short closed loop of the one
 rollout."""
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -368,12 +370,11 @@ def test_estimate_latency_and_noise(sim):
         return out.x
 
     true = np.asarray(kin0.x + drift)
-    delayed = np.asarray(jax.jit(lambda: seen(params_of(latency_buffer=lat), ctl.SensorModel(
-        jnp.zeros(12), jnp.asarray(lat, jnp.int32))))())
+    run = jax.jit(partial(seen, params_of(latency_buffer=lat)))  # one compile for both
+    delayed = np.asarray(run(ctl.SensorModel(jnp.zeros(12), jnp.asarray(lat, jnp.int32))))
     np.testing.assert_allclose(delayed[lat:], true[:-lat], atol=1e-6)
     np.testing.assert_allclose(delayed[:lat], np.broadcast_to(true[0], (lat, 12)), atol=1e-6)
-    noisy = np.asarray(jax.jit(lambda: seen(params_of(), ctl.SensorModel(
-        jnp.full(12, sigma), jnp.zeros((), jnp.int32))))())
+    noisy = np.asarray(run(ctl.SensorModel(jnp.full(12, sigma), jnp.zeros((), jnp.int32))))
     err = noisy - true
     assert abs(err.mean()) < 3 * sigma / np.sqrt(err.size)
     assert err.std() == pytest.approx(sigma, rel=0.1)

@@ -213,10 +213,12 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)  # vnqp-eval's scenario
     train_data: str | None = None  # dataset directory read by vnqp-train
     # Closed loop on the centroidal model after training, one robot per command:
-    eval_seconds: float = 2.0  # ValueNet-fed QP at 500 Hz
+    eval_seconds: float = 2.0  # ValueNet-fed QP at 500 Hz; 0: skip
     eval_exact_seconds: float = 1.0  # BoxDDP-fed QP (the reference) at 250 Hz; 0: skip
-    # Committed paper-scale ValueNets (vnqp/assets/valuenet/<gait>) the main job also runs
-    # on Solo12 in MJX for eval_seconds per command; []: skip.
+    # Closed loop on Solo12 in MJX, one robot per command, at 500 Hz: this run's ValueNet
+    # and, as the reference, the committed paper-scale ValueNets of reference_gaits
+    # (vnqp/assets/valuenet/<gait>; []: none); 0: skip.
+    mjx_seconds: float = 10.0
     reference_gaits: list[str] = field(default_factory=lambda: ["trot", "bound"])
     seed: int = 0
     # Commanded velocities [m/s] of the demo solves, one [vx, vy] each.
@@ -239,9 +241,9 @@ class Config:
             if g not in committed_valuenets():
                 raise ValueError(f"reference_gaits: no committed ValueNet for {g!r} "
                                  f"(committed: {committed_valuenets()})")
-        if self.eval_seconds < 0 or self.eval_exact_seconds < 0:
-            raise ValueError("eval_seconds and eval_exact_seconds must be >= 0, got "
-                             f"{self.eval_seconds}, {self.eval_exact_seconds}")
+        for name in ("eval_seconds", "eval_exact_seconds", "mjx_seconds"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         self.eval.validate()
         try:
             self.valuenet.validate()

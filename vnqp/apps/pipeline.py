@@ -7,11 +7,14 @@
 4. the controller-level check: on validation samples, the one-step QP's forces with the
    predicted (g, Vvv) against the forces with the true ones;
 5. the closed loop on the centroidal model, one robot per command: the QP fed by the
-   ValueNet (500 Hz) and, as the reference, by receding-horizon BoxDDP (250 Hz).
+   ValueNet (500 Hz) and, as the reference, by receding-horizon BoxDDP (250 Hz);
+6. the closed loop on Solo12 in MJX, one robot per command: this run's ValueNet and, as
+   the reference, the committed paper-scale nets (``metrics["closed_loop_mjx"]``).
 
 :func:`run` writes ``metrics.json`` into ``cfg.out_dir`` and returns the metrics.
 """
 
+import dataclasses
 import json
 import os
 import time
@@ -94,11 +97,14 @@ def run(cfg: Config) -> dict:
     t0 = time.perf_counter()
     metrics["closed_loop"] = closed_loop_eval(cfg, params)
     timings["closed_loop_s"] = time.perf_counter() - t0
-    if cfg.reference_gaits:
+    if cfg.mjx_seconds > 0:
         t0 = time.perf_counter()
-        metrics["reference_nets"] = reference_eval(cfg)
-        timings["reference_nets_s"] = time.perf_counter() - t0
+        trained = metrics["valuenet"]["epochs"] > 0
+        metrics["closed_loop_mjx"] = mjx_eval(
+            cfg, metrics["valuenet"]["checkpoints"] if trained else None)
+        timings["closed_loop_mjx_s"] = time.perf_counter() - t0
     metrics["timings"] = timings
+    metrics["config"] = dataclasses.asdict(cfg)
     stats = jax.local_devices()[0].memory_stats() or {}  # (another process's: no stats)
     metrics["peak_device_bytes"] = stats.get("peak_bytes_in_use")
     with open(os.path.join(cfg.out_dir, "metrics.json"), "w") as f:
@@ -108,8 +114,6 @@ def run(cfg: Config) -> dict:
 
 def train_and_evaluate(cfg: Config, dataset) -> dict:
     """Train the ValueNet on ``dataset`` and compare QP forces (predicted vs true targets)."""
-    import dataclasses
-
     from vnqp import valuenet
 
     tc = dataclasses.replace(
@@ -140,8 +144,6 @@ def closed_loop_eval(cfg: Config, params) -> dict:
     ``cfg.ocp``, every field; one knot per control step, 30 iterations per solve) for
     ``eval_exact_seconds``. Per command: velocity RMSE after ``min(0.5 s, half the run)``,
     height range, fall."""
-    import dataclasses
-
     from vnqp.apps import evaluate
 
     out = {}
@@ -168,34 +170,47 @@ def closed_loop_eval(cfg: Config, params) -> dict:
     return out
 
 
-def reference_eval(cfg: Config) -> dict:
-    """The committed ValueNets (``vnqp/assets/valuenet/<gait>``, trained at paper scale on a
-    GPU) closing the loop on Solo12 in MJX, one robot per command, ``cfg.eval_seconds`` at
-    500 Hz: the whole-body result a CPU-sized dataset cannot give. Writes each gait's
-    ``vnqp-eval`` outputs into ``<out_dir>/mjx_<gait>`` and returns their metrics."""
-    import dataclasses
+def mjx_eval(cfg: Config, own_checkpoint: str | None) -> dict:
+    """The closed loop on Solo12 in MJX, one robot per command of ``cfg.commands``,
+    ``cfg.mjx_seconds`` at 500 Hz (:func:`vnqp.apps.evaluate.run`): ``own``, this run's
+    ValueNet (``own_checkpoint``, its latest epoch; None: not evaluated) on the run's gait,
+    and ``committed``, the committed ValueNets of ``cfg.reference_gaits``
+    (``vnqp/assets/valuenet/<gait>``, trained at paper scale on a GPU), each with the gait
+    and OCP settings its checkpoint records. Per net: ``falls`` (a count), ``commands``,
+    ``velocity_rmse`` and ``fell`` (one value per command), and the ``vnqp-eval`` outputs
+    in ``<out_dir>/mjx_<own|committed>_<gait>``."""
+    nets = [] if own_checkpoint is None else [("own", cfg.gait.name, own_checkpoint)]
+    nets += [("committed", g, os.path.join(COMMITTED_VALUENETS, g))
+             for g in cfg.reference_gaits]
+    out = {"own": {}, "committed": {}, "seconds": cfg.mjx_seconds}
+    for kind, gait, path in nets:
+        out[kind][gait] = mjx_table(cfg, path, os.path.join(cfg.out_dir, f"mjx_{kind}_{gait}"))
+    return out
 
+
+def mjx_table(cfg: Config, checkpoint: str, out_dir: str) -> dict:
+    """One ValueNet on MJX for the run's commands (:func:`mjx_eval`); returns its row."""
     from vnqp.apps import evaluate
     from vnqp.ocp import configs_from_record
     from vnqp.valuenet import load_checkpoint
 
-    out = {}
-    for name in cfg.reference_gaits:
-        path = os.path.join(COMMITTED_VALUENETS, name)
-        # The net's own gait and OCP settings (bound's weights come with the bound net).
-        gait, ocp = configs_from_record(load_checkpoint(path).problem, cfg.gait, cfg.ocp)
-        ev = dataclasses.replace(cfg.eval, checkpoint=path, source="valuenet", sim="mjx",
-                                 seconds=cfg.eval_seconds,
-                                 commands=[list(c) for c in cfg.commands])
-        sub = dataclasses.replace(cfg, gait=gait, ocp=ocp, eval=ev,
-                                  out_dir=os.path.join(cfg.out_dir, f"mjx_{name}"))
-        m = evaluate.run(sub)
-        out[name] = {"checkpoint": path, "out_dir": sub.out_dir, "aggregate": m["aggregate"],
-                     "robots": [{k: r.get(k) for k in ("v_cmd", "velocity_rmse",
-                                                       "velocity_rmse_cycle", "fell",
-                                                       "min_fz", "slip", "qp_failures")}
-                                for r in m["robots"]]}
-    return out
+    # The net's own gait and OCP settings (bound's weights come with the bound net).
+    gait, ocp = configs_from_record(load_checkpoint(checkpoint).problem, cfg.gait, cfg.ocp)
+    ev = dataclasses.replace(cfg.eval, checkpoint=checkpoint, checkpoint_step=None,
+                             source="valuenet", sim="mjx", seconds=cfg.mjx_seconds,
+                             commands=[list(c) for c in cfg.commands], num_robots=0,
+                             command_schedule=[], experiment="",
+                             settle=min(cfg.eval.settle, cfg.mjx_seconds / 2))
+    m = evaluate.run(dataclasses.replace(cfg, gait=gait, ocp=ocp, eval=ev, out_dir=out_dir))
+    rows = m["robots"]
+    return {"checkpoint": checkpoint, "epoch": (m["checkpoint"] or {}).get("epoch"),
+            "out_dir": out_dir, "falls": int(m["aggregate"]["falls"]),
+            "commands": [r["v_cmd"] for r in rows],
+            "velocity_rmse": [r["velocity_rmse"] for r in rows],
+            "velocity_rmse_cycle": [r.get("velocity_rmse_cycle") for r in rows],
+            "fell": [bool(r["fell"]) for r in rows],
+            "min_fz": [r.get("min_fz") for r in rows],
+            "qp_failures": [r.get("qp_failures") for r in rows]}
 
 
 def qp_force_metric(cfg: Config, params, dataset, index) -> dict:
@@ -292,21 +307,24 @@ def summary(metrics: dict) -> str:
                          f"{r['v_cmd'][1]:+.2f}): velocity RMSE {r['velocity_rmse']:.3f} m/s, "
                          f"CoM z [{r['height_min']:.3f}, {r['height_max']:.3f}], "
                          f"{'FELL' if r['fell'] else 'no fall'}")
-    own = loop.get("valuenet", [])
-    falls = sum(bool(r["fell"]) for r in own)
-    if falls and metrics.get("reference_nets"):
-        lines.append(f"note: this run's own ValueNet ({metrics['dataset']['samples']} samples) "
-                     f"falls on {falls}/{len(own)} commands: a CPU-sized dataset is too small "
-                     "to walk; the MJX lines below use the committed nets trained at larger "
-                     "scale (vnqp/assets/valuenet/README.md)")
-    for gait, ref in metrics.get("reference_nets", {}).items():
-        a = ref["aggregate"]
-        rmse = ", ".join(_num(r["velocity_rmse"], ".3f") for r in ref["robots"])
-        cyc = ", ".join(_num(r["velocity_rmse_cycle"], ".3f") for r in ref["robots"])
-        lines.append(f"MJX Solo12, committed {gait} ValueNet: falls {a['falls']}/"
-                     f"{a['robots']}, velocity RMSE per command [{rmse}] m/s, per-cycle "
-                     f"mean [{cyc}] m/s")
+    mjx = metrics.get("closed_loop_mjx", {})
+    for kind in ("own", "committed"):
+        for gait, r in mjx.get(kind, {}).items():
+            lines.append(summary_mjx(kind, gait, r, mjx["seconds"]))
     return "\n".join(lines)
+
+
+def summary_mjx(kind: str, gait: str, r: dict, seconds: float) -> str:
+    """One line per net on MJX: which commands it walked and how well it tracked them."""
+    who = "this run's" if kind == "own" else "committed"
+    n = len(r["commands"])
+    walked = (f"walked all {n} commands" if not r["falls"] else
+              f"FELL on {r['falls']}/{n} commands ("
+              + ", ".join(f"({c[0]:+.2f}, {c[1]:+.2f})"
+                          for c, f in zip(r["commands"], r["fell"], strict=True) if f) + ")")
+    rmse = ", ".join(_num(v, ".3f") for v in r["velocity_rmse"])
+    return (f"MJX Solo12, {who} {gait} ValueNet, {seconds:g} s per command: {walked}; "
+            f"velocity RMSE per command [{rmse}] m/s")
 
 
 def summary_ocp(metrics: dict) -> str:

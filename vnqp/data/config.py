@@ -26,6 +26,9 @@ class DataConfig:
     long_cycles: float = 4.0
     short_cycles: float = 2.5
     sample_cycles: float = 1.5  # knots of the long solution that start short problems
+    # Every knot_stride-th of those knots starts one (1: all). A larger stride spends the
+    # same solves on more long trajectories: more distinct commands and initial states.
+    knot_stride: int = 1
     v_max: float = 0.6  # [m/s] largest commanded speed
     init_pos: float = 0.02  # [m] initial CoM offset range (±)
     init_angle: float = 0.1  # [rad]
@@ -54,7 +57,8 @@ class DataConfig:
     compaction_iterations: int = 15
 
     def validate(self) -> "DataConfig":
-        for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short"):
+        for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short",
+                     "knot_stride"):
             if getattr(self, name) < 1:
                 raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
         for name in ("batch_long", "batch_short", "cold_start_probe", "compaction_iterations"):
@@ -99,5 +103,7 @@ def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
             d.pop(k)
     if not d["store_expansion"]:
         d.pop("store_expansion")
+    if d["knot_stride"] == 1:  # left out at 1, as the perturbations
+        d.pop("knot_stride")
     blob = json.dumps({"data": d, "problem": problem_record(gait, ocp)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -3,9 +3,9 @@
 1. Sample ``num_long`` initial states (uniform within ±init ranges of standing) and
    commands (uniform direction, |v_cmd| uniform in [0, v_max]); plan the gait's schedule
    and Raibert footholds and solve the long problems (``long_cycles``) as vmapped batches.
-2. From every knot ``t`` of a long solution's first ``sample_cycles``, solve the short
-   problem (``short_cycles``) from ``x_long[t]`` over the same footholds, warm-started
-   from the long controls ``u_long[t:]``.
+2. From every ``knot_stride``-th knot ``t`` of a long solution's first ``sample_cycles``,
+   solve the short problem (``short_cycles``) from ``x_long[t]`` over the same footholds,
+   warm-started from the long controls ``u_long[t:]``.
 3. Keep per converged short solve the features φ(x0), the targets (g, Vvv) at knot 1, and
    what re-poses its QP (x0, foot_pos, contact at knot 0, v_cmd), plus traj_id, knot,
    iterations and cost. Unconverged or non-finite solves are counted, never stored.
@@ -322,11 +322,12 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
     Stragglers are compacted as in :func:`solve_long`.
     """
     st = _Statics(data, gait, ocp)
-    K = st.ocp.knots(data.sample_cycles, st.gait)
+    starts = np.arange(0, st.ocp.knots(data.sample_cycles, st.gait), data.knot_stride)
+    K = starts.size
     Ts = st.ocp.knots(data.short_cycles, st.gait)
     ok_long = np.asarray(long["converged"][lo:hi])
     js = np.repeat(np.arange(lo, hi)[ok_long], K)
-    ts = np.tile(np.arange(K), int(ok_long.sum()))
+    ts = np.tile(starts, int(ok_long.sum()))
     if limit is not None:
         js, ts = js[:limit], ts[:limit]
     batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Main-job runs on one GPU, several at once (BoxDDP batches of small runs are latency-bound,
+# so runs overlap well), then everything small they wrote, packed for the way back.
+# Run from the repo root on the GPU machine after installing the carried wheels:
+#   bash experiments/gpu_runs.sh OUT SECONDS WORKERS MEM_FRACTION LIST
+# LIST: a file with one run per line, "name overrides...", e.g.
+#   paper_trot experiment=paper gait=trot reference_gaits=[]
+#   lc_trot_on_16 experiment=learning_curve gait=trot sampling=on_optimum data.num_long=16
+# Runs start in the order listed, WORKERS at a time; all are stopped SECONDS after the
+# start (a run still going leaves its log). Brings back OUT/runs.tgz (each run's
+# metrics.json files, log, plots and final checkpoint; no datasets) and OUT/summary.txt.
+set -u
+out=${1:?output dir}; limit=${2:?seconds}; workers=${3:?workers}; frac=${4:?mem fraction}
+list=${5:?run list}
+mkdir -p "$out" runs
+export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$frac VNQP_JAX_CACHE=$PWD/runs/jax_cache
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/summary.txt"
+one() {
+  name=$1; shift
+  t0=$(date +%s)
+  python3 -m vnqp.apps.cli "$@" hydra.run.dir=runs/$name > "runs/$name.log" 2>&1
+  echo "$name: rc $? after $(( $(date +%s) - t0 )) s" >> runs/done.txt
+}
+export -f one
+grep -v '^\s*\(#\|$\)' "$list" | timeout "$limit" xargs -P "$workers" -L 1 bash -c 'one "$@"' _
+echo "--- finished runs" >> "$out/summary.txt"
+cat runs/done.txt >> "$out/summary.txt" 2>/dev/null
+for f in runs/*.log; do
+  echo "--- $f" >> "$out/summary.txt"
+  grep -E "MJX Solo12|dataset:|valuenet:|Error|error" "$f" | tail -n 12 >> "$out/summary.txt"
+done
+# Small files only: metrics, logs, plots, the newest checkpoint of each run.
+find runs -path runs/jax_cache -prune -o \( -name '*.json' -o -name '*.log' -o -name '*.png' \
+  -o -name '*.csv' \) -size -2M -print | grep -v '/dataset/' > runs/files.txt
+for c in runs/*/checkpoints; do
+  [ -d "$c" ] && ls -d "$c"/* | sort -V | tail -n 1 >> runs/files.txt
+done
+tar czf "$out/runs.tgz" -T runs/files.txt
+ls -la "$out"
