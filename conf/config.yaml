@@ -7,14 +7,14 @@ defaults:
   # after ocp: a gait preset may set its own OCP weights (gait/bound.yaml)
   - gait: trot
   - data: default
+  # after gait: a sampling scheme (conf/sampling/) overrides the gait preset's data.*
+  - sampling: null
   - valuenet: default
   - eval: default
   - experiment: null
 
-seed: 0
-commands: [[0.3, 0.0], [0.6, 0.0], [-0.3, 0.0], [0.0, 0.3]]
-x64: false
-train_data: null
+# Top-level settings (seed, commands, x64, train_data, eval_seconds, ...) and every group's
+# defaults are vnqp.apps.config.Config's; the group files hold presets and comments only.
 
 hydra:
   job:
@@ -25,7 +25,7 @@ hydra:
   sweep:
     dir: multirun/${hydra.job.name}
     subdir: ${vnqp_run_name:${hydra.job.override_dirname}}
-  # After a multirun: summary.csv / summary.md across its runs (python -m vnqp.sweep DIR).
+  # After a multirun: summary.csv / summary.md across its runs (python -m vnqp.apps.sweep DIR).
   callbacks:
     sweep_summary:
-      _target_: vnqp.hydra_callbacks.SweepSummary
+      _target_: vnqp.apps.hydra_callbacks.SweepSummary

@@ -1,18 +1,23 @@
 """Hydra configs: every group composes, schemas reject bad keys/types, values are validated,
-and the main job runs at a tiny scale through the real entry point."""
+the YAML files restate no defaults, every OCP setting reaches its consumers, the knot
+interval is written once, and the main job runs at a tiny scale through the real entry
+point."""
 
+import ast
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from omegaconf.errors import ValidationError
 
-from vnqp.cli import CONF_DIR, compose_config, to_config
-from vnqp.config import Config
+from vnqp.apps.cli import CONF_DIR, compose_config, to_config
+from vnqp.apps.config import Config
+from vnqp.ocp import problem_record
 
 GROUPS = {"gait": ["trot", "bound", "pace", "pronk"], "ocp": ["default"],
           "data": ["default", "paper"],
@@ -48,7 +53,7 @@ def test_bound_preset_sets_its_own_ocp_weights():
     default = to_config(_compose([])).ocp.q
     b = to_config(_compose(["gait=bound"]))
     assert b.gait.cycle == 0.2 and b.ocp.q[4] == 10.0 and b.ocp.q[9:] == [0.01] * 3
-    assert b.ocp.q[6:8] == [30.0, 30.0] and b.problem().q == tuple(b.ocp.q)
+    assert b.ocp.q[6:8] == [30.0, 30.0] and problem_record(b.gait, b.ocp)["q"] == b.ocp.q
     assert to_config(_compose(["gait=pace"])).ocp.q == default
     assert compose_config(["gait=bound"]) == b  # the scripts' entry to the same config
     mine = [0.0, 0.0, 1.0] + [2.0] * 9
@@ -77,12 +82,12 @@ TINY_JOB = ["ocp.horizon_cycles=0.5", "commands=[[0.2,0.0],[0.0,-0.2]]", "data.n
             "data.long_cycles=1", "data.short_cycles=0.5", "data.sample_cycles=0.5",
             "data.cold_start_probe=8", "valuenet.epochs=3", "valuenet.model.width=16",
             "valuenet.batch_size=32", "valuenet.val_fraction=0.25", "eval_seconds=0.4",
-            "eval_exact_seconds=0.2", "reference_gaits=[]"]
+            "eval_exact_seconds=0.2", "mjx_seconds=0.1", "reference_gaits=[]"]
 
 
 def test_main_job_runs_tiny(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    cmd = [sys.executable, "-m", "vnqp.cli", f"hydra.run.dir={tmp_path}", *TINY_JOB]
+    cmd = [sys.executable, "-m", "vnqp.apps.cli", f"hydra.run.dir={tmp_path}", *TINY_JOB]
     out = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "BoxDDP solves" in out.stdout and "valuenet: 3 epochs" in out.stdout
@@ -101,6 +106,14 @@ def test_main_job_runs_tiny(tmp_path):
     assert all(not r["fell"] for r in loop["boxddp"])  # the exact value keeps it up
     assert "closed loop (centroidal, boxddp" in out.stdout
     assert (tmp_path / "dataset" / "manifest.json").exists()
+    # This run's net on MJX, one robot per command (reference_gaits=[]: no committed nets).
+    mjx = metrics["closed_loop_mjx"]
+    assert mjx["committed"] == {} and list(mjx["own"]) == ["trot"]
+    own = mjx["own"]["trot"]
+    assert own["commands"] == [[0.2, 0.0], [0.0, -0.2]] and own["epoch"] == 3
+    assert own["falls"] == sum(own["fell"]) and len(own["velocity_rmse"]) == 2
+    assert (tmp_path / "mjx_own_trot" / "metrics.json").exists()
+    assert "MJX Solo12, this run's trot ValueNet, 0.1 s per command" in out.stdout
     # Rerunning the same command resumes: nothing is regenerated or retrained.
     again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert again.returncode == 0, again.stderr[-3000:]
@@ -109,7 +122,7 @@ def test_main_job_runs_tiny(tmp_path):
 
 
 def test_run_directory_names_fit_the_filesystem():
-    from vnqp.cli import run_name
+    from vnqp.apps.cli import run_name
 
     assert run_name("") == "default"
     assert run_name("gait=bound") == "gait=bound"
@@ -122,7 +135,7 @@ def test_run_directory_names_fit_the_filesystem():
 def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):
     import jax
 
-    from vnqp.cli import compilation_cache
+    from vnqp.apps.cli import compilation_cache
 
     before = jax.config.jax_compilation_cache_dir
     try:
@@ -137,22 +150,121 @@ def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):
 
 
 def test_main_job_summary_says_which_net_walks():
-    """The printed summary names the falls of the run's own net and, when it falls, says
-    that the MJX lines come from the committed nets."""
-    from vnqp.pipeline import summary
+    """The printed summary says per MJX net whether it walked, naming the commands it fell
+    on, with its RMSE per command ('-' where there is none)."""
+    from vnqp.apps.pipeline import summary
 
     ocp = {"gait": "trot", "solves": [], "horizon": 250, "dtype": "float32",
            "solve_seconds_incl_compile": 1.0}
     row = {"v_cmd": [0.3, 0.0], "velocity_rmse": 2.0, "height_min": 0.1, "height_max": 0.3}
+    net = {"falls": 1, "commands": [[0.3, 0.0], [-0.6, 0.0]], "fell": [False, True],
+           "velocity_rmse": [0.041, None]}
     m = {"ocp": ocp, "dataset": {"samples": 2400},
          "valuenet": {"epochs": 1, "train_l1": 0.1, "val_l1": 0.2, "val_rel_l1_g": 0.3,
                       "val_rel_l1_Vvv": 0.4}, "qp_force": {},
          "closed_loop": {"valuenet": [{**row, "fell": True}, {**row, "fell": False}]},
-         "reference_nets": {"bound": {"aggregate": {"falls": 0, "robots": 2}, "robots": [
-             {"velocity_rmse": 0.14, "velocity_rmse_cycle": 0.04},
-             {"velocity_rmse": 0.15, "velocity_rmse_cycle": None}]}}}
+         "closed_loop_mjx": {"seconds": 10.0, "own": {"trot": net}, "committed": {
+             "bound": {**net, "falls": 0, "fell": [False, False],
+                       "velocity_rmse": [0.03, 0.02]}}}}
     text = summary(m)
-    assert "own ValueNet (2400 samples) falls on 1/2 commands" in text
-    assert "MJX Solo12, committed bound ValueNet: falls 0/2" in text and "[0.040, -]" in text
-    m["closed_loop"]["valuenet"][0]["fell"] = False
-    assert "own ValueNet" not in summary(m)
+    assert ("MJX Solo12, this run's trot ValueNet, 10 s per command: FELL on 1/2 commands "
+            "((-0.60, +0.00)); velocity RMSE per command [0.041, -] m/s") in text
+    assert ("MJX Solo12, committed bound ValueNet, 10 s per command: walked all 2 commands; "
+            "velocity RMSE per command [0.030, 0.020] m/s") in text
+
+
+# --- the schema's defaults are the only defaults ------------------------------------------
+
+STAGE_GROUPS = ("gait", "ocp", "data", "valuenet", "eval")
+
+
+def test_composed_default_config_is_the_schema_default():
+    """``vnqp`` with no overrides runs Config(): the YAML files change nothing."""
+    assert compose_config([]) == Config()
+
+
+def _leaves(d, prefix=""):
+    for k, v in (d or {}).items():
+        if isinstance(v, dict):
+            yield from _leaves(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+def _schema_default(path: str):
+    obj = Config()
+    for part in path.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+@pytest.mark.parametrize("path", sorted(str(p.relative_to(CONF_DIR)) for g in STAGE_GROUPS
+                                        for p in (Path(CONF_DIR) / g).glob("*.yaml")))
+def test_stage_group_files_restate_no_defaults(path):
+    """A stage's group file (conf/<group>/*.yaml) sets only what its preset changes: a value
+    equal to the schema's default would be a second copy that can drift (a gait preset's
+    ``name`` is its identity and may equal the default)."""
+    import yaml
+
+    text = (Path(CONF_DIR) / path).read_text()
+    doc = yaml.safe_load(text) or {}
+    doc.pop("defaults", None)
+    group = path.split("/")[0]
+    if "@package _global_" not in text:
+        doc = {group: doc}
+    restated = [(k, v) for k, v in _leaves(doc)
+                if k != "gait.name" and v == _schema_default(k)]
+    assert not restated, f"{path} restates schema defaults: {restated}"
+
+
+# Every OCP setting reaches the BoxDDP source and the main job's reference loop:
+# tests/test_config_flow.py; the dataset's problems: tests/test_data.py.
+
+
+# --- the knot interval is written once ----------------------------------------------------
+
+KNOT_INTERVAL = 0.004
+# (file under vnqp/, name of an assignment whose literal is allowed; None: the whole file)
+ALLOWED_KNOT_LITERALS = {("ocp/config.py", None), ("gait/pattern.py", "V_ALPHA_DT")}
+
+
+def knot_interval_literals(root: Path) -> list[str]:
+    """``file:line`` of every float literal equal to the knot interval in ``root/**/*.py``
+    outside :data:`ALLOWED_KNOT_LITERALS`."""
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        if (rel, None) in ALLOWED_KNOT_LITERALS:
+            continue
+        tree = ast.parse(path.read_text(), filename=str(path))
+        allowed = set()
+        for node in ast.walk(tree):
+            targets = (node.targets if isinstance(node, ast.Assign)
+                       else [node.target] if isinstance(node, ast.AnnAssign) else [])
+            if any(isinstance(t, ast.Name) and (rel, t.id) in ALLOWED_KNOT_LITERALS
+                   for t in targets):
+                allowed |= {id(n) for n in ast.walk(node)}
+        found += [f"{rel}:{n.lineno}" for n in ast.walk(tree)
+                  if isinstance(n, ast.Constant) and type(n.value) is float
+                  and n.value == KNOT_INTERVAL and id(n) not in allowed]
+    return found
+
+
+def test_no_literal_knot_interval_outside_the_ocp_config():
+    """The knot interval is written once, as OCPConfig.dt's default; every other module
+    takes it from an OCPConfig (gait/pattern.py's V_ALPHA_DT is the interval v_alpha is
+    defined for, DESIGN §2: a definition, not a setting)."""
+    import vnqp
+
+    assert knot_interval_literals(Path(vnqp.__file__).parent) == []
+
+
+def test_the_knot_interval_scan_finds_literals(tmp_path):
+    """The scan above sees a literal in any spelling, and only V_ALPHA_DT's is allowed."""
+    (tmp_path / "gait").mkdir()
+    (tmp_path / "gait" / "pattern.py").write_text("V_ALPHA_DT = 0.004\nDT = 4e-3\n")
+    (tmp_path / "ocp").mkdir()
+    (tmp_path / "ocp" / "config.py").write_text("dt: float = 0.004\n")
+    (tmp_path / "loop.py").write_text("def f(dt=0.004):\n    return 1 / 0.004, 0.0040\n")
+    assert knot_interval_literals(tmp_path) == ["gait/pattern.py:2", "loop.py:1", "loop.py:2",
+                                                "loop.py:2"]

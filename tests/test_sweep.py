@@ -1,6 +1,6 @@
 """Sweeps: the SLURM (submitit) and local (joblib) launcher configs compose, a tiny joblib
 multirun of the main job writes a summary table that matches each run's metrics.json, and
-``python -m vnqp.sweep`` regenerates it after a killed run."""
+``python -m vnqp.apps.sweep`` regenerates it after a killed run."""
 
 import csv
 import json
@@ -15,8 +15,8 @@ from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
 from test_config import TINY_JOB
 
-from vnqp.cli import CONF_DIR
-from vnqp.sweep import flatten, parse_overrides
+from vnqp.apps.cli import CONF_DIR
+from vnqp.apps.sweep import flatten, parse_overrides
 
 
 def _compose_hydra(overrides):
@@ -44,7 +44,7 @@ def test_local_launcher_config_composes():
     lc = _compose_hydra(["hydra/launcher=local"]).hydra.launcher
     assert lc._target_.endswith("JoblibLauncher") and lc.n_jobs == 2
     cb = _compose_hydra([]).hydra.callbacks.sweep_summary
-    assert cb._target_ == "vnqp.hydra_callbacks.SweepSummary"
+    assert cb._target_ == "vnqp.apps.hydra_callbacks.SweepSummary"
 
 
 def test_flatten_and_parse_overrides():
@@ -65,10 +65,50 @@ def _close(cell: str, value) -> bool:
     return np.isclose(float(cell), float(value), rtol=1e-12, atol=0)
 
 
+def test_summary_of_written_runs(tmp_path):
+    """The sweep table from run directories as Hydra and the main job leave them (job
+    number, overrides, metrics.json): one row per run in job order, the overrides as
+    columns, metrics flattened, list metrics averaged in the Markdown, a killed run named."""
+    from vnqp.apps.sweep import summarize
+
+    sweep = tmp_path / "sweep"
+    runs = {"b": (1, "bound", [0.1, 0.3]), "a": (0, "trot", [0.2, 0.4])}
+    for name, (num, gait, rmse) in runs.items():
+        hydra = sweep / name / ".hydra"
+        hydra.mkdir(parents=True)
+        (hydra / "overrides.yaml").write_text(yaml.safe_dump([f"gait={gait}",
+                                                             "data.num_long=4"]))
+        (hydra / "hydra.yaml").write_text(yaml.safe_dump({"hydra": {"job": {"num": num}}}))
+        metrics = {"dataset": {"samples": 10 * (num + 1)}, "valuenet": {"epochs": 3},
+                   "closed_loop": {"valuenet": [{"v_cmd": [0.2, 0.0], "velocity_rmse": r}
+                                                for r in rmse]}}
+        (sweep / name / "metrics.json").write_text(json.dumps(metrics))
+    summarize(str(sweep))
+    rows = _read_csv(sweep / "summary.csv")
+    assert [r["gait"] for r in rows] == ["trot", "bound"]  # job order, not path order
+    assert [r["dataset.samples"] for r in rows] == ["10", "20"]
+    assert rows[0]["closed_loop.valuenet.1.velocity_rmse"] == "0.4"
+    assert rows[0]["closed_loop.valuenet.0.v_cmd"] == "[0.2, 0.0]"
+    md = (sweep / "summary.md").read_text()
+    assert "`data.num_long=4`" in md  # shared by all runs: above the table
+    header = next(line for line in md.splitlines() if line.startswith("| job"))
+    cols = [c.strip() for c in header.strip("|").split("|")]
+    assert "data.num_long" not in cols
+    body = [[c.strip() for c in line.strip("|").split("|")]
+            for line in md.splitlines()[md.splitlines().index(header) + 2:]
+            if line.startswith("|")]
+    rmse = cols.index("closed_loop.valuenet.*.velocity_rmse (mean)")
+    np.testing.assert_allclose([float(b[rmse]) for b in body], [0.3, 0.2], rtol=1e-6)
+    os.remove(sweep / "b" / "metrics.json")
+    summarize(str(sweep))
+    assert [r["status"] for r in _read_csv(sweep / "summary.csv")] == ["ok", "no metrics.json"]
+
+
+@pytest.mark.slow  # two main jobs through the joblib launcher: ~2.5 min on 2 cores
 def test_joblib_multirun_writes_the_sweep_summary(tmp_path):
     sweep = tmp_path / "sweep"
     job = [o for o in TINY_JOB if not o.startswith("eval_exact_seconds=")]
-    cmd = [sys.executable, "-m", "vnqp.cli", "-m", "hydra/launcher=local",
+    cmd = [sys.executable, "-m", "vnqp.apps.cli", "-m", "hydra/launcher=local",
            f"hydra.sweep.dir={sweep}", *job, "eval_exact_seconds=0", "gait=trot,bound"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=900,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
@@ -105,7 +145,7 @@ def test_joblib_multirun_writes_the_sweep_summary(tmp_path):
         np.testing.assert_allclose(float(b[rmse]), ref, rtol=1e-5)
     # A run killed before its metrics.json: the regenerated table says so.
     os.remove(sweep / rows[1]["run"] / "metrics.json")
-    again = subprocess.run([sys.executable, "-m", "vnqp.sweep", str(sweep)],
+    again = subprocess.run([sys.executable, "-m", "vnqp.apps.sweep", str(sweep)],
                            capture_output=True, text=True, timeout=120)
     assert again.returncode == 0, again.stderr[-2000:]
     rows2 = _read_csv(sweep / "summary.csv")

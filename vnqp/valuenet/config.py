@@ -1,6 +1,6 @@
 """Typed configuration of the value network and its training (plain dataclasses, no Hydra).
 
-Kept free of JAX imports so :mod:`vnqp.config` can nest these as Hydra structured-config
+Kept free of JAX imports so :mod:`vnqp.apps.config` can nest these as Hydra structured-config
 schemas without pulling in Flax/optax/orbax.
 """
 
@@ -10,8 +10,6 @@ ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "elu", "softplus")
 TARGET_KINDS = ("g", "velocity", "full")
 
 
-# Model switches added after the first checkpoints: older checkpoints were trained at these.
-LEGACY_MODEL_DEFAULTS = {"normalize_targets": True, "drop_foot_positions": False}
 
 
 @dataclass(unsafe_hash=True)
@@ -22,7 +20,8 @@ class ValueNetConfig:
     the training split (the paper is silent on input scaling; ``False`` feeds raw φ).
     ``normalize_targets``: regress standardised targets (the paper's choice; ``False``
     regresses them in physical units, an ablation). ``drop_foot_positions``: zero φ's foot
-    positions (entries 10:22) in training and prediction (an ablation of φ).
+    positions (``φ[PHI.feet]``, :data:`vnqp.data.features.PHI`) in training and prediction
+    (an ablation of φ).
     Hashable (``unsafe_hash``) because it is a static field of :class:`ValueNetParams`;
     do not mutate an instance that is in use.
     """
@@ -80,7 +79,7 @@ class TrainConfig:
     ckpt_dir: str | None = None
     log_dir: str | None = None
     restart: bool = False
-    log_every: int = 1
+    log_every: int = 16
     scan_unroll: int = 1
     devices: int = 0
     # Fine-tuning: start from this checkpoint's weights and keep its normalisers (a ckpt_dir;
@@ -113,11 +112,6 @@ class TrainConfig:
         for k in ("epochs", "checkpoint_every", "max_to_keep", "ckpt_dir", "log_dir",
                   "restart", "log_every", "scan_unroll", "devices"):
             d.pop(k)
-        # Ablation switches at their defaults are left out, so runs from before they
-        # existed keep their fingerprint (and resume).
-        for k, default in LEGACY_MODEL_DEFAULTS.items():
-            if d["model"][k] == default:
-                d["model"].pop(k)
         if d["init_from"] is None:
             d.pop("init_from")
         return d
