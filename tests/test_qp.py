@@ -37,7 +37,7 @@ def refs():
 @pytest.mark.parametrize("solver", ["active_set", "ipm"])
 @pytest.mark.parametrize("name,tol", [("f64", 1e-6), ("f32", 1e-3)])
 def test_matches_kkt_reference(refs, name, tol, solver):
-    """The interior point (default) and the active-set solver against certified references."""
+    """The default (active_set) and the interior point against certified references."""
     inst, x_ref, certified, _ = refs[name]
     assert certified.all()
     # the set exercises the constraints: friction faces, fz_max and zero-force feet

@@ -13,8 +13,8 @@ i.e. ``min ½ Fᵀ P F + qᵀ F`` with ``P = B_Fᵀ H̃ B_F + diag(r)`` and
 ``P``, zero in ``q``, rows off), so every instance has the same shapes and ``vmap`` applies.
 ``F = 0`` is always feasible: no instance is infeasible (for ``fz_max ≥ 0``, ``r > 0``).
 
-Warm start (``solver="active_set"``): pass the previous control step's ``result.active`` as
-``active0``; it changes the iteration count, never the answer::
+Warm start (default solver ``"active_set"``): pass the previous control step's
+``result.active`` as ``active0``; it changes the iteration count, never the answer::
 
     res = solve_force_qp(g, H, v, com, feet, contact, params, active0=prev.active)
 """
@@ -71,13 +71,12 @@ class ForceQPParams:
       [12] (defaults: the OCP's);
       psd_floor: eigenvalue floor of the projection of ``H``;
       constrained: False drops friction, unilateral and fz bounds (ablation);
-      solver: ``"ipm"`` (default: interior point + active-set polish; on CPU fused into one
-        XLA kernel, on other backends the same as ``"ipm_lapack"``), ``"active_set"`` (dual
-        active-set method, :mod:`vnqp.qp.active_set`: one fused XLA kernel per solve on CPU,
-        the same code vmapped elsewhere, warm-started by ``solve_force_qp(..., active0=)``;
-        the faster one, not yet the default: in float32 on problems with cond(P) ≳ 1e5 its
-        answers are certified only to ~1e-3 N, see the module), ``"ipm_lapack"`` (the
-        interior point on ``jnp.linalg`` calls) or ``"jaxopt"``;
+      solver: ``"active_set"`` (default: dual active-set method, :mod:`vnqp.qp.active_set`;
+        one fused XLA kernel per solve on CPU, the same code vmapped elsewhere; warm-started
+        by ``solve_force_qp(..., active0=)``; a solve its certificate rejects is redone in
+        the careful mode, see ``fallback``), ``"ipm"`` (interior point + active-set polish;
+        on CPU fused into one XLA kernel, on other backends the same as ``"ipm_lapack"``),
+        ``"ipm_lapack"`` (the interior point on ``jnp.linalg`` calls) or ``"jaxopt"``;
       max_iter: iteration cap (None: 40 rows added + dropped for active_set, 30 for ipm,
         4000 for jaxopt);
       tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.active_set.default_tol`,
@@ -96,7 +95,7 @@ class ForceQPParams:
     r: jax.Array | float = _OCP.r
     psd_floor: float = 1e-6
     constrained: bool = struct.field(pytree_node=False, default=True)
-    solver: str = struct.field(pytree_node=False, default="ipm")
+    solver: str = struct.field(pytree_node=False, default="active_set")
     max_iter: int | None = struct.field(pytree_node=False, default=None)
     tol: float | None = struct.field(pytree_node=False, default=None)
     fallback: bool = struct.field(pytree_node=False, default=True)
