@@ -3,7 +3,7 @@ qpos / qvel in, actuator commands out, one jitted call), with baselines measured
 run: a trivial jitted call, the bare :func:`vnqp.sim.controller.step` (estimate given, no
 mapping), and the pieces (estimate from vnqp's MJX model, ValueNet, force QP).
 
-    python experiments/bench_controller.py --calls 2000 --gait trot
+    python experiments/bench_controller.py --calls 2000 --gait trot [--dispatch sync]
 
 The inputs are a recorded MuJoCo C closed loop (``--record`` s of trotting at ``--vx``), so
 contacts and QP work are those of walking; each pass restarts the controller at the first
@@ -65,8 +65,13 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=100)
     ap.add_argument("--record", type=float, default=1.0, help="seconds of recorded walking")
     ap.add_argument("--vx", type=float, default=0.3)
+    ap.add_argument("--dispatch", choices=("async", "sync"), default="async",
+                    help="JAX's CPU dispatch: async (JAX's default) or sync "
+                         "(jax_cpu_enable_async_dispatch=False, for a real-time loop that "
+                         "waits for every result anyway; docs/controller.md)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "bench_controller_cpu.json"))
     a = ap.parse_args(argv)
+    jax.config.update("jax_cpu_enable_async_dispatch", a.dispatch == "async")
     load0 = os.getloadavg()
     v_cmd = np.array([a.vx, 0.0])
     ctrl = Controller.load(a.gait)
@@ -174,6 +179,7 @@ def main(argv=None):
                 "in, actuator ctrl out), committed ValueNet, inputs from a recorded MuJoCo C "
                 f"trot at ({a.vx}, 0) m/s; variants round-robin in blocks of {a.block}",
         "gait": a.gait, "dtype": np.dtype(dtype).name, "recorded_states": T,
+        "dispatch": a.dispatch,
         "loadavg_start": load0, "loadavg_end": os.getloadavg(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "results": res,

@@ -5,7 +5,8 @@
 #   vnqp -m experiment=learning_curve gait=trot data.num_long=16,64   # a part of it
 #   python experiments/learning_curve.py multirun/vnqp     # table + plot of falls and RMSE
 #                                                          # against the generation cost
-# Sampling schemes: conf/sampling/ (on the long optimum, off it, off it from every 5th knot).
+# Sampling schemes: conf/sampling/ (on the long optimum or off it; from every knot or from
+# every 5th).
 eval_seconds: 0.0
 eval_exact_seconds: 0.0
 mjx_seconds: 10.0
@@ -18,5 +19,5 @@ hydra:
   sweeper:
     params:
       gait: trot,bound
-      sampling: on_optimum,off_optimum,sparse
+      sampling: on_optimum,on_optimum_sparse,off_optimum,off_optimum_sparse
       data.num_long: 16,64,256,1024,2048

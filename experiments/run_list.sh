@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Main-job runs on one GPU, several at once (BoxDDP batches of small runs are latency-bound,
-# so runs overlap well), then everything small they wrote, packed for the way back.
-# Run from the repo root on the GPU machine after installing the carried wheels:
-#   bash experiments/gpu_runs.sh OUT SECONDS WORKERS MEM_FRACTION LIST
+# Main-job runs from a list, WORKERS at a time (on a GPU several overlap well: BoxDDP
+# batches of small runs are latency-bound; on a 2-core CPU use 1), then everything small
+# they wrote, packed for the way back from a GPU machine. From the repo root (on a GPU
+# machine after installing the carried wheels):
+#   [PYTHON=.venv/bin/python] bash experiments/run_list.sh OUT SECONDS WORKERS MEM_FRACTION LIST
 # LIST: a file with one run per line, "name overrides...", e.g.
 #   paper_trot experiment=paper gait=trot reference_gaits=[]
 #   lc_trot_on_16 experiment=learning_curve gait=trot sampling=on_optimum data.num_long=16
@@ -13,12 +14,14 @@ set -u
 out=${1:?output dir}; limit=${2:?seconds}; workers=${3:?workers}; frac=${4:?mem fraction}
 list=${5:?run list}
 mkdir -p "$out" runs
+rm -f runs/done.txt
 export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$frac VNQP_JAX_CACHE=$PWD/runs/jax_cache
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/summary.txt"
+{ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader 2>/dev/null || nproc; } \
+  | tee "$out/summary.txt"
 one() {
   name=$1; shift
   t0=$(date +%s)
-  python3 -m vnqp.apps.cli "$@" hydra.run.dir=runs/$name > "runs/$name.log" 2>&1
+  ${PYTHON:-python3} -m vnqp.apps.cli "$@" hydra.run.dir=runs/$name > "runs/$name.log" 2>&1
   echo "$name: rc $? after $(( $(date +%s) - t0 )) s" >> runs/done.txt
 }
 export -f one
