@@ -26,6 +26,7 @@ one() {
 }
 export -f one
 grep -v '^\s*\(#\|$\)' "$list" | timeout "$limit" xargs -P "$workers" -L 1 bash -c 'one "$@"' _
+pkill -f "vnqp.apps.cli" 2>/dev/null; sleep 2  # runs cut off at the limit
 echo "--- finished runs" >> "$out/summary.txt"
 cat runs/done.txt >> "$out/summary.txt" 2>/dev/null
 for f in runs/*.log; do
