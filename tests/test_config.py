@@ -268,3 +268,25 @@ def test_the_knot_interval_scan_finds_literals(tmp_path):
     (tmp_path / "loop.py").write_text("def f(dt=0.004):\n    return 1 / 0.004, 0.0040\n")
     assert knot_interval_literals(tmp_path) == ["gait/pattern.py:2", "loop.py:1", "loop.py:2",
                                                 "loop.py:2"]
+
+
+@pytest.mark.parametrize("gait,manifest", [
+    ("trot", "paper_h200/dataset_manifest_trot.json"),
+    ("bound", "bound_h200/dataset_manifest_half.json")])
+def test_paper_preset_rebuilds_the_committed_nets(gait, manifest):
+    """`vnqp experiment=paper gait=<g>` asks for the committed net's dataset (the config hash
+    recorded by the run that made it: bound's weights, off-optimum starts and seed come with
+    its preset) and its training settings (the checkpoint's fingerprint)."""
+    import dataclasses
+
+    from vnqp.data import config_hash
+    from vnqp.valuenet import load_checkpoint
+    from vnqp.valuenet.committed import committed_checkpoint
+
+    cfg = compose_config(["experiment=paper", f"gait={gait}"])
+    root = Path(__file__).parent.parent / "experiments" / "results"
+    recorded = json.loads((root / manifest).read_text())
+    assert config_hash(cfg.data, cfg.gait, cfg.ocp) == recorded["config_hash"]
+    ck = load_checkpoint(committed_checkpoint(gait))
+    assert ck.problem == problem_record(cfg.gait, cfg.ocp)
+    assert dataclasses.replace(ck.config, ckpt_dir=None, log_dir=None) == cfg.valuenet

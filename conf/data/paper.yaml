@@ -2,4 +2,4 @@
 defaults:
   - default
 num_long: 2048
-shard_long: 512
+shard_long: 2048  # one shard (as the committed nets were made; shards never change the samples)
