@@ -109,11 +109,15 @@ def test_deterministic_for_fixed_seed(tiny):
 
 def test_perturbed_starts(tiny):
     """perturb_*: short problems start at the long state plus a bounded offset (a different
-    one per knot); their targets are still those of a direct solve from that start."""
+    one per knot); their targets are still those of a direct (cold) solve from that start."""
     lim = np.repeat([0.01, 0.05, 0.1, 0.2], 3)
     cfg = dataclasses.replace(TINY, perturb_pos=0.01, perturb_angle=0.05, perturb_vel=0.1,
-                              perturb_omega=0.2, cold_start_probe=0)
+                              perturb_omega=0.2)
     pert = generate(cfg, GAIT, OCP, log=_quiet)
+    # The warm start tracks the long solution with its gains (it would drift off it open
+    # loop): well under a cold start's iterations.
+    w = pert.manifest["warm_start"]
+    assert w["n"] >= 4 and w["warm_mean_iterations"] < 0.6 * w["cold_mean_iterations"], w
     assert pert.manifest["config_hash"] != tiny.manifest["config_hash"]
     ref = {(int(j), int(t)): x for j, t, x in zip(tiny.traj_id, tiny.knot, tiny.x0, strict=True)}
     d = np.array([x - ref[(int(j), int(t))]

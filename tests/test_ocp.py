@@ -301,6 +301,30 @@ def test_float64_reaches_tight_tolerance(x64):
     assert float(sol.expected_improvement) < 1e-12
 
 
+def test_feedback_warm_start_from_a_perturbed_state(x64):
+    """A solve from x0 + δ warm-started with a nearby solution's (xs, K): the same optimum
+    as a cold solve (costs within the tolerance's reach), in far fewer iterations than the
+    open-loop warm start from the same controls; K = 0 is exactly that open-loop start."""
+    x0 = _x0(jnp.float64, 3)
+    ocp = make_problem(trot(), x0, jnp.array([0.3, 0.0]), OCP, horizon=150)
+    near = solve(ocp, x0, max_iterations=200)
+    x1 = x0 + jnp.asarray(np.repeat([0.01, 0.05, 0.15, 0.25], 3)
+                          * np.random.default_rng(0).uniform(-1, 1, 12))
+    cold = solve(ocp, x1, max_iterations=200)
+    open_loop = solve(ocp, x1, near.us, max_iterations=200)
+    fb = solve(ocp, x1, near.us, max_iterations=200, feedback=(near.xs, near.K))
+    zero = solve(ocp, x1, near.us, max_iterations=200,
+                 feedback=(near.xs, jnp.zeros_like(near.K)))
+    assert all(bool(s.converged) for s in (near, cold, open_loop, fb))
+    np.testing.assert_array_equal(zero.us, open_loop.us)
+    np.testing.assert_allclose(fb.cost, cold.cost, rtol=1e-7)
+    np.testing.assert_allclose(fb.Vx[1], cold.Vx[1], rtol=1e-4, atol=1e-6)
+    assert int(fb.iterations) <= 6 < int(open_loop.iterations), (
+        int(fb.iterations), int(open_loop.iterations), int(cold.iterations))
+    with pytest.raises(ValueError, match="feedback must be"):
+        solve(ocp, x1, near.us, feedback=(near.xs[1:], near.K))
+
+
 # --- locomotion problems ------------------------------------------------------------------
 
 

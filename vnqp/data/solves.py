@@ -185,6 +185,25 @@ def perturbation(data: DataConfig, j, t, dtype):
     return jax.random.uniform(key, (12,), dtype, -1.0, 1.0) * jnp.asarray(lim, dtype)
 
 
+def _perturbed(data: DataConfig) -> bool:
+    return any(getattr(data, k) > 0 for k in ("perturb_pos", "perturb_angle", "perturb_vel",
+                                               "perturb_omega"))
+
+
+@functools.cache
+def _gains_fn(st: _Statics):
+    """Per long trajectory: ((x0, v_cmd, xs, us), _) -> K [T, 12, 12], the feedback gains
+    of its solution (one stop test and the final backward pass of a solve started at it)."""
+    d = st.data
+
+    def one(args, _):
+        x0, v_cmd, xs, us = args
+        _, problem = _long_problem(st, x0, v_cmd)
+        return solve(problem, xs[0], us, max_iterations=1, tolerance=d.tolerance).K
+
+    return one
+
+
 def _short_problem(ocp: OCPConfig, long, j, t, Ts):
     """The short OCP from knot t of long trajectory j: the long plan's footholds and
     contacts from knot t (its CoM plan is not needed), problem built from ``ocp``."""
@@ -230,11 +249,16 @@ def _short_fn(st: _Statics, max_iterations: int):
     def one(inp, long):
         j, t, us_given, mode = inp
         problem, x0, us_warm = _short_problem(st.ocp, long, j, t, Ts)
+        feedback = None
+        if "K" in long:  # off the optimum: the warm start tracks the long solution
+            xs_ref = jax.lax.dynamic_slice_in_dim(long["xs"][j], t, Ts + 1)
+            K = jax.lax.dynamic_slice_in_dim(long["K"][j - long["K_lo"]], t, Ts)
+            feedback = (xs_ref, jnp.where(mode == 0, K, 0.0))
         x0 = x0 + perturbation(d, j, t, x0.dtype)
         cold = gravity_compensation(problem.contact, problem.mass).astype(x0.dtype)
         us_init = jnp.where(mode == 0, us_warm, jnp.where(mode == 1, cold, us_given))
         sol = solve(problem, x0, us_init, max_iterations=max_iterations,
-                    tolerance=d.tolerance, hessian=d.hessian)
+                    tolerance=d.tolerance, hessian=d.hessian, feedback=feedback)
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         v_cmd = long["v_cmd"][j]
         phi = features(x0, problem.foot_pos[0], problem.contact[0], v_cmd,
@@ -333,6 +357,15 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
     batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
     dev_long = {k: jnp.asarray(long[k]) for k in ("xs", "us", "foot_pos", "contact",
                                                    "time_to_switch", "v_cmd")}
+    if _perturbed(data) and js.size:
+        # The gains of this shard's long solutions (in memory only, [n, T, 12, 12]): a
+        # perturbed start rolls out along the long solution instead of drifting off it
+        # open loop (a few iterations instead of about as many as a cold start).
+        sl = slice(int(js.min()), int(js.max()) + 1)  # the long trajectories used
+        dev_long["K"] = jnp.asarray(_map_chunked(_gains_fn(st), (
+            long["x0"][sl], long["v_cmd"][sl], long["xs"][sl], long["us"][sl]), (),
+            min(sl.stop - sl.start, 64)))
+        dev_long["K_lo"] = jnp.asarray(sl.start)
     first = _first_pass(data.max_iterations_short, data.compaction_iterations)
     dtype = dev_long["xs"].dtype
     if js.size == 0:

@@ -179,10 +179,13 @@ def _check(ocp: CentroidalOCP, x0, us_init):
 
 def solve(ocp: CentroidalOCP, x0, us_init=None, max_iterations: int = 100,
           tolerance: float | None = None, hessian: str = "gauss_newton",
-          options: BoxDDPOptions | None = None) -> BoxDDPSolution:
+          options: BoxDDPOptions | None = None, feedback=None) -> BoxDDPSolution:
     """Solve one centroidal OCP with BoxDDP from ``x0`` [12].
 
-    ``us_init`` [T, 12] warm start (None: gravity compensation on the stance feet).
+    ``us_init`` [T, 12] warm start (None: gravity compensation on the stance feet);
+    ``feedback``: None or ``(xs_ref [T+1, 12], K [T, 12, 12])``, the first rollout then
+    tracks ``xs_ref`` with gains ``K`` (a nearby solution's ``xs`` and ``K``, for ``x0``
+    off it; :func:`vnqp.ocp.ddp.boxddp`).
     ``tolerance``: stop when the expected improvement of a step is below it (None: 1e-4 in
     float32, 1e-9 in float64). ``hessian``: the value expansion at the solution,
     "gauss_newton" (Crocoddyl's ``Vxx``) or "full" (adds ``V^x f^ux``; the Hessian of the
@@ -195,14 +198,24 @@ def solve(ocp: CentroidalOCP, x0, us_init=None, max_iterations: int = 100,
         us_init = gravity_compensation(ocp.contact, ocp.mass).astype(jnp.result_type(x0))
     opts = options or BoxDDPOptions()
     opts = opts._replace(max_iterations=max_iterations, tolerance=tolerance, hessian=hessian)
-    return _solve(ocp, jnp.asarray(x0), jnp.asarray(us_init, jnp.result_type(x0)), opts)
+    if feedback is not None:
+        T = ocp.foot_pos.shape[-3]
+        xs_ref, K_ref = feedback
+        if np.shape(xs_ref) != (T + 1, NX) or np.shape(K_ref) != (T, NU, NX):
+            raise ValueError(f"feedback must be (xs_ref [{T + 1}, {NX}], K [{T}, {NU}, {NX}]), "
+                             f"got shapes {list(np.shape(xs_ref))}, {list(np.shape(K_ref))}")
+        dt = jnp.result_type(x0)
+        feedback = (jnp.asarray(xs_ref, dt), jnp.asarray(K_ref, dt))
+    return _solve(ocp, jnp.asarray(x0), jnp.asarray(us_init, jnp.result_type(x0)), opts,
+                  feedback)
 
 
 @functools.partial(jax.jit, static_argnames="options")
-def _solve(ocp: CentroidalOCP, x0, us_init, options: BoxDDPOptions) -> BoxDDPSolution:
+def _solve(ocp: CentroidalOCP, x0, us_init, options: BoxDDPOptions,
+           feedback=None) -> BoxDDPSolution:
     params = _Params(ocp, jnp.linalg.inv(ocp.inertia))
     return boxddp(_dynamics, _cost, _terminal_cost, x0, us_init, params, ocp.u_lb, ocp.u_ub,
-                  options)
+                  options, feedback)
 
 
 def trajectory_cost(ocp: CentroidalOCP, xs, us):

@@ -312,8 +312,9 @@ def _hessian_blocks(fn, x, u):
 # --- forward pass -------------------------------------------------------------------------
 
 
-def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params):
-    """Closed-loop rollout ``u = clip(ū + α k + K (x − x̄))``; returns (xs, us)."""
+def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params, x0=None):
+    """Closed-loop rollout ``u = clip(ū + α k + K (x − x̄))`` from ``x0`` (None: ``xs[0]``)
+    along the reference ``x̄ = xs``, ``ū = us``; returns (xs, us)."""
 
     def step(x, inp):
         x_bar, u_bar, k_t, K_t, lb, ub, t = inp
@@ -322,9 +323,10 @@ def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params):
         return x_next, (x_next, u)
 
     T = us.shape[0]
+    x0 = xs[0] if x0 is None else x0
     _, (xs_new, us_new) = jax.lax.scan(
-        step, xs[0], (xs[:-1], us, k, K, u_lb, u_ub, jnp.arange(T)))
-    return jnp.concatenate([xs[0][None], xs_new]), us_new
+        step, x0, (xs[:-1], us, k, K, u_lb, u_ub, jnp.arange(T)))
+    return jnp.concatenate([x0[None], xs_new]), us_new
 
 
 # --- the solver ---------------------------------------------------------------------------
@@ -342,13 +344,18 @@ class _LoopState(NamedTuple):
 
 
 def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_init, params,
-           u_lb, u_ub, options: BoxDDPOptions | None = None) -> BoxDDPSolution:
+           u_lb, u_ub, options: BoxDDPOptions | None = None,
+           feedback=None) -> BoxDDPSolution:
     """Solve the box-constrained optimal control problem of the module docstring.
 
     Args:
       dynamics, cost: ``f(x, u, t, params)``; terminal_cost: ``l_T(x, params)``.
       x0 [nx]; us_init [T, nu] (clipped into the box); params: any pytree;
       u_lb, u_ub [T, nu]; options: :class:`BoxDDPOptions` (static).
+      feedback: None, or ``(xs_ref [T+1, nx], K [T, nu, nx])``: the first rollout tracks
+        ``xs_ref`` with ``u = clip(us_init + K (x − xs_ref))`` instead of playing
+        ``us_init`` open loop (the warm start from a nearby solution, e.g. its ``xs`` and
+        ``K``, for a start state ``x0`` off it; ``K = 0`` is the open-loop start).
     Returns:
       A :class:`BoxDDPSolution`. Never raises on numerical trouble: a NaN input or a failed
       solve is reported through ``converged``/``status``.
@@ -363,7 +370,12 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     tol = options.tolerance if options.tolerance is not None else default_tolerance(dtype)
     bad_bounds = jnp.any(u_lb > u_ub)
     us0 = jnp.clip(us_init, u_lb, u_ub)
-    xs0 = rollout(dynamics, x0, us0, params)
+    if feedback is None:
+        xs0 = rollout(dynamics, x0, us0, params)
+    else:
+        xs_ref, K_ref = feedback
+        xs0, us0 = forward_pass(dynamics, xs_ref, us0, jnp.zeros_like(us0), K_ref, u_lb, u_ub,
+                                0.0, params, x0=x0)
     cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
     finite0 = jnp.all(jnp.isfinite(xs0)) & jnp.isfinite(cost0)
     status0 = jnp.where(bad_bounds, Status.INVALID_BOUNDS,
