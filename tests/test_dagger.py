@@ -45,6 +45,7 @@ def log():
     return jax.tree.map(np.asarray, res.log)
 
 
+@pytest.mark.slow  # ~19 s; DAgger labelling is experiment code (experiments/dagger.py)
 def test_visited_states_labelled_like_the_boxddp_source(log):
     gait, ocp = GaitConfig(), OCPConfig()
     states = dagger.visited_states(log)

@@ -250,6 +250,7 @@ def test_resumes_a_directory_written_before_the_parts(tiny, tmp_path):
     assert load_dataset(out).manifest["counts"] == tiny.manifest["counts"]
 
 
+@pytest.mark.slow  # ~21 s (a subprocess with 2 host devices)
 def test_two_devices_give_the_same_dataset(tiny, tmp_path):
     script = textwrap.dedent(f"""
         import dataclasses, jax, numpy as np
