@@ -8,7 +8,7 @@ MJX result (``closed_loop_mjx.own``), and writes per (gait, sampling scheme, dat
 MJX falls and velocity RMSE over the run's commands, and what the dataset cost to make
 (long and short solves, samples, datagen seconds, device). Out: ``learning_curve.json``,
 ``learning_curve.md`` (a table) and ``learning_curve.png`` (falls and RMSE against the
-short solves, one line per gait and scheme).
+number of long trajectories, one line per gait and scheme).
 """
 
 import argparse
@@ -33,6 +33,8 @@ def point(path: str) -> dict | None:
     """One run's learning-curve point (None: not a main job with its own MJX result)."""
     with open(path) as f:
         m = json.load(f)
+    if not isinstance(m, dict):
+        return None
     own = m.get("closed_loop_mjx", {}).get("own", {})
     if not own or "config" not in m:
         return None
@@ -60,7 +62,7 @@ def collect(dirs) -> list[dict]:
         for p in sorted(glob.glob(os.path.join(d, "**", "metrics.json"), recursive=True)):
             if (q := point(p)) is not None:
                 pts.append(q)
-    return sorted(pts, key=lambda q: (q["gait"], q["scheme"], q["short_solves"] or 0))
+    return sorted(pts, key=lambda q: (q["gait"], q["scheme"], q["num_long"]))
 
 
 def _f(v, f=".3f"):
@@ -89,15 +91,18 @@ def plot(pts: list[dict], path: str) -> None:
     lines = sorted({(q["gait"], q["scheme"]) for q in pts})
     for i, (gait, sch) in enumerate(lines):
         qs = [q for q in pts if (q["gait"], q["scheme"]) == (gait, sch)]
-        x = [q["short_solves"] for q in qs]
+        x = [q["num_long"] for q in qs]
         style = dict(marker="o", ls="-" if gait == "trot" else "--", color=f"C{i}",
                      label=f"{gait}, {sch}")
         ax[0].plot(x, [q["falls"] for q in qs], **style)
         ax[1].plot(x, [np.nan if q["rmse_median"] is None else q["rmse_median"] for q in qs],
                    **style)
+    ticks = sorted({q["num_long"] for q in pts})
     for a in ax:
         a.set_xscale("log")
-        a.set_xlabel("short BoxDDP solves (generation cost)")
+        a.set_xticks(ticks, [str(t) for t in ticks])
+        a.minorticks_off()
+        a.set_xlabel("long trajectories (distinct commands and initial states)")
         a.grid(alpha=0.3)
     n = max((q["commands"] for q in pts), default=7)
     ax[0].set_ylabel(f"MJX falls (of {n} commands)")
