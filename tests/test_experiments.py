@@ -322,3 +322,35 @@ def test_reduced_vs_full_targets_claim():
     assert row["reproduced"] == "yes (offline QP forces)"
     assert "7.00 N reduced vs 21.00 N full" in row["ours"]
     assert "8 ablation (full Hessian, foot positions kept, full targets)" in rows
+
+
+def test_learning_curve_table_from_main_job_runs(tmp_path):
+    """experiments/learning_curve.py reads main-job metrics.json files: scheme from the data
+    config, falls and RMSE from closed_loop_mjx.own, the cost from the dataset counts."""
+    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "learning_curve.py")
+    spec = importlib.util.spec_from_file_location("learning_curve", path)
+    lc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(lc)
+    from vnqp.apps.config import Config
+
+    for name, stride, pert, falls in (("a", 1, 0.0, 2), ("b", 5, 0.15, 0)):
+        cfg = dataclasses.asdict(Config())
+        cfg["data"].update(num_long=16 * stride, knot_stride=stride, perturb_vel=pert)
+        run = tmp_path / name
+        run.mkdir()
+        (run / "metrics.json").write_text(json.dumps({
+            "config": cfg, "dataset": {"samples": 100, "attempted": 120, "long": 16},
+            "valuenet": {"epochs": 4, "val_l1": 0.2}, "timings": {"datagen_s": 10.0},
+            "environment": {"device": "cpu:cpu"},
+            "closed_loop_mjx": {"seconds": 10.0, "own": {"trot": {
+                "falls": falls, "commands": [[0.3, 0.0], [0.6, 0.0]],
+                "fell": [falls > 0, falls > 1], "velocity_rmse": [0.05, 0.5 if falls else 0.07]}},
+                "committed": {}}}))
+        (run / "other.json").write_text("[1, 2]")  # not a main job's: skipped
+    pts = lc.collect([str(tmp_path)])
+    assert [(q["scheme"], q["num_long"], q["falls"]) for q in pts] == [
+        ("off_optimum_sparse", 80, 0), ("on_optimum", 16, 2)]
+    assert pts[0]["rmse_max"] == pytest.approx(0.07) and pts[1]["rmse_median"] == 0.275
+    lc.main([str(tmp_path), "--out", str(tmp_path / "out")])
+    assert (tmp_path / "out" / "learning_curve.png").stat().st_size > 10_000
+    assert "| trot | on_optimum | 16 | 120 | 100 |" in (tmp_path / "out" / "learning_curve.md").read_text()
