@@ -353,4 +353,5 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
     assert pts[0]["rmse_max"] == pytest.approx(0.07) and pts[1]["rmse_median"] == 0.275
     lc.main([str(tmp_path), "--out", str(tmp_path / "out")])
     assert (tmp_path / "out" / "learning_curve.png").stat().st_size > 10_000
-    assert "| trot | on_optimum | 16 | 120 | 100 |" in (tmp_path / "out" / "learning_curve.md").read_text()
+    table = (tmp_path / "out" / "learning_curve.md").read_text()
+    assert "| trot | on_optimum | 16 | 120 | 100 |" in table
