@@ -24,9 +24,13 @@ from vnqp.data import (
 from vnqp.gait import GaitConfig, contact_schedule, trot
 from vnqp.ocp import OCPConfig, configs_from_record, force_bounds, make_problem, solve
 
-# Tiny: long 1 cycle (100 knots), short 0.5 cycle (50 knots) from each of 10 knots.
+# Tiny: long 1 cycle (100 knots), short 0.5 cycle (50 knots) from each of 10 knots, on the
+# long optimum.
+ON_OPTIMUM = dict(knot_stride=1, perturb_pos=0.0, perturb_angle=0.0, perturb_vel=0.0,
+                  perturb_omega=0.0)
 TINY = DataConfig(num_long=3, seed=7, long_cycles=1.0, short_cycles=0.5, sample_cycles=0.1,
-                  shard_long=1, tolerance=1e-12, cold_start_probe=8, batch_short=16)
+                  shard_long=1, tolerance=1e-12, cold_start_probe=8, batch_short=16,
+                  **ON_OPTIMUM)
 GAIT, OCP = GaitConfig(), OCPConfig()
 
 
@@ -159,8 +163,9 @@ def test_hash_of_existing_datasets_unchanged(name):
     path = os.path.join(os.path.dirname(__file__), "..", "experiments", "results", name)
     with open(path) as f:
         m = json.load(f)
-    known = {f.name for f in dataclasses.fields(DataConfig)}
-    data = DataConfig(**{k: v for k, v in m["config"]["data"].items() if k in known})
+    from vnqp.data import data_from_record
+
+    data = data_from_record(m["config"]["data"])
     gait, ocp = configs_from_record(m["config"]["problem"])
     assert problem_record(gait, ocp) == m["config"]["problem"]
     assert config_hash(data, gait, ocp) == m["config_hash"]

@@ -11,12 +11,6 @@ gait:
 # ±0.11 rad with near-vertical forces: optimum velocity RMSE 0.02-0.06 m/s (README).
 ocp:
   q: [0.0, 0.0, 1.0e4, 1.0e2, 1.0e1, 1.0e2, 3.0e1, 3.0e1, 1.0e2, 1.0e-2, 1.0e-2, 1.0e-2]
-# Bound's dataset starts its short problems off the long optimum (sampling=off_optimum:
-# half the initial-state ranges) from seed 1: the committed bound net's data (vnqp/assets/
-# valuenet/README.md). On the optimum alone the net falls on 2/7 commands in MJX.
+# The seed of the committed bound net's dataset (vnqp/assets/valuenet/README.md).
 data:
   seed: 1
-  perturb_pos: 0.01
-  perturb_angle: 0.05
-  perturb_vel: 0.15
-  perturb_omega: 0.25

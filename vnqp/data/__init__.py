@@ -8,7 +8,7 @@ the on-disk format and the resumable, sharded generation driver.
     generate.py  generate(data, gait, ocp, out_dir): one driver for any number of processes
 """
 
-from vnqp.data.config import DataConfig, config_hash
+from vnqp.data.config import DataConfig, config_hash, data_from_record
 from vnqp.data.features import (
     FEATURE_NAMES,
     NUM_FEATURES,
@@ -30,6 +30,7 @@ __all__ = [
     "Dataset",
     "FeatureLayout",
     "config_hash",
+    "data_from_record",
     "device_map",
     "features",
     "generate",

@@ -21,14 +21,17 @@ PERTURB_FIELDS = ("perturb_pos", "perturb_angle", "perturb_vel", "perturb_omega"
 class DataConfig:
     """Dataset generation settings (the gait and the problem come from their own configs)."""
 
-    num_long: int = 16  # long trajectories (paper: 2048)
+    # The defaults are the main job's CPU-sized dataset (96 long trajectories, every 5th knot,
+    # off the optimum: the learning curve's best within 15 min on 2 cores, docs/results.md);
+    # the paper's sampling is conf/sampling/on_optimum.yaml (experiment=paper: 2048).
+    num_long: int = 96  # long trajectories (paper: 2048)
     seed: int = 0
     long_cycles: float = 4.0
     short_cycles: float = 2.5
     sample_cycles: float = 1.5  # knots of the long solution that start short problems
-    # Every knot_stride-th of those knots starts one (1: all). A larger stride spends the
-    # same solves on more long trajectories: more distinct commands and initial states.
-    knot_stride: int = 1
+    # Every knot_stride-th of those knots starts one (1: all, the paper's). A larger stride
+    # spends the same solves on more long trajectories: more commands and initial states.
+    knot_stride: int = 5
     v_max: float = 0.6  # [m/s] largest commanded speed
     init_pos: float = 0.02  # [m] initial CoM offset range (±)
     init_angle: float = 0.1  # [rad]
@@ -36,10 +39,11 @@ class DataConfig:
     init_omega: float = 0.5  # [rad/s]
     # Offsets (±, uniform) added to the short problems' start states x_long[t]; 0: on the
     # long optimum. Covers the states a closed loop visits next to it.
-    perturb_pos: float = 0.0  # [m]
-    perturb_angle: float = 0.0  # [rad]
-    perturb_vel: float = 0.0  # [m/s]
-    perturb_omega: float = 0.0  # [rad/s]
+    # (Half the init_* ranges; 0 everywhere: on the optimum, the paper's.)
+    perturb_pos: float = 0.01  # [m]
+    perturb_angle: float = 0.05  # [rad]
+    perturb_vel: float = 0.15  # [m/s]
+    perturb_omega: float = 0.25  # [rad/s]
     hessian: str = "full"  # value Hessian of the targets: "full" | "gauss_newton"
     # Also store the full expansion at knot 1 (Vx1 [12], Vxx1 [12, 12], x1 [12]): the
     # targets of valuenet.model.targets=full (the learning ablation of (g, V^vv) vs them).
@@ -89,6 +93,19 @@ def check_speed(data: DataConfig, gait: GaitConfig) -> None:
                          f"supports ({gait.max_speed()} m/s)")
 
 
+# Fields added after the first datasets, at the values that reproduce what came before:
+# a manifest without them was made with these (not with today's defaults), and at these
+# they are left out of the hash, so older datasets keep theirs.
+LATER_FIELDS = {**{k: 0.0 for k in PERTURB_FIELDS}, "store_expansion": False, "knot_stride": 1}
+
+
+def data_from_record(record: dict) -> DataConfig:
+    """The :class:`DataConfig` of a manifest's ``config["data"]``: fields it lacks take
+    their :data:`LATER_FIELDS` values; unknown ones are ignored."""
+    known = {f.name for f in dataclasses.fields(DataConfig)}
+    return DataConfig(**{**LATER_FIELDS, **{k: v for k, v in record.items() if k in known}})
+
+
 def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
     """Hash of every setting that changes the generated samples (not batch sizes): the data
     settings and the :func:`vnqp.ocp.problem_record` of (gait, ocp).
@@ -98,12 +115,8 @@ def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
     d = dataclasses.asdict(data)
     for k in ("batch_long", "batch_short", "cold_start_probe"):
         d.pop(k)
-    for k in PERTURB_FIELDS:  # left out at 0, so datasets made before they existed resume
-        if d[k] == 0.0:
+    for k, v in LATER_FIELDS.items():
+        if d[k] == v:
             d.pop(k)
-    if not d["store_expansion"]:
-        d.pop("store_expansion")
-    if d["knot_stride"] == 1:  # left out at 1, as the perturbations
-        d.pop("knot_stride")
     blob = json.dumps({"data": d, "problem": problem_record(gait, ocp)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
