@@ -43,6 +43,7 @@ def point(path: str) -> dict | None:
     rmse = np.array([np.nan if v is None else v for v in r["velocity_rmse"]], float)
     return {"run": os.path.dirname(path), "gait": gait, "scheme": scheme(cfg["data"]),
             "num_long": cfg["data"]["num_long"], "knot_stride": cfg["data"].get("knot_stride", 1),
+            "seed": cfg["data"]["seed"],
             "samples": ds["samples"], "short_solves": ds.get("attempted"),
             "long_solves": ds.get("long"), "datagen_s": m.get("timings", {}).get("datagen_s"),
             "train_s": m.get("timings", {}).get("train_and_qp_metric_s"),
@@ -62,7 +63,7 @@ def collect(dirs) -> list[dict]:
         for p in sorted(glob.glob(os.path.join(d, "**", "metrics.json"), recursive=True)):
             if (q := point(p)) is not None:
                 pts.append(q)
-    return sorted(pts, key=lambda q: (q["gait"], q["scheme"], q["num_long"]))
+    return sorted(pts, key=lambda q: (q["gait"], q["scheme"], q["num_long"], q["seed"]))
 
 
 def _f(v, f=".3f"):
@@ -70,12 +71,12 @@ def _f(v, f=".3f"):
 
 
 def table(pts: list[dict]) -> str:
-    head = ("gait", "sampling", "long traj.", "short solves", "samples", "datagen [s]",
+    head = ("gait", "sampling", "long traj.", "seed", "short solves", "samples", "datagen [s]",
             "device", "val L1", "MJX falls", "RMSE median [m/s]", "RMSE max [m/s]")
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for q in pts:
         rows.append("| " + " | ".join(str(c) for c in (
-            q["gait"], q["scheme"], q["num_long"], q["short_solves"], q["samples"],
+            q["gait"], q["scheme"], q["num_long"], q["seed"], q["short_solves"], q["samples"],
             _f(q["datagen_s"], ".0f"), q["device"], _f(q["val_l1"]),
             f"{q['falls']}/{q['commands']}", _f(q["rmse_median"]), _f(q["rmse_max"]))) + " |")
     return "\n".join(rows)
@@ -91,12 +92,16 @@ def plot(pts: list[dict], path: str) -> None:
     lines = sorted({(q["gait"], q["scheme"]) for q in pts})
     for i, (gait, sch) in enumerate(lines):
         qs = [q for q in pts if (q["gait"], q["scheme"]) == (gait, sch)]
-        x = [q["num_long"] for q in qs]
+        xs = sorted({q["num_long"] for q in qs})
         style = dict(marker="o", ls="-" if gait == "trot" else "--", color=f"C{i}",
                      label=f"{gait}, {sch}")
-        ax[0].plot(x, [q["falls"] for q in qs], **style)
-        ax[1].plot(x, [np.nan if q["rmse_median"] is None else q["rmse_median"] for q in qs],
-                   **style)
+        for a, key in ((ax[0], "falls"), (ax[1], "rmse_median")):
+            val = [[np.nan if q[key] is None else q[key] for q in qs if q["num_long"] == x]
+                   for x in xs]
+            a.plot(xs, [np.mean(v) for v in val], **style)  # mean over seeds
+            for x, v in zip(xs, val, strict=True):
+                if len(v) > 1:  # every seed, faint
+                    a.scatter([x] * len(v), v, color=f"C{i}", alpha=0.35, s=14)
     ticks = sorted({q["num_long"] for q in pts})
     for a in ax:
         a.set_xscale("log")
@@ -105,7 +110,7 @@ def plot(pts: list[dict], path: str) -> None:
         a.set_xlabel("long trajectories (distinct commands and initial states)")
         a.grid(alpha=0.3)
     n = max((q["commands"] for q in pts), default=7)
-    ax[0].set_ylabel(f"MJX falls (of {n} commands)")
+    ax[0].set_ylabel(f"MJX falls (of {n} commands; mean over seeds)")
     ax[0].set_ylim(-0.3, n + 0.3)
     ax[1].set_ylabel("velocity RMSE, median over commands [m/s]")
     ax[1].set_yscale("log")

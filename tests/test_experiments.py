@@ -354,4 +354,4 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
     lc.main([str(tmp_path), "--out", str(tmp_path / "out")])
     assert (tmp_path / "out" / "learning_curve.png").stat().st_size > 10_000
     table = (tmp_path / "out" / "learning_curve.md").read_text()
-    assert "| trot | on_optimum | 16 | 120 | 100 |" in table
+    assert "| trot | on_optimum | 16 | 0 | 120 | 100 |" in table
