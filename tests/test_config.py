@@ -78,7 +78,8 @@ def test_bad_values_fail_naming_the_field(override, field):
         to_config(_compose([override]))
 
 
-TINY_JOB = ["sampling=on_optimum", "ocp.horizon_cycles=0.5", "commands=[[0.2,0.0],[0.0,-0.2]]", "data.num_long=4",
+TINY_JOB = ["sampling=on_optimum", "ocp.horizon_cycles=0.5",
+            "commands=[[0.2,0.0],[0.0,-0.2]]", "data.num_long=4",
             "data.long_cycles=1", "data.short_cycles=0.5", "data.sample_cycles=0.5",
             "data.cold_start_probe=8", "valuenet.epochs=3", "valuenet.model.width=16",
             "valuenet.batch_size=32", "valuenet.val_fraction=0.25", "eval_seconds=0.4",

@@ -335,7 +335,8 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
 
     for name, stride, pert, falls in (("a", 1, 0.0, 2), ("b", 5, 0.15, 0)):
         cfg = dataclasses.asdict(Config())
-        cfg["data"].update(num_long=16 * stride, knot_stride=stride, perturb_vel=pert)
+        cfg["data"].update(num_long=16 * stride, knot_stride=stride, perturb_pos=0.0,
+                           perturb_angle=0.0, perturb_vel=pert, perturb_omega=0.0)
         run = tmp_path / name
         run.mkdir()
         (run / "metrics.json").write_text(json.dumps({
