@@ -510,3 +510,27 @@ def test_feature_layout_names_every_block_of_phi():
     np.testing.assert_array_equal(phi[PHI.contact], contact.astype(float))
     np.testing.assert_array_equal(phi[PHI.command], v)
     np.testing.assert_array_equal(phi[PHI.time_to_switch], tts)
+
+
+def test_disc_command_sampling_keeps_the_range_and_moves_mass_to_full_speed():
+    """command_sampling=disc: |v_cmd| ≤ v_max with P(|v| ≤ r) = (r / v_max)² (uniform over
+    the disc), against r / v_max for "speed"; "speed" is the stream the datasets were made
+    with (same commands as before the option)."""
+    from vnqp.data import sample_long
+
+    n, vmax = 20000, 0.6
+    speed = np.linalg.norm(sample_long(DataConfig(num_long=n), OCP)[1], axis=1)
+    disc = np.linalg.norm(sample_long(DataConfig(num_long=n, command_sampling="disc"),
+                                      OCP)[1], axis=1)
+    assert disc.max() <= vmax and speed.max() <= vmax
+    for r in (0.2, 0.4, 0.5):  # binomial std of the fraction < 0.004 at n = 20000
+        assert abs(np.mean(disc <= r) - (r / vmax) ** 2) < 0.015
+        assert abs(np.mean(speed <= r) - r / vmax) < 0.015
+    rng = np.random.default_rng(DataConfig().seed)  # the original draw order
+    rng.uniform(-1.0, 1.0, (n, 12))
+    ang = rng.uniform(0.0, 2 * np.pi, n)
+    sp = rng.uniform(0.0, vmax, n)
+    np.testing.assert_array_equal(sample_long(DataConfig(num_long=n), OCP)[1],
+                                  np.stack([sp * np.cos(ang), sp * np.sin(ang)], axis=-1))
+    with pytest.raises(ValueError, match="data.command_sampling"):
+        generate(dataclasses.replace(TINY, command_sampling="ring"), GAIT, OCP, log=_quiet)

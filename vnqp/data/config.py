@@ -33,6 +33,9 @@ class DataConfig:
     # spends the same solves on more long trajectories: more commands and initial states.
     knot_stride: int = 5
     v_max: float = 0.6  # [m/s] largest commanded speed
+    # Commands: "speed" (|v_cmd| uniform in [0, v_max], uniform direction: the paper's) or
+    # "disc" (uniform over the disc |v_cmd| <= v_max: more of them near full speed).
+    command_sampling: str = "speed"
     init_pos: float = 0.02  # [m] initial CoM offset range (±)
     init_angle: float = 0.1  # [rad]
     init_vel: float = 0.3  # [m/s]
@@ -80,6 +83,9 @@ class DataConfig:
                      *PERTURB_FIELDS):
             if getattr(self, name) < 0:
                 raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
+        if self.command_sampling not in ("speed", "disc"):
+            raise ValueError(f"data.command_sampling must be 'speed' or 'disc', got "
+                             f"{self.command_sampling!r}")
         if self.hessian not in ("full", "gauss_newton"):
             raise ValueError(f"data.hessian must be 'full' or 'gauss_newton', got {self.hessian!r}")
         return self
@@ -96,7 +102,8 @@ def check_speed(data: DataConfig, gait: GaitConfig) -> None:
 # Fields added after the first datasets, at the values that reproduce what came before:
 # a manifest without them was made with these (not with today's defaults), and at these
 # they are left out of the hash, so older datasets keep theirs.
-LATER_FIELDS = {**{k: 0.0 for k in PERTURB_FIELDS}, "store_expansion": False, "knot_stride": 1}
+LATER_FIELDS = {**{k: 0.0 for k in PERTURB_FIELDS}, "store_expansion": False, "knot_stride": 1,
+                "command_sampling": "speed"}
 
 
 def data_from_record(record: dict) -> DataConfig:

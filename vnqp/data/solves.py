@@ -1,8 +1,9 @@
 """Batched BoxDDP solves of dataset generation (DESIGN §4).
 
 1. Sample ``num_long`` initial states (uniform within ±init ranges of standing) and
-   commands (uniform direction, |v_cmd| uniform in [0, v_max]); plan the gait's schedule
-   and Raibert footholds and solve the long problems (``long_cycles``) as vmapped batches.
+   commands (uniform direction, |v_cmd| uniform in [0, v_max] or uniform over that disc);
+   plan the gait's schedule and Raibert footholds and solve the long problems
+   (``long_cycles``) as vmapped batches.
 2. From every ``knot_stride``-th knot ``t`` of a long solution's first ``sample_cycles``,
    solve the short problem (``short_cycles``) from ``x_long[t]`` over the same footholds,
    warm-started from the long controls ``u_long[t:]``.
@@ -55,7 +56,8 @@ def sample_long(data: DataConfig, ocp: OCPConfig):
     x0 = rng.uniform(-1.0, 1.0, (n, 12)) * lim
     x0[:, 2] += ocp.com_height
     ang = rng.uniform(0.0, 2 * np.pi, n)
-    speed = rng.uniform(0.0, data.v_max, n)
+    u = rng.uniform(0.0, 1.0, n)
+    speed = data.v_max * (np.sqrt(u) if data.command_sampling == "disc" else u)
     v_cmd = np.stack([speed * np.cos(ang), speed * np.sin(ang)], axis=-1)
     return x0, v_cmd
 
