@@ -115,8 +115,10 @@ def test_main_job_runs_tiny(tmp_path):
     assert own["falls"] == sum(own["fell"]) and len(own["velocity_rmse"]) == 2
     assert (tmp_path / "mjx_own_trot" / "metrics.json").exists()
     assert "MJX Solo12, this run's trot ValueNet, 0.1 s per command" in out.stdout
-    # Rerunning the same command resumes: nothing is regenerated or retrained.
-    again = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    # Rerunning the same command resumes: nothing is regenerated or retrained (the closed
+    # loops off: they do not enter the dataset's or the training's identity).
+    again = subprocess.run([*cmd, "eval_seconds=0", "eval_exact_seconds=0", "mjx_seconds=0"],
+                           capture_output=True, text=True, env=env, timeout=900)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "resuming" in again.stdout and "[datagen] shard" not in again.stdout
     assert json.loads((tmp_path / "metrics.json").read_text())["valuenet"]["resumed_from"] == 3

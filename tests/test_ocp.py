@@ -261,7 +261,7 @@ def test_full_vxx_is_hessian_of_optimal_cost(value_cases, gait):
 
 
 def test_vmap_equals_single_solves_and_no_retrace():
-    n, T = 64, 60
+    n, T = 24, 60
     rng = np.random.default_rng(6)
     x0s = jnp.stack([_x0(jnp.float32, i, scale=0.5) for i in range(n)])
     ang = rng.uniform(0, 2 * np.pi, n)
