@@ -14,9 +14,16 @@ state and feeds its state back, as in the loop. Variants run round-robin in bloc
 import argparse
 import importlib.util
 import os
+import sys
 import time
 
-import jax
+# --dispatch sync: set before JAX is imported (vnqp's import touches the backend, after which
+# jax.config.update("jax_cpu_enable_async_dispatch", ...) no longer takes effect).
+_argv = sys.argv[1:]
+if "--dispatch" in _argv and _argv[_argv.index("--dispatch") + 1:][:1] == ["sync"]:
+    os.environ["JAX_CPU_ENABLE_ASYNC_DISPATCH"] = "false"
+
+import jax  # noqa: E402
 import jax.numpy as jnp
 import numpy as np
 
@@ -71,7 +78,9 @@ def main(argv=None):
                          "waits for every result anyway; docs/controller.md)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "bench_controller_cpu.json"))
     a = ap.parse_args(argv)
-    jax.config.update("jax_cpu_enable_async_dispatch", a.dispatch == "async")
+    if jax.config.jax_cpu_enable_async_dispatch != (a.dispatch == "async"):
+        raise SystemExit(f"--dispatch {a.dispatch}: set JAX_CPU_ENABLE_ASYNC_DISPATCH="
+                         f"{str(a.dispatch == 'async').lower()} before starting Python")
     load0 = os.getloadavg()
     v_cmd = np.array([a.vx, 0.0])
     ctrl = Controller.load(a.gait)
