@@ -24,14 +24,14 @@ if "--dispatch" in _argv and _argv[_argv.index("--dispatch") + 1:][:1] == ["sync
     os.environ["JAX_CPU_ENABLE_ASYNC_DISPATCH"] = "false"
 
 import jax  # noqa: E402
-import jax.numpy as jnp
-import numpy as np
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
-from vnqp import Controller
-from vnqp.benchmarking import environment, write_json
-from vnqp.qp import solve_force_qp
-from vnqp.robot import load_model
-from vnqp.sim import controller as ctl
+from vnqp import Controller  # noqa: E402
+from vnqp.benchmarking import environment, write_json  # noqa: E402
+from vnqp.qp import solve_force_qp  # noqa: E402
+from vnqp.robot import load_model  # noqa: E402
+from vnqp.sim import controller as ctl  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
