@@ -3,7 +3,8 @@ qpos / qvel in, actuator commands out, one jitted call), with baselines measured
 run: a trivial jitted call, the bare :func:`vnqp.sim.controller.step` (estimate given, no
 mapping), and the pieces (estimate from vnqp's MJX model, ValueNet, force QP).
 
-    python experiments/bench_controller.py --calls 2000 --gait trot [--dispatch sync]
+    python experiments/bench_controller.py --calls 2000 --gait trot
+    python experiments/bench_controller.py --dispatch sync   # synchronous CPU dispatch
 
 The inputs are a recorded MuJoCo C closed loop (``--record`` s of trotting at ``--vx``), so
 contacts and QP work are those of walking; each pass restarts the controller at the first
@@ -14,24 +15,14 @@ state and feeds its state back, as in the loop. Variants run round-robin in bloc
 import argparse
 import importlib.util
 import os
-import sys
 import time
 
-# --dispatch sync: set before JAX is imported (vnqp's import touches the backend, after which
-# jax.config.update("jax_cpu_enable_async_dispatch", ...) no longer takes effect).
-_argv = sys.argv[1:]
-if "--dispatch" in _argv and _argv[_argv.index("--dispatch") + 1:][:1] == ["sync"]:
-    os.environ["JAX_CPU_ENABLE_ASYNC_DISPATCH"] = "false"
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from vnqp import Controller  # noqa: E402
-from vnqp.benchmarking import environment, write_json  # noqa: E402
-from vnqp.qp import solve_force_qp  # noqa: E402
-from vnqp.robot import load_model  # noqa: E402
-from vnqp.sim import controller as ctl  # noqa: E402
+# vnqp is imported in main(), after the dispatch mode is set: importing it starts JAX's
+# backend, after which jax_cpu_enable_async_dispatch no longer takes effect.
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -41,6 +32,8 @@ def _record(ctrl, seconds, v_cmd):
     mcl = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mcl)
     import mujoco
+
+    from vnqp.robot import load_model
 
     model = load_model()
     d = mujoco.MjData(model)
@@ -78,9 +71,12 @@ def main(argv=None):
                          "waits for every result anyway; docs/controller.md)")
     ap.add_argument("--out", default=os.path.join(HERE, "results", "bench_controller_cpu.json"))
     a = ap.parse_args(argv)
-    if jax.config.jax_cpu_enable_async_dispatch != (a.dispatch == "async"):
-        raise SystemExit(f"--dispatch {a.dispatch}: set JAX_CPU_ENABLE_ASYNC_DISPATCH="
-                         f"{str(a.dispatch == 'async').lower()} before starting Python")
+    jax.config.update("jax_cpu_enable_async_dispatch", a.dispatch == "async")
+    from vnqp import Controller
+    from vnqp.benchmarking import environment, write_json
+    from vnqp.qp import solve_force_qp
+    from vnqp.sim import controller as ctl
+
     load0 = os.getloadavg()
     v_cmd = np.array([a.vx, 0.0])
     ctrl = Controller.load(a.gait)

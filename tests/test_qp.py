@@ -10,17 +10,13 @@ import pytest
 from vnqp.qp import ForceQPParams, QPStatus, project_psd, solve_force_qp
 from vnqp.qp import testing as T
 
-FIELDS = T.Instances._fields
-
 
 def _batched_solve(params, solver=None):
     return jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, params, solver=solver)))
 
 
 def _args(inst, i=None):
-    if i is None:
-        return [jnp.asarray(getattr(inst, k)) for k in FIELDS]
-    return [jnp.asarray(getattr(inst, k)[i]) for k in FIELDS]
+    return [jnp.asarray(a) for a in inst.arrays(i)]
 
 
 @pytest.fixture(scope="module")

@@ -17,8 +17,6 @@ from vnqp.qp import testing as T
 from vnqp.qp.force_qp import _input_matrix
 from vnqp.qp.psd import project_psd_jacobi
 
-FIELDS = T.Instances._fields
-
 
 def _params(**kw):
     """ForceQPParams of the active-set solver, built at trace time so that its inertia array
@@ -27,9 +25,7 @@ def _params(**kw):
 
 
 def _args(inst, i=None):
-    if i is None:
-        return [jnp.asarray(getattr(inst, k)) for k in FIELDS]
-    return [jnp.asarray(getattr(inst, k)[i]) for k in FIELDS]
+    return [jnp.asarray(a) for a in inst.arrays(i)]
 
 
 @pytest.fixture(scope="module")

@@ -37,6 +37,10 @@ class Instances(NamedTuple):
     foot_pos: np.ndarray
     contact: np.ndarray
 
+    def arrays(self, i: int | None = None) -> list[np.ndarray]:
+        """The fields in ``solve_force_qp``'s argument order: the batch, or instance ``i``."""
+        return [a if i is None else a[i] for a in self]
+
 
 def velocity_matrix_np(com, foot_pos, mass=MASS, inertia=INERTIA, dt=DT):
     """B_F [6, 12], B_0 [6] in float64 numpy (independent of the JAX code)."""
