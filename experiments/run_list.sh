@@ -8,7 +8,8 @@
 #   paper_trot experiment=paper gait=trot reference_gaits=[]
 #   lc_trot_on_16 experiment=learning_curve gait=trot sampling=on_optimum data.num_long=16
 # Runs start in the order listed, WORKERS at a time; all are stopped SECONDS after the
-# start (a run still going leaves its log). Brings back OUT/runs.tgz (each run's
+# start (a run still going leaves its log; run the list again on the same machine and it
+# resumes from its dataset shards and checkpoints, skipping runs that finished). Brings back OUT/runs.tgz (each run's
 # metrics.json files, log, plots and final checkpoint; no datasets) and OUT/summary.txt.
 set -u
 out=${1:?output dir}; limit=${2:?seconds}; workers=${3:?workers}; frac=${4:?mem fraction}
@@ -20,6 +21,9 @@ export PYTHONUNBUFFERED=1 XLA_PYTHON_CLIENT_MEM_FRACTION=$frac VNQP_JAX_CACHE=$P
   | tee "$out/summary.txt"
 one() {
   name=$1; shift
+  if [ -f "runs/$name/metrics.json" ]; then  # finished in an earlier call on this machine
+    echo "$name: done before" >> runs/done.txt; return
+  fi
   t0=$(date +%s)
   ${PYTHON:-python3} -m vnqp.apps.cli "$@" hydra.run.dir=runs/$name > "runs/$name.log" 2>&1
   echo "$name: rc $? after $(( $(date +%s) - t0 )) s" >> runs/done.txt
