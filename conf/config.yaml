@@ -4,6 +4,8 @@ defaults:
   - config_schema
   - _self_
   - ocp: default
+  # a robot preset sets its OCP's robot, force bounds and CoM height (conf/robot/)
+  - robot: solo12
   # after ocp: a gait preset may set its own OCP weights (gait/bound.yaml)
   - gait: trot
   - data: default

@@ -71,7 +71,7 @@ def test_unknown_key_and_wrong_type_fail_at_compose():
     ("gait.name=gallop", "gait.name"), ("gait.cycle=-1", "gait.cycle"),
     ("commands=[[0.9,0.0]]", "commands"), ("ocp.hessian=newton", "ocp.hessian"),
     ("ocp.fz_max=0", "ocp.fz_max"),
-    ("reference_gaits=[pace]", "reference_gaits: no committed ValueNet for 'pace'"),
+    ("reference_gaits=[pace]", "reference_gaits: no committed solo12 ValueNet for 'pace'"),
 ])
 def test_bad_values_fail_naming_the_field(override, field):
     with pytest.raises(ValueError, match=field):

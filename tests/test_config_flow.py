@@ -13,13 +13,14 @@ import vnqp.ocp
 from vnqp.apps import evaluate, pipeline
 from vnqp.apps.config import Config
 from vnqp.ocp import OCPConfig
-from vnqp.robot import solo12_constants
+from vnqp.robot import robot_constants
 from vnqp.sim.controller import controller_params
 from vnqp.sim.sources import SourceInput
 
 CHANGED = {"dt": 0.005, "horizon_cycles": 1.5, "q": [0.0, 0.0, 2e4] + [1e2] * 9,
            "q_final_factor": 5.0, "r": 2e-3, "fz_max": 25.0, "f_xy_max": 15.0,
-           "com_height": 0.22, "max_iterations": 7, "tolerance": 1e-6, "hessian": "full"}
+           "com_height": 0.22, "max_iterations": 7, "tolerance": 1e-6, "hessian": "full",
+           "robot": "go2"}
 
 
 def test_the_changed_values_cover_every_field():
@@ -40,13 +41,13 @@ def _capture(monkeypatch, cfg: Config):
 
     monkeypatch.setattr(vnqp.ocp, "solve", solve)
     cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, source="boxddp"))
-    ctrl = controller_params(evaluate.controller_config(cfg), cfg.gait_model(), cfg.ocp,
-                             solo12_constants())
+    robot = robot_constants(cfg.ocp.robot)
+    ctrl = controller_params(evaluate.controller_config(cfg), cfg.gait_model(), cfg.ocp, robot)
     source, warm = evaluate.make_source(cfg, None, ctrl)
     v = jnp.array([0.3, 0.0])
     us0 = warm(v)
-    x = jnp.zeros(12).at[2].set(0.21)
-    feet = jnp.asarray(solo12_constants().nominal_feet).at[:, 2].set(0.0)
+    x = jnp.zeros(12).at[2].set(cfg.ocp.com_height)
+    feet = jnp.asarray(robot.nominal_feet).at[:, 2].set(0.0)
     ctx = SourceInput(jnp.zeros(()), jnp.zeros(3), feet, jnp.ones(4, bool), v,
                       jnp.zeros((), jnp.int32), source.init(us0, jnp.float32))
     source.evaluate(x, jnp.zeros(32), ctx)

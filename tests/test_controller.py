@@ -62,7 +62,7 @@ def reordered_model(gear: float = 2.0) -> mujoco.MjModel:
         base.add_frame().attach_body(src.body(f"{leg}_SHOULDER"), "moved_", "")
     for e in (*s.bodies, *s.joints, *s.geoms, *s.sites):  # the attached names, unprefixed
         e.name = e.name.removeprefix("moved_")
-    lim = solo12_constants().torque_limit / gear
+    lim = solo12_constants().torque_limit[0] / gear
     for j in ORDER:
         s.add_actuator(name=f"motor_{j}", target=j, trntype=mujoco.mjtTrn.mjTRN_JOINT,
                        gear=[gear, 0, 0, 0, 0, 0], ctrllimited=True, ctrlrange=[-lim, lim])

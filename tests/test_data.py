@@ -343,14 +343,16 @@ def test_full_expansion_targets_reduce_to_g_and_vvv(tmp_path):
 OCP_CHANGED = {"dt": 0.005, "horizon_cycles": 0.25,
                "q": [0.5, 0.5, 2e4, 50.0, 60.0, 70.0, 20.0, 25.0, 30.0, 2.0, 3.0, 4.0],
                "q_final_factor": 20.0, "r": 2e-3, "fz_max": 25.0, "f_xy_max": 12.0,
-               "com_height": 0.25, "max_iterations": 7, "tolerance": 1e-7, "hessian": "full"}
+               "com_height": 0.25, "max_iterations": 7, "tolerance": 1e-7, "hessian": "full",
+               "robot": "go2"}
 GAIT_CHANGED = {"name": "pace", "cycle": 0.3, "stance_fraction": 0.6}
 
 
 def problem_carries(problem, ocp) -> dict:
     """{field: whether ``problem`` (a CentroidalOCP) holds that setting of ``ocp``}, one
-    entry per vnqp.ocp.PROBLEM_FIELDS."""
+    entry per vnqp.ocp.PROBLEM_FIELDS, then ``robot`` (its mass and inertia)."""
     from vnqp.ocp import PROBLEM_FIELDS
+    from vnqp.robot import robot_constants
 
     q = np.asarray(ocp.q)
     contact = np.asarray(problem.contact)
@@ -365,8 +367,10 @@ def problem_carries(problem, ocp) -> dict:
         "f_xy_max": np.allclose(ub[:, :2], ocp.f_xy_max) and np.allclose(lb[:, :2],
                                                                          -ocp.f_xy_max),
         "com_height": np.allclose(problem.x_ref[:, 2], ocp.com_height, rtol=1e-7, atol=0),
+        "robot": np.allclose(problem.mass, robot_constants(ocp.robot).mass, rtol=1e-7)
+        and np.allclose(problem.inertia, robot_constants(ocp.robot).inertia, rtol=1e-6),
     }
-    assert tuple(checks) == PROBLEM_FIELDS  # a new problem field needs its check here
+    assert tuple(checks) == (*PROBLEM_FIELDS, "robot")  # a new field needs its check here
     return checks
 
 
@@ -382,7 +386,7 @@ def test_the_changed_configs_change_every_field():
     from vnqp.ocp import PROBLEM_FIELDS, SOLVE_FIELDS
 
     names = [f.name for f in dataclasses.fields(OCPConfig)]
-    assert set(OCP_CHANGED) == set(names) == set(PROBLEM_FIELDS) | set(SOLVE_FIELDS)
+    assert set(OCP_CHANGED) == set(names) == set(PROBLEM_FIELDS) | set(SOLVE_FIELDS) | {"robot"}
     assert not set(PROBLEM_FIELDS) & set(SOLVE_FIELDS)
     assert all(v != getattr(OCP, k) for k, v in OCP_CHANGED.items())
     assert set(GAIT_CHANGED) == {f.name for f in dataclasses.fields(GaitConfig)}
@@ -390,7 +394,7 @@ def test_the_changed_configs_change_every_field():
 
 
 @pytest.mark.parametrize("field", ["dt", "q", "q_final_factor", "r", "fz_max", "f_xy_max",
-                                   "com_height"])
+                                   "com_height", "robot"])
 def test_every_problem_field_reaches_the_generated_problems(field):
     """Change one field of the OCP config: the long and short problems generation solves
     (built by the functions of its batched solves) change with it and hold the new value;

@@ -1,5 +1,5 @@
-"""Solo12 model and constants against independent references (URDF text, mass matrix,
-MuJoCo C for MJX)."""
+"""The robots' models and constants against independent references (URDF text, mass
+matrix, MuJoCo C for MJX): Solo12 in full, then Go2 (the same builder) on its own numbers."""
 
 import importlib.metadata
 from xml.etree import ElementTree
@@ -13,8 +13,11 @@ from vnqp.robot import (
     FOOT_SITES,
     JOINT_NAMES,
     MJCF_PATH,
+    ROBOTS,
     RobotConstants,
     load_model,
+    robot_constants,
+    robot_spec,
     solo12_constants,
 )
 
@@ -104,10 +107,10 @@ def test_obstacles():
 
 # --- constants ---------------------------------------------------------------------------
 
-def _urdf_link_masses():
+def _urdf_link_masses(robot="solo12"):
     from vnqp.robot.build import urdf_path
 
-    root = ElementTree.parse(urdf_path()).getroot()
+    root = ElementTree.parse(urdf_path(robot)).getroot()
     return [float(m.get("value")) for m in root.iter("mass")]
 
 
@@ -153,7 +156,7 @@ def test_geometry_and_order(model, consts):
                                atol=1e-6)
     np.testing.assert_allclose(consts.nominal_feet[:, 2], consts.foot_radius - 0.21, atol=1e-9)
     assert consts.com_height == pytest.approx(0.21, abs=1e-9)
-    assert consts.torque_limit == 2.7
+    np.testing.assert_array_equal(consts.torque_limit, [2.7] * 12)
     assert isinstance(consts, RobotConstants) and solo12_constants() is consts
 
 
@@ -206,17 +209,24 @@ def test_fallen_robot_rests_on_floor(model):
     assert data.ncon > 0 and all(floor in (c.geom1, c.geom2) for c in data.contact)
 
 
-def test_mjx_matches_mujoco_c(model):
-    """100 mjx.step (float32) under the same joint PD from a perturbed keyframe vs mj_step
-    (float64): qpos within 1e-4 (measured 3.7e-7 on CPU)."""
+# Go2: 60 steps, before a foot lifts off (at about step 62, where a 1e-7 difference moves
+# the lift-off by a step and qpos then differ by 1e-3).
+@pytest.mark.parametrize("robot,steps", [("solo12", 100), ("go2", 60)])
+def test_mjx_matches_mujoco_c(robot, steps):
+    """``steps`` mjx.step (float32) under the same joint PD from a perturbed keyframe vs
+    mj_step (float64): qpos within 1e-4 (measured 3.7e-7 for Solo12, 2.5e-7 for Go2 on
+    CPU). The PD's gains scale with the robot's mass (Go2: its URDF's joint ranges)."""
     import jax
     from mujoco import mjx
 
+    model = load_model(robot)
+    lim = robot_constants(robot).torque_limit
+    kp = 30.0 * robot_constants(robot).mass / 2.5
     data = _standing(model)
     data.qpos[2] -= 0.002  # feet 2 mm in the floor: contact forces act from step one
     data.qvel[:6] = [0.1, 0.0, 0.0, 0.0, 0.2, 0.0]
     q0 = data.qpos[7:] + 0.1 * np.sin(np.arange(12))  # legs move towards other angles
-    pd = lambda qpos, qvel, xp: xp.clip(30.0 * (q0 - qpos[7:]) - 0.3 * qvel[6:], -2.7, 2.7)
+    pd = lambda qpos, qvel, xp: xp.clip(kp * (q0 - qpos[7:]) - 0.01 * kp * qvel[6:], -lim, lim)
     mx, dx = mjx.put_model(model), mjx.put_data(model, data)
 
     def rollout(dx):
@@ -224,13 +234,89 @@ def test_mjx_matches_mujoco_c(model):
             dx = mjx.step(mx, dx.replace(ctrl=pd(dx.qpos, dx.qvel, jax.numpy)))
             return dx, dx.qpos
 
-        return jax.lax.scan(step, dx, None, length=100)[1]
+        return jax.lax.scan(step, dx, None, length=steps)[1]
 
     qpos_mjx = np.asarray(jax.jit(rollout)(dx))
     qpos_c = []
-    for _ in range(100):
+    for _ in range(steps):
         data.ctrl[:] = pd(data.qpos, data.qvel, np)
         mujoco.mj_step(model, data)
         qpos_c.append(data.qpos.copy())
     assert data.ncon > 0
     np.testing.assert_allclose(qpos_mjx, np.array(qpos_c), atol=1e-4)
+
+
+# --- Go2: the same builder on another URDF ------------------------------------------------
+
+@pytest.fixture(scope="module")
+def go2():
+    return load_model("go2"), robot_constants("go2")
+
+
+@needs_urdf
+def test_go2_regenerated_mjcf_matches_committed():
+    from vnqp.robot.build import build_mjcf
+
+    assert build_mjcf("go2") == ROBOTS["go2"].mjcf.read_text()
+
+
+@needs_urdf
+def test_go2_mass_and_limits_from_urdf(go2):
+    """Total mass = the URDF's link masses (within 1 %: here to round-off); torque limits
+    and joint ranges are the URDF's efforts and limits, joint by joint."""
+    model, consts = go2
+    masses = _urdf_link_masses("go2")
+    assert consts.mass == pytest.approx(sum(masses), rel=1e-2)
+    assert consts.mass == pytest.approx(sum(masses), rel=1e-12)
+    from vnqp.robot.build import urdf_path
+
+    joints = {j.get("name"): j.find("limit") for j in
+              ElementTree.parse(urdf_path("go2")).getroot().iter("joint")}
+    for i, name in enumerate(robot_spec("go2").joint_names):
+        lim = joints[name]
+        assert consts.torque_limit[i] == float(lim.get("effort"))
+        np.testing.assert_allclose(model.jnt_range[model.joint(name).id],
+                                   [float(lim.get("lower")), float(lim.get("upper"))])
+
+
+def test_go2_names_and_geometry(go2):
+    model, consts = go2
+    spec = robot_spec("go2")
+    assert spec.joint_names[:3] == ("FL_hip_joint", "FL_thigh_joint", "FL_calf_joint")
+    assert spec.joint_names[6] == "RL_hip_joint"  # hind left is vnqp's HL
+    assert model.nq == 19 and model.nu == 12 and model.nmesh == 0
+    assert tuple(model.actuator(a).name for a in range(12)) == spec.joint_names
+    assert len(_robot_geoms(model)) == 13
+    assert 15.5 < consts.mass < 16.5 and consts.foot_radius == 0.022
+    assert consts.com_height == pytest.approx(0.27, abs=1e-9)
+    signs = np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])
+    np.testing.assert_array_equal(np.sign(consts.nominal_feet[:, :2]), signs)
+    # URDF: hips at x = ±0.1934 from the base, feet 0.0465 + 0.0955 out (shifted by the CoM)
+    np.testing.assert_allclose(np.abs(consts.nominal_feet[:, 1]), 0.142, atol=1e-9)
+    np.testing.assert_allclose(consts.shoulders[0, 0] - consts.shoulders[2, 0], 2 * 0.1934,
+                               atol=1e-9)
+    eig = np.linalg.eigvalsh(consts.inertia)
+    assert eig.min() > 0.1 and np.allclose(consts.inertia, consts.inertia.T)
+
+
+def test_go2_standing(go2):
+    """Feet on the floor under the hips, knees within the URDF's range, CoM at 0.27 m; joint
+    PD holds it for 0.5 s."""
+    model, consts = go2
+    data = _standing(model)
+    np.testing.assert_allclose(data.subtree_com[1, 2], consts.com_height, atol=1e-12)
+    legs = consts.qpos_standing[7:].reshape(4, 3)
+    np.testing.assert_allclose(legs[:, 2], -2 * legs[:, 1])
+    for j in range(12):
+        lo, hi = model.jnt_range[j + 1]
+        assert lo < consts.qpos_standing[7 + j] < hi
+    for leg in FOOT_NAMES:
+        foot = model.geom(f"{leg}_foot").id
+        assert abs(data.geom_xpos[foot, 2] - model.geom_size[foot, 0]) < 1e-3
+    q0, kp, kd = consts.qpos_standing[7:], 200.0, 2.0
+    for _ in range(500):
+        tau = kp * (q0 - data.qpos[7:]) - kd * data.qvel[6:]
+        data.ctrl[:] = np.clip(tau, -consts.torque_limit, consts.torque_limit)
+        mujoco.mj_step(model, data)
+    assert abs(data.subtree_com[1, 2] - consts.com_height) < 0.02
+    assert data.xmat[model.body("base").id].reshape(3, 3)[2, 2] > 0.99

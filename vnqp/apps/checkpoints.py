@@ -11,7 +11,7 @@ import os
 from vnqp.apps.config import Config
 from vnqp.data.features import NUM_FEATURES
 from vnqp.ocp import problem_record
-from vnqp.valuenet.committed import COMMITTED_VALUENETS, committed_valuenets
+from vnqp.valuenet.committed import committed_checkpoint, committed_valuenets
 
 GAIT_FIELDS = ("gait_name", "cycle", "stance_fraction", "dt")  # must match the checkpoint's
 
@@ -21,18 +21,19 @@ class EvalSetupError(ValueError):
 
 
 def resolve_checkpoint(cfg: Config) -> str | None:
-    """``eval.checkpoint``, with ``auto`` meaning the committed ValueNet of ``gait``
-    (``vnqp/assets/valuenet/<gait>``; None when there is none and the source is BoxDDP)."""
+    """``eval.checkpoint``, with ``auto`` meaning the committed ValueNet of ``gait`` for
+    ``ocp.robot`` (:func:`vnqp.valuenet.committed.committed_checkpoint`; None when there is
+    none and the source is BoxDDP)."""
     ck = cfg.eval.checkpoint
     if ck != "auto":
         return ck
-    path = os.path.join(COMMITTED_VALUENETS, cfg.gait.name)
-    if os.path.isdir(path):
-        return path
+    robot = cfg.ocp.robot
+    if cfg.gait.name in committed_valuenets(robot):
+        return committed_checkpoint(cfg.gait.name, robot)
     if cfg.eval.source == "valuenet":
-        raise EvalSetupError(f"eval.checkpoint=auto: no committed ValueNet for gait="
-                             f"{cfg.gait.name} (committed: {committed_valuenets()}); pass a "
-                             "checkpoint directory")
+        raise EvalSetupError(f"eval.checkpoint=auto: no committed {robot} ValueNet for gait="
+                             f"{cfg.gait.name} (committed: {committed_valuenets(robot)}); "
+                             "pass a checkpoint directory")
     return None
 
 

@@ -238,9 +238,9 @@ class Config:
                 raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
         self.data.validate()
         for g in self.reference_gaits:
-            if g not in committed_valuenets():
-                raise ValueError(f"reference_gaits: no committed ValueNet for {g!r} "
-                                 f"(committed: {committed_valuenets()})")
+            if g not in committed_valuenets(self.ocp.robot):
+                raise ValueError(f"reference_gaits: no committed {self.ocp.robot} ValueNet for "
+                                 f"{g!r} (committed: {committed_valuenets(self.ocp.robot)})")
         for name in ("eval_seconds", "eval_exact_seconds", "mjx_seconds"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")

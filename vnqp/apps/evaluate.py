@@ -24,7 +24,7 @@ import numpy as np
 
 from vnqp.apps.checkpoints import EvalSetupError, load_valuenet, resolve_checkpoint
 from vnqp.apps.config import Config, EvalConfig
-from vnqp.robot import FOOT_NAMES, solo12_constants
+from vnqp.robot import FOOT_NAMES, robot_constants
 from vnqp.sim.controller import ControllerConfig, controller_params
 from vnqp.sim.metrics import finalize, tabulate
 from vnqp.sim.rollout import RolloutConfig, rollout
@@ -56,31 +56,33 @@ def controller_config(cfg: Config) -> ControllerConfig:
 
 
 def make_plant(cfg: Config):
-    """The plant of ``cfg.eval.sim``: the centroidal model, or Solo12 in MJX with the
-    scenario's obstacles as floor-like boxes."""
+    """The plant of ``cfg.eval.sim`` for ``cfg.ocp.robot``: the centroidal model, or the
+    robot in MJX with the scenario's obstacles as floor-like boxes."""
+    robot = cfg.ocp.robot
     if cfg.eval.sim == "centroidal":
         from vnqp.sim.plants import CentroidalPlant
 
-        return CentroidalPlant(solo12_constants())
+        return CentroidalPlant(robot_constants(robot))
     from vnqp.sim.mjx_plant import load_mjx_model
 
     try:
-        return load_mjx_model(_obstacle_model(cfg.eval))
+        return load_mjx_model(_obstacle_model(cfg.eval, robot), robot=robot)
     except ValueError as e:
         raise EvalSetupError(f"eval.obstacle_height={cfg.eval.obstacle_height}: the MJX "
                              f"plant cannot use this model ({e})") from e
 
 
-def _obstacle_model(ev: EvalConfig):
-    """The committed Solo12 with the scenario's obstacles as floor-like boxes (None: none)."""
+def _obstacle_model(ev: EvalConfig, robot: str):
+    """``robot``'s committed model with the scenario's obstacles as floor-like boxes (None:
+    none)."""
     boxes = obstacles(ev)
     if not boxes:
         return None
     import mujoco
 
-    from vnqp.robot import MJCF_PATH
+    from vnqp.robot import robot_spec
 
-    spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    spec = mujoco.MjSpec.from_file(str(robot_spec(robot).mjcf))
     floor = spec.geom("floor")
     for i, (x, y, sx, sy, h) in enumerate(boxes):
         spec.worldbody.add_geom(name=f"obstacle{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -99,7 +101,7 @@ def make_source(cfg: Config, params, ctrl):
     ``eval.ddp_iterations`` iterations warm-started from its last solution shifted by the
     value period, and starts from a full solve at the standing state."""
     ev = cfg.eval
-    robot = solo12_constants()
+    robot = robot_constants(cfg.ocp.robot)
     if ev.source == "valuenet":
         return held(valuenet_source(params), ev.value_divisor), None
     from vnqp.gait import plan_footholds
@@ -132,7 +134,7 @@ def evaluate(cfg: Config, params=None) -> EvalResult:
     with jax.enable_x64(cfg.x64):
         plant = make_plant(cfg)
         ctrl = controller_params(controller_config(cfg), cfg.gait_model(), cfg.ocp,
-                                 solo12_constants())
+                                 robot_constants(cfg.ocp.robot))
         sc = scenario_from_config(ev, plant, dtype)
         groups = ("measured", "feet", "tau") + (("qpos",) if ev.render else ())
         rc = RolloutConfig(steps=ev.steps(), log_every=ev.log_every, settle=ev.settle,

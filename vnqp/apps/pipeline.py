@@ -26,7 +26,7 @@ import numpy as np
 from vnqp.apps.config import Config
 from vnqp.ocp import make_problem, solve
 from vnqp.robot import FOOT_NAMES
-from vnqp.valuenet.committed import COMMITTED_VALUENETS
+from vnqp.valuenet.committed import committed_checkpoint
 
 
 def solve_commands(cfg: Config):
@@ -180,7 +180,7 @@ def mjx_eval(cfg: Config, own_checkpoint: str | None) -> dict:
     ``velocity_rmse`` and ``fell`` (one value per command), and the ``vnqp-eval`` outputs
     in ``<out_dir>/mjx_<own|committed>_<gait>``."""
     nets = [] if own_checkpoint is None else [("own", cfg.gait.name, own_checkpoint)]
-    nets += [("committed", g, os.path.join(COMMITTED_VALUENETS, g))
+    nets += [("committed", g, committed_checkpoint(g, cfg.ocp.robot))
              for g in cfg.reference_gaits]
     out = {"own": {}, "committed": {}, "seconds": cfg.mjx_seconds}
     for kind, gait, path in nets:
@@ -222,12 +222,12 @@ def qp_force_metric(cfg: Config, params, dataset, index) -> dict:
     |F_true|.
     """
     from vnqp.qp import ForceQPParams, solve_force_qp
-    from vnqp.robot import solo12_constants
+    from vnqp.robot import robot_constants
     from vnqp.valuenet import predict
 
     if len(index) == 0:
         return {}
-    robot = solo12_constants()
+    robot = robot_constants(cfg.ocp.robot)
     qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia, jnp.float32),
                        dt=cfg.ocp.dt, fz_max=cfg.ocp.fz_max, r=cfg.ocp.r)
     f32 = lambda a: jnp.asarray(np.asarray(a)[index], jnp.float32)  # noqa: E731

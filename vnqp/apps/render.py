@@ -65,12 +65,13 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
     ], axis=-2)
 
 
-def qpos_from_centroidal(x: np.ndarray) -> np.ndarray:
-    """x [T, 12] centroidal states -> qpos [T, 19]: base placed so the whole-body CoM (legs
-    at the standing pose) is at c with orientation α; joints at the standing keyframe."""
-    from vnqp.robot import solo12_constants
+def qpos_from_centroidal(x: np.ndarray, robot: str = "solo12") -> np.ndarray:
+    """x [T, 12] centroidal states -> qpos [T, 19] of ``robot``: base placed so the
+    whole-body CoM (legs at the standing pose) is at c with orientation α; joints at the
+    standing keyframe."""
+    from vnqp.robot import robot_constants
 
-    robot = solo12_constants()
+    robot = robot_constants(robot)
     x = np.asarray(x, np.float64)
     quat = _rpy_to_quat(x[:, 3:6])
     offset = _quat_to_mat(quat) @ np.asarray(robot.com_offset)
@@ -80,13 +81,13 @@ def qpos_from_centroidal(x: np.ndarray) -> np.ndarray:
     return qpos
 
 
-def load_render_model(obstacles=()):
-    """The committed Solo12 MjModel, with boxes ``(x, y, sx, sy, height)`` on the floor."""
+def load_render_model(obstacles=(), robot: str = "solo12"):
+    """``robot``'s committed MjModel, with boxes ``(x, y, sx, sy, height)`` on the floor."""
     import mujoco
 
-    from vnqp.robot import MJCF_PATH
+    from vnqp.robot import robot_spec
 
-    spec = mujoco.MjSpec.from_file(str(MJCF_PATH))
+    spec = mujoco.MjSpec.from_file(str(robot_spec(robot).mjcf))
     for i, (x, y, sx, sy, h) in enumerate(obstacles):
         spec.worldbody.add_geom(name=f"render_obstacle{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                 pos=[x, y, h / 2], size=[sx / 2, sy / 2, h / 2],
@@ -95,13 +96,13 @@ def load_render_model(obstacles=()):
 
 
 def render_frames(qpos: np.ndarray, *, obstacles=(), width: int = 320, height: int = 240,
-                  distance: float = 0.9, azimuth: float = 120.0,
-                  elevation: float = -20.0) -> list[np.ndarray]:
+                  distance: float = 0.9, azimuth: float = 120.0, elevation: float = -20.0,
+                  robot: str = "solo12") -> list[np.ndarray]:
     """RGB frames [height, width, 3] uint8 of qpos [T, nq], camera following the base.
     Needs a working GL backend in this process (``MUJOCO_GL`` set before importing mujoco)."""
     import mujoco
 
-    model = load_render_model(obstacles)
+    model = load_render_model(obstacles, robot)
     data = mujoco.MjData(model)
     cam = mujoco.MjvCamera()
     cam.distance, cam.azimuth, cam.elevation = distance, azimuth, elevation
@@ -125,7 +126,7 @@ def write_gif(frames, path: str, fps: float) -> None:
 
 
 def render_gif(qpos: np.ndarray, path: str, *, dt: float, fps: float = 25, obstacles=(),
-               width: int = 320, height: int = 240) -> str | None:
+               width: int = 320, height: int = 240, robot: str = "solo12") -> str | None:
     """Write a GIF of qpos [T, nq] sampled every ``dt`` s at ``fps`` frames per second, in a
     subprocess with a working GL backend. Returns ``path``, or None (printing why) when no
     backend works."""
@@ -142,7 +143,7 @@ def render_gif(qpos: np.ndarray, path: str, *, dt: float, fps: float = 25, obsta
     with tempfile.TemporaryDirectory(prefix="vnqp_render_") as tmp:
         src = os.path.join(tmp, "qpos.npz")
         np.savez(src, qpos=qpos, obstacles=np.asarray(obstacles, np.float64).reshape(-1, 5),
-                 fps=1.0 / (stride * dt), size=np.asarray([width, height]))
+                 fps=1.0 / (stride * dt), size=np.asarray([width, height]), robot=robot)
         out = subprocess.run([sys.executable, "-m", "vnqp.apps.render", src, path], env=env,
                              capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
@@ -162,9 +163,10 @@ def render_log(log, cfg, path: str, obstacles=()) -> str | None:
         print(f"[render] skipped: eval.render_robot={i} is not among the {log.x.shape[0]} "
               "logged robots (raise eval.plot_robots)")
         return None
-    qpos = log.qpos[i] if log.qpos is not None else qpos_from_centroidal(log.x[i])
+    robot = cfg.ocp.robot
+    qpos = log.qpos[i] if log.qpos is not None else qpos_from_centroidal(log.x[i], robot)
     done = render_gif(qpos, path, dt=ev.log_every / ev.control_hz, fps=ev.render_fps,
-                      obstacles=obstacles)
+                      obstacles=obstacles, robot=robot)
     return None if done is None else os.path.basename(done)
 
 
@@ -173,7 +175,7 @@ def _main(argv) -> None:
     d = np.load(src)
     width, height = (int(v) for v in d["size"])
     frames = render_frames(d["qpos"], obstacles=[tuple(o) for o in d["obstacles"]],
-                           width=width, height=height)
+                           width=width, height=height, robot=str(d["robot"]))
     write_gif(frames, dst, float(d["fps"]))
 
 

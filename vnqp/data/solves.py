@@ -41,7 +41,7 @@ from vnqp.ocp import (
     problem_record,
     solve,
 )
-from vnqp.robot import solo12_constants
+from vnqp.robot import robot_constants
 
 # --- sampling -----------------------------------------------------------------------------
 
@@ -154,7 +154,7 @@ class _Statics:
 def _long_problem(st: _Statics, x0, v_cmd):
     """(plan, problem) of the long problem from x0 [12] under v_cmd [2]."""
     T = st.ocp.knots(st.data.long_cycles, st.gait)
-    shoulders = jnp.asarray(solo12_constants().nominal_feet, x0.dtype)
+    shoulders = jnp.asarray(robot_constants(st.ocp.robot).nominal_feet, x0.dtype)
     plan = plan_footholds(st.gait.gait(), 0.0, x0[0:3], x0[6:9], v_cmd, shoulders, T,
                           st.ocp.dt)
     return plan, problem_from_config(plan, v_cmd, st.ocp, dtype=x0.dtype)

@@ -18,7 +18,7 @@ from vnqp.gait import FootPlan, Gait, plan_footholds
 from vnqp.ocp import ddp as _ddp
 from vnqp.ocp.config import OCPConfig
 from vnqp.ocp.ddp import BoxDDPOptions, BoxDDPSolution, boxddp
-from vnqp.robot import solo12_constants
+from vnqp.robot import robot_constants, solo12_constants
 
 
 class CentroidalOCP(NamedTuple):
@@ -104,15 +104,16 @@ def make_problem(gait: Gait, x0, v_cmd, ocp: OCPConfig, *, horizon: int | None =
     Footholds come from the Raibert pattern generator along the planned CoM
     (:func:`vnqp.gait.plan_footholds`) from gait ``phase`` [cycles], over ``horizon`` knots
     (None: ``ocp.horizon(gait)``) of ``ocp.dt``; then :func:`vnqp.ocp.problem_from_config`.
-    ``robot`` (:class:`vnqp.robot.RobotConstants`; None: Solo12's) gives the mass, inertia
-    and, unless ``shoulders`` [4, 3] is given, the neutral footholds relative to the CoM
-    (``nominal_feet``).
+    ``robot`` (:class:`vnqp.robot.RobotConstants`; None: ``ocp.robot``'s) gives the mass,
+    inertia and, unless ``shoulders`` [4, 3] is given, the neutral footholds relative to the
+    CoM (``nominal_feet``).
     """
     if not isinstance(ocp, OCPConfig):
         raise TypeError(f"make_problem(gait, x0, v_cmd, ocp): ocp must be an OCPConfig, got "
                         f"{type(ocp).__name__} (pass the horizon as horizon=)")
+    robot = robot_constants(ocp.robot) if robot is None else robot
     if shoulders is None:
-        shoulders = (solo12_constants() if robot is None else robot).nominal_feet
+        shoulders = robot.nominal_feet
     horizon = ocp.horizon(gait) if horizon is None else horizon
     x0 = jnp.asarray(x0)
     plan = plan_footholds(gait, phase, x0[0:3], x0[6:9], jnp.asarray(v_cmd, x0.dtype),
@@ -228,11 +229,11 @@ def problem_from_config(plan, v_cmd, ocp: OCPConfig, *, robot=None, dtype=None):
     """The centroidal OCP over foothold ``plan`` (:class:`vnqp.gait.FootPlan`; only its
     ``foot_pos`` [T, 4, 3] and ``contact`` [T, 4] are read) under command ``v_cmd`` [2] with
     every setting of ``ocp`` (:data:`PROBLEM_FIELDS`); ``robot``: mass and inertia
-    (:class:`vnqp.robot.RobotConstants`; None: Solo12's)."""
+    (:class:`vnqp.robot.RobotConstants`; None: ``ocp.robot``'s)."""
     dtype = dtype or plan.foot_pos.dtype
+    robot = robot_constants(ocp.robot) if robot is None else robot
     q = jnp.asarray(ocp.q, dtype)
     return problem_from_plan(
-        plan, v_cmd, mass=None if robot is None else robot.mass,
-        inertia=None if robot is None else robot.inertia, dt=ocp.dt, q=q,
+        plan, v_cmd, mass=robot.mass, inertia=robot.inertia, dt=ocp.dt, q=q,
         q_final=ocp.q_final_factor * q, r=ocp.r, fz_max=ocp.fz_max, f_xy_max=ocp.f_xy_max,
         com_height=ocp.com_height, dtype=dtype)

@@ -16,6 +16,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from vnqp.gait.config import GaitConfig
+from vnqp.robot.constants import DEFAULT_ROBOT, robot_spec
 
 DEFAULT_Q = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
 HESSIANS = ("gauss_newton", "full")
@@ -33,6 +34,9 @@ class OCPConfig:
     """Centroidal OCP settings.
 
     Attributes:
+      robot: the robot whose centroidal model this is (:data:`vnqp.robot.ROBOTS`: its mass,
+        inertia and nominal feet); the ``robot=<name>`` preset sets it with the robot's
+        force bounds and CoM height.
       dt: knot interval [s] (the learned value is the value one knot ahead).
       horizon_cycles: horizon of a receding-horizon solve (the BoxDDP source, the demo
         solves) in gait cycles.
@@ -44,6 +48,7 @@ class OCPConfig:
       hessian: value Hessian of the solves (``gauss_newton`` | ``full``).
     """
 
+    robot: str = DEFAULT_ROBOT
     dt: float = 0.004
     horizon_cycles: float = 2.5
     q: list[float] = field(default_factory=lambda: list(DEFAULT_Q))
@@ -66,6 +71,10 @@ class OCPConfig:
 
     def validate(self) -> "OCPConfig":
         """Raise ValueError naming the first bad field (``ocp.<name>``)."""
+        try:
+            robot_spec(self.robot)
+        except ValueError as e:
+            raise ValueError(f"ocp.robot: {e}") from None
         for name in ("dt", "horizon_cycles", "r", "fz_max", "com_height", "q_final_factor"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ocp.{name} must be > 0, got {getattr(self, name)}")
@@ -80,20 +89,24 @@ class OCPConfig:
         return self
 
 
-# The record's keys: the gait's (``name`` recorded as ``gait_name``), then PROBLEM_FIELDS.
-RECORD_KEYS = ("gait_name", "cycle", "stance_fraction", *PROBLEM_FIELDS)
+# The record's keys: the gait's (``name`` recorded as ``gait_name``), PROBLEM_FIELDS, then
+# ``robot`` (only for a robot other than Solo12: records from before there were robots are
+# Solo12's, and their hashes stay as they were).
+RECORD_KEYS = ("gait_name", "cycle", "stance_fraction", *PROBLEM_FIELDS, "robot")
 
 
 def problem_record(gait: GaitConfig, ocp: OCPConfig) -> dict:
     """The flat dict a dataset's manifest (``config.problem``) and a checkpoint (``problem``)
-    record: ``gait_name, cycle, stance_fraction`` and :data:`PROBLEM_FIELDS` (numbers as
-    floats, ``q`` a list), in the order :data:`RECORD_KEYS`. Its JSON is part of the dataset
+    record: ``gait_name, cycle, stance_fraction``, :data:`PROBLEM_FIELDS` (numbers as
+    floats, ``q`` a list) and ``robot`` unless it is Solo12, in the order :data:`RECORD_KEYS`. Its JSON is part of the dataset
     hash (:func:`vnqp.data.config_hash`)."""
     rec = {"gait_name": str(gait.name), "cycle": float(gait.cycle),
            "stance_fraction": float(gait.stance_fraction)}
     for name in PROBLEM_FIELDS:
         v = getattr(ocp, name)
         rec[name] = [float(x) for x in v] if name == "q" else float(v)
+    if ocp.robot != DEFAULT_ROBOT:
+        rec["robot"] = str(ocp.robot)
     return rec
 
 
@@ -102,7 +115,8 @@ def configs_from_record(record: dict, gait: GaitConfig | None = None,
     """``(GaitConfig, OCPConfig)`` of a :func:`problem_record` dict (the inverse:
     ``problem_record(*configs_from_record(r)) == r``). Keys the record lacks, and the OCP's
     :data:`SOLVE_FIELDS` (never recorded), come from ``gait`` / ``ocp`` (None: the
-    defaults). An unknown key raises ValueError."""
+    defaults), except ``robot``: a record without one is Solo12's. An unknown key raises
+    ValueError."""
     unknown = sorted(set(record) - set(RECORD_KEYS))
     if unknown:
         raise ValueError(f"problem record has unknown keys {unknown} (known: {RECORD_KEYS})")
@@ -112,7 +126,8 @@ def configs_from_record(record: dict, gait: GaitConfig | None = None,
         gait, name=record.get("gait_name", gait.name), cycle=record.get("cycle", gait.cycle),
         stance_fraction=record.get("stance_fraction", gait.stance_fraction))
     o = dataclasses.replace(ocp, **{k: list(record[k]) if k == "q" else record[k]
-                                    for k in PROBLEM_FIELDS if k in record})
+                                    for k in PROBLEM_FIELDS if k in record},
+                            robot=record.get("robot", DEFAULT_ROBOT))
     if "q" not in record:
         o.q = list(ocp.q)  # a copy: the result never shares its list with ``ocp``
     return g, o

@@ -1,14 +1,20 @@
-"""Solo12: the MJX model (MJCF built from example-robot-data's URDF) and its constants."""
+"""The robots (Solo12, the default, and Unitree Go2): their MJX models (MJCF built from
+example-robot-data's URDFs by :mod:`vnqp.robot.build`) and the constants derived from them."""
 
 from vnqp.robot.constants import (
+    DEFAULT_ROBOT,
+    FOOT_GEOMS,
     FOOT_NAMES,
     FOOT_SITES,
     JOINT_NAMES,
     MJCF_PATH,
-    TORQUE_LIMIT,
+    ROBOTS,
     RobotConstants,
+    RobotSpec,
     composite_inertia,
     load_model,
+    robot_constants,
+    robot_spec,
     solo12_constants,
 )
 
@@ -21,14 +27,19 @@ def build_mjcf(*args, **kwargs) -> str:
 
 
 __all__ = [
+    "DEFAULT_ROBOT",
+    "FOOT_GEOMS",
     "FOOT_NAMES",
     "FOOT_SITES",
     "JOINT_NAMES",
     "MJCF_PATH",
-    "TORQUE_LIMIT",
+    "ROBOTS",
     "RobotConstants",
+    "RobotSpec",
     "build_mjcf",
     "composite_inertia",
     "load_model",
+    "robot_constants",
+    "robot_spec",
     "solo12_constants",
 ]

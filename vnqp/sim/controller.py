@@ -45,7 +45,7 @@ class ControllerParams:
       kp_swing, kd_swing: swing-foot impedance [N/m], [N s/m] (world frame).
       kp_stance, kd_stance: impedance of a stance foot to its touchdown position.
       apex_height: swing apex above max(liftoff z, touchdown z) [m].
-      torque_limit: joint torque bound [N m]; torques are clipped to it.
+      torque_limit: [12] joint torque bounds [N m] (joint order); torques are clipped to them.
       bias_compensation: add the leg joints' bias forces (gravity + Coriolis) to the law, so
         that a static stance foot's ground force is the commanded one (static).
       rolling_anchor: a stance foot's target moves with the foot sphere's rolling, so the
@@ -68,13 +68,16 @@ class ControllerParams:
     kp_stance: float = 50.0
     kd_stance: float = 6.0
     apex_height: float = 0.05
-    torque_limit: float = 2.7
+    torque_limit: jax.Array = None
     bias_compensation: bool = struct.field(pytree_node=False, default=True)
     rolling_anchor: bool = struct.field(pytree_node=False, default=True)
     command_accel: float = struct.field(pytree_node=False, default=0.0)
     control_dt: float = struct.field(pytree_node=False, default=0.002)
     latency_buffer: int = struct.field(pytree_node=False, default=0)
     knot_dt: float = struct.field(pytree_node=False, default=OCPConfig().dt)
+
+
+GAIN_FIELDS = ("kp_swing", "kd_swing", "kp_stance", "kd_stance", "apex_height")
 
 
 @dataclass
@@ -89,7 +92,8 @@ class ControllerConfig:
         [m/s²] (0: steps). constrained: the QP's friction / unilateral / fz bounds.
       qp_solver: force-QP solver (:data:`vnqp.qp.SOLVERS`; None: the QP's default).
       mu: friction coefficient of the QP. psd_floor: eigenvalue floor of the PSD projection.
-      kp_swing … apex_height, bias_compensation, rolling_anchor: :class:`ControllerParams`.
+      kp_swing … apex_height, bias_compensation, rolling_anchor: :class:`ControllerParams`;
+        the gains and apex None: the robot's (:attr:`vnqp.robot.RobotSpec.gains`).
       latency_buffer: delay-line length in control steps (the largest latency a scenario
         may ask for without recompiling).
     """
@@ -101,14 +105,22 @@ class ControllerConfig:
     qp_solver: str | None = None
     mu: float = 0.6
     psd_floor: float = 1e-6
-    kp_swing: float = 400.0
-    kd_swing: float = 8.0
-    kp_stance: float = 50.0
-    kd_stance: float = 6.0
-    apex_height: float = 0.05
+    kp_swing: float | None = None
+    kd_swing: float | None = None
+    kp_stance: float | None = None
+    kd_stance: float | None = None
+    apex_height: float | None = None
     bias_compensation: bool = True
     rolling_anchor: bool = True
     latency_buffer: int = 0
+
+    def gains(self, robot: str) -> dict:
+        """``kp_swing, kd_swing, kp_stance, kd_stance, apex_height``: these settings where
+        given, else ``robot``'s defaults (:attr:`vnqp.robot.RobotSpec.gains`)."""
+        from vnqp.robot import robot_spec
+
+        own = robot_spec(robot).gains
+        return {k: own[k] if getattr(self, k) is None else getattr(self, k) for k in GAIN_FIELDS}
 
     @property
     def control_dt(self) -> float:
@@ -118,7 +130,8 @@ class ControllerConfig:
 def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> ControllerParams:
     """Runtime parameters from the controller's settings, the gait, the OCP settings
     (:class:`vnqp.ocp.OCPConfig`: the knot interval, force bound and weight the value was
-    learned with) and the robot constants (:class:`vnqp.robot.RobotConstants`)."""
+    learned with) and the robot constants (:class:`vnqp.robot.RobotConstants`; its gains
+    where ``cfg`` leaves them None)."""
     import numpy as np
 
     qp_kw = {} if cfg.qp_solver is None else {"solver": cfg.qp_solver}
@@ -128,9 +141,9 @@ def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> Controll
     gait = gait._replace(offsets=tuple(float(o) for o in np.asarray(gait.offsets)))
     return ControllerParams(
         gait=gait, qp=qp, shoulders=jnp.asarray(np.asarray(robot.nominal_feet)),
-        foot_radius=float(robot.foot_radius), kp_swing=cfg.kp_swing, kd_swing=cfg.kd_swing,
-        kp_stance=cfg.kp_stance, kd_stance=cfg.kd_stance, apex_height=cfg.apex_height,
-        torque_limit=float(robot.torque_limit), bias_compensation=cfg.bias_compensation,
+        foot_radius=float(robot.foot_radius), **cfg.gains(robot.name),
+        torque_limit=jnp.asarray(np.asarray(robot.torque_limit)),
+        bias_compensation=cfg.bias_compensation,
         rolling_anchor=cfg.rolling_anchor, command_accel=cfg.command_accel,
         control_dt=cfg.control_dt, latency_buffer=cfg.latency_buffer, knot_dt=ocp.dt)
 

@@ -1,5 +1,5 @@
-"""Solo12 in MuJoCo MJX as a plant (:mod:`vnqp.sim.plants`): state estimate from
-``mjx.Data``, joint torques through the actuators, pushes through ``xfrc_applied``.
+"""A robot (:mod:`vnqp.robot`) in MuJoCo MJX as a plant (:mod:`vnqp.sim.plants`): state
+estimate from ``mjx.Data``, joint torques through the actuators, pushes through ``xfrc_applied``.
 
 The estimate (:func:`estimate`) is exact (the paper's motion capture): whole-body CoM, base
 roll/pitch/yaw, CoM velocity, world-frame base angular velocity, foot centres (sites) and
@@ -17,7 +17,7 @@ from flax import struct
 from mujoco import mjx
 from mujoco.mjx._src.support import contact_force
 
-from vnqp.robot import FOOT_NAMES, FOOT_SITES, load_model
+from vnqp.robot import DEFAULT_ROBOT, FOOT_GEOMS, FOOT_NAMES, FOOT_SITES, load_model
 from vnqp.sim.controller import Estimate, Output
 
 
@@ -89,18 +89,20 @@ class MJXPlant:
         return n
 
 
-def load_mjx_model(mj: mujoco.MjModel | None = None, *, iterations: int | None = None,
-                   ls_iterations: int | None = None, foot_radius: float | None = None
-                   ) -> MJXPlant:
-    """Solo12 on MJX: the committed model (or ``mj``, a model with vnqp's names: the
-    ``<leg>_foot`` geoms, ``<leg>_FOOT`` sites, ``base_link`` and a ``floor``), with its
-    solver options unless overridden. ``foot_radius``: None takes the robot constants'.
+def load_mjx_model(mj: mujoco.MjModel | None = None, *, robot: str = DEFAULT_ROBOT,
+                   iterations: int | None = None, ls_iterations: int | None = None,
+                   foot_radius: float | None = None) -> MJXPlant:
+    """``robot`` on MJX: its committed model (or ``mj``, a model of it with vnqp's names:
+    the ``<leg>_foot`` geoms, ``<leg>_FOOT`` sites, the robot's base body and a ``floor``),
+    with its solver options unless overridden. ``foot_radius``: None takes the robot
+    constants'.
 
     Floating point follows JAX's default (float32; float64 under ``jax_enable_x64``).
     """
-    from vnqp.robot import solo12_constants
+    from vnqp.robot import robot_constants, robot_spec
 
-    mj = load_model() if mj is None else copy.copy(mj)  # the caller's options stay as they are
+    base = robot_spec(robot).base_body
+    mj = load_model(robot) if mj is None else copy.copy(mj)  # the caller's options stay
     if iterations is not None:
         mj.opt.iterations = iterations
     if ls_iterations is not None:
@@ -111,8 +113,8 @@ def load_mjx_model(mj: mujoco.MjModel | None = None, *, iterations: int | None =
         mjx.make_data(mx)))
     contacts = []
     terrain = {int(g) for g in range(mj.ngeom) if mj.geom_bodyid[g] == 0}  # static geoms
-    for leg in FOOT_NAMES:
-        gid = mj.geom(f"{leg}_foot").id
+    for leg, name in zip(FOOT_NAMES, FOOT_GEOMS, strict=True):
+        gid = mj.geom(name).id
         rows = np.nonzero((geom == gid).any(axis=1))[0]
         pairs = []
         for r in rows:
@@ -126,10 +128,10 @@ def load_mjx_model(mj: mujoco.MjModel | None = None, *, iterations: int | None =
         contacts.append(tuple(pairs))
     sites = tuple(mj.site(s).id for s in FOOT_SITES)
     return MJXPlant(
-        mx=mx, mj=mj, base_body=mj.body("base_link").id,
+        mx=mx, mj=mj, base_body=mj.body(base).id,
         foot_bodies=tuple(int(mj.site_bodyid[s]) for s in sites), foot_sites=sites,
         foot_contacts=tuple(contacts),
-        foot_radius=solo12_constants().foot_radius if foot_radius is None else foot_radius)
+        foot_radius=robot_constants(robot).foot_radius if foot_radius is None else foot_radius)
 
 
 def refresh(plant: MJXPlant, d: mjx.Data) -> mjx.Data:

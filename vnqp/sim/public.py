@@ -1,7 +1,8 @@
 """The public ValueNetQP controller for any plant: a MuJoCo model's ``qpos, qvel`` in, its
 ``ctrl`` out::
 
-    ctrl = Controller.load("trot")                        # or plant=mj_model, checkpoint=DIR
+    ctrl = Controller.load("trot")                        # or plant=mj_model, checkpoint=DIR,
+                                                          # robot="go2"
     state = ctrl.init(qpos, qvel, v_cmd)
     state, u, info = ctrl.step(state, qpos, qvel, v_cmd)  # every ctrl.dt; d.ctrl[:] = u
 
@@ -9,18 +10,18 @@ One control step (one jitted call, :meth:`Controller.step_fn`)::
 
     plant qpos [nq], qvel [nv]
       → vnqp layout (:class:`PlantLayout`): q [19] = (base position, base quaternion wxyz,
-        12 joint angles in JOINT_NAMES order), v [18] = (base linear velocity, world;
+        12 joint angles in the robot's joint_names order), v [18] = (base linear velocity, world;
         base angular velocity, base frame: MuJoCo's free joint; 12 joint rates)
-      → vnqp's own Solo12 MJX model at (q, v): kinematics, CoM positions and velocities,
+      → vnqp's own MJX model of the robot at (q, v): kinematics, CoM positions and velocities,
         bias forces ``qfrc_bias = RNE(q, v, q̈ = 0)`` (gravity + Coriolis, computed here at
         this state: the plant's own data is not used)
       → :func:`vnqp.sim.mjx_plant.estimate` → :func:`vnqp.sim.controller.step`
       → τ [12] → u [nu] = τ[joint of actuator a] / (gear_a · gain_a).
 
-The plant must be Solo12 (the controller's model supplies kinematics and inertia, the robot
-constants the foot radius): its base body frame the one of vnqp's ``base_link``, its leg
-joints vnqp's axes and zeros. Only names and orders may differ; they are matched by name
-(:func:`plant_layout`).
+The plant must be the controller's robot (:data:`vnqp.robot.ROBOTS`; vnqp's model of it
+supplies kinematics and inertia, the robot constants the foot radius): its base body frame
+the one of vnqp's model, its leg joints vnqp's axes and zeros. Only names and orders may
+differ; they are matched by the robot's joint names (:func:`plant_layout`).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from vnqp.robot import JOINT_NAMES, load_model, solo12_constants
+from vnqp.robot import DEFAULT_ROBOT, load_model, robot_constants, robot_spec
 from vnqp.sim import controller as ctl
 from vnqp.sim.controller import ControllerConfig, ControllerParams, ControllerState
 from vnqp.sim.sources import ValueSource
@@ -46,9 +47,9 @@ class PlantLayout(NamedTuple):
 
     Attributes:
       qpos_index: [19] plant qpos addresses of (base pos [3], quat wxyz [4], 12 joints in
-        :data:`vnqp.robot.JOINT_NAMES` order).
+        the robot's joint order, :attr:`vnqp.robot.RobotSpec.joint_names`).
       qvel_index: [18] plant qvel addresses of (base lin. vel. [3], ang. vel. [3], 12 joints).
-      act_joint: [nu] for each plant actuator, the index in JOINT_NAMES of the joint it
+      act_joint: [nu] for each plant actuator, the index in joint order of the joint it
         drives (0 for an actuator on no leg joint; its scale is 0).
       act_scale: [nu] ctrl per N m of joint torque, 1 / (gear · gain) (0: not a leg actuator).
       qpos0: [nq] the plant's reference qpos (``model.qpos0``), the base of
@@ -120,11 +121,13 @@ def _torque_scale(model: mujoco.MjModel, a: int, joint: str) -> float:
     return 1.0 / (gear * k)
 
 
-def plant_layout(model: mujoco.MjModel | None = None) -> PlantLayout:
-    """The name map between a plant (a ``mujoco.MjModel``; None: vnqp's committed Solo12)
-    and vnqp's layout.
+def plant_layout(model: mujoco.MjModel | None = None, robot: str = DEFAULT_ROBOT
+                 ) -> PlantLayout:
+    """The name map between a plant (a ``mujoco.MjModel``; None: vnqp's committed model of
+    ``robot``) and vnqp's layout.
 
-    Rules: every name in :data:`vnqp.robot.JOINT_NAMES` must be a hinge joint of the plant
+    Rules: every name in ``robot``'s joint names (:attr:`vnqp.robot.RobotSpec.joint_names`)
+    must be a hinge joint of the plant
     (its qpos / qvel addresses from ``jnt_qposadr`` / ``jnt_dofadr``); the base is the
     plant's free joint (found by type; with several, the one carrying the legs); each leg
     joint is driven by exactly one actuator, found through ``actuator_trnid`` (joint
@@ -132,11 +135,12 @@ def plant_layout(model: mujoco.MjModel | None = None) -> PlantLayout:
     with fixed gain, no dynamics, no or zero bias), so ``ctrl = τ / (gear · gainprm[0])``.
     Actuators on other joints get ctrl 0. Anything else raises ValueError naming it.
     """
-    model = load_model() if model is None else model
+    model = load_model(robot) if model is None else model
+    names = robot_spec(robot).joint_names
     J = mujoco.mjtObj.mjOBJ_JOINT
     joints = {_name(model, J, j): j for j in range(model.njnt)}
     ids = []
-    for n in JOINT_NAMES:
+    for n in names:
         if n not in joints:
             raise ValueError(f"plant has no joint named {n!r}; joints: {list(joints)}")
         j = joints[n]
@@ -161,14 +165,14 @@ def plant_layout(model: mujoco.MjModel | None = None) -> PlantLayout:
             continue
         driven[i].append(a)
         act_joint[a] = i
-        act_scale[a] = _torque_scale(model, a, JOINT_NAMES[i])
+        act_scale[a] = _torque_scale(model, a, names[i])
     A = mujoco.mjtObj.mjOBJ_ACTUATOR
     for i, acts in driven.items():
         if not acts:
-            raise ValueError(f"no actuator drives joint {JOINT_NAMES[i]!r}; actuators: "
+            raise ValueError(f"no actuator drives joint {names[i]!r}; actuators: "
                              f"{[_name(model, A, a) for a in range(model.nu)]}")
         if len(acts) > 1:
-            raise ValueError(f"joint {JOINT_NAMES[i]!r} is driven by {len(acts)} actuators "
+            raise ValueError(f"joint {names[i]!r} is driven by {len(acts)} actuators "
                              f"{[_name(model, A, a) for a in acts]}; expected one")
     return PlantLayout(qpos_index, qvel_index, act_joint, act_scale,
                        np.array(model.qpos0, np.float64), int(model.nq), int(model.nv),
@@ -198,10 +202,10 @@ class Info(NamedTuple):
     x [12] the estimate [c, rpy ZYX, ċ, ω world]; contact [4] bool planned stance flags
     (FL, FR, HL, HR); forces [4, 3] the QP's ground-reaction forces (world, ground on
     foot) [N]; qp_status [] int32 (:class:`vnqp.qp.QPStatus` bits; 0: solved); tau [12]
-    joint torques in JOINT_NAMES order [N m] (after the ±torque-limit clip); saturated [12]
+    joint torques in the robot's joint order [N m] (after the ±torque-limit clip); saturated [12]
     bool (clipped); foot_pos [4, 3] foot centres, foot_des [4, 3] their impedance targets
     (world) [m]; leg_bias [12] the leg joints' bias forces used (gravity + Coriolis at the
-    given state, JOINT_NAMES order) [N m]; v_follow [2] the command followed (ramped).
+    given state, joint order) [N m]; v_follow [2] the command followed (ramped).
     """
 
     x: jax.Array
@@ -218,7 +222,7 @@ class Info(NamedTuple):
 
 def problem_settings(problem: dict):
     """(gait, OCP settings) recorded in a checkpoint's ``problem`` dict
-    (:func:`vnqp.ocp.configs_from_record`)."""
+    (:func:`vnqp.ocp.configs_from_record`; ``ocp.robot`` is the net's robot)."""
     from vnqp.ocp.config import configs_from_record
 
     gait, ocp = configs_from_record(problem)
@@ -246,24 +250,27 @@ class Controller:
         ``jax.vmap(step_fn)`` the counter is batched and a held source's branch becomes a
         select: the same numbers, both branches computed).
       problem: the checkpoint's recorded gait / OCP settings (None if built by hand).
+      robot: the robot's name (:data:`vnqp.robot.ROBOTS`).
     """
 
     def __init__(self, params: ControllerParams, source: ValueSource,
-                 plant: mujoco.MjModel | None = None, *, problem: dict | None = None):
+                 plant: mujoco.MjModel | None = None, *, problem: dict | None = None,
+                 robot: str = DEFAULT_ROBOT):
         from vnqp.sim.mjx_plant import load_mjx_model
 
         self.params = params
         self.source = source
         self.problem = problem
-        self.layout = plant_layout(plant)
-        self.model = load_mjx_model()  # vnqp's own Solo12: kinematics, inertia, bias forces
+        self.robot = robot
+        self.layout = plant_layout(plant, robot)
+        self.model = load_mjx_model(robot=robot)  # kinematics, inertia, bias forces
         self.dtype = self.model.mx.body_mass.dtype
         lay = self.layout
         self._qpos_index = jnp.asarray(lay.qpos_index)
         self._qvel_index = jnp.asarray(lay.qvel_index)
         self._act_joint = jnp.asarray(lay.act_joint)
         self._act_scale = jnp.asarray(lay.act_scale, self.dtype)
-        self.standing_qpos = lay.to_plant_qpos(solo12_constants().qpos_standing)
+        self.standing_qpos = lay.to_plant_qpos(robot_constants(robot).qpos_standing)
         self.standing_qpos.flags.writeable = False
         self.init_jit = jax.jit(self.init_fn)
         self.step_jit = jax.jit(self.step_fn)
@@ -276,18 +283,21 @@ class Controller:
     @classmethod
     def load(cls, gait: str, *, checkpoint: str | Path | None = None,
              plant: mujoco.MjModel | None = None,
-             config: ControllerConfig | None = None) -> Controller:
-        """The controller of ``gait`` with a ValueNet checkpoint (None: the committed one,
-        ``vnqp/assets/valuenet/<gait>``). The gait and OCP settings come from the
-        checkpoint's recorded ``problem`` (it must record one, for this gait), the
-        controller's from ``config`` (None: ``ControllerConfig()``), the robot from
-        :func:`vnqp.robot.solo12_constants`. ``plant``: the ``mujoco.MjModel`` whose qpos /
-        qvel / ctrl the controller reads and writes (None: vnqp's committed Solo12)."""
+             config: ControllerConfig | None = None,
+             robot: str | None = None) -> Controller:
+        """The controller of ``gait`` with a ValueNet checkpoint (None: ``robot``'s committed
+        one, :func:`vnqp.valuenet.committed.committed_checkpoint`). The gait, OCP settings
+        and robot come from the checkpoint's recorded ``problem`` (it must record one, for
+        this gait; ``robot``, if given, must be the checkpoint's), the controller's from
+        ``config`` (None: ``ControllerConfig()``; its gains None: the robot's).
+        ``plant``: the ``mujoco.MjModel`` whose qpos / qvel / ctrl the controller reads and
+        writes (None: vnqp's committed model of the robot)."""
         from vnqp.sim.sources import held, valuenet_source
         from vnqp.valuenet import load_checkpoint
         from vnqp.valuenet.committed import committed_checkpoint
 
-        path = Path(committed_checkpoint(gait) if checkpoint is None else checkpoint)
+        path = Path(committed_checkpoint(gait, robot or DEFAULT_ROBOT) if checkpoint is None
+                    else checkpoint)
         ckpt = load_checkpoint(str(path))
         if not ckpt.problem:
             raise ValueError(f"checkpoint {path} records no problem (gait / OCP settings); "
@@ -297,9 +307,11 @@ class Controller:
                              f"ValueNet, not {gait!r}")
         cfg = ControllerConfig() if config is None else config
         g, ocp = problem_settings(ckpt.problem)
-        params = ctl.controller_params(cfg, g, ocp, solo12_constants())
+        if robot is not None and robot != ocp.robot:
+            raise ValueError(f"checkpoint {path} is a {ocp.robot!r} ValueNet, not {robot!r}")
+        params = ctl.controller_params(cfg, g, ocp, robot_constants(ocp.robot))
         source = held(valuenet_source(ckpt.params), cfg.value_divisor)
-        return cls(params, source, plant, problem=dict(ckpt.problem))
+        return cls(params, source, plant, problem=dict(ckpt.problem), robot=ocp.robot)
 
     @property
     def dt(self) -> float:
@@ -334,7 +346,7 @@ class Controller:
     def estimate_fn(self, qpos, qvel) -> ctl.Estimate:
         """The controller's :class:`vnqp.sim.controller.Estimate` at the plant's state
         (qpos [nq], qvel [nv]), from vnqp's MJX model; ``leg_bias`` = ``qfrc_bias`` of the
-        leg joints (JOINT_NAMES order) at this state."""
+        leg joints (joint order) at this state."""
         from mujoco import mjx
 
         from vnqp.sim.mjx_plant import estimate, refresh
@@ -346,7 +358,7 @@ class Controller:
         return estimate(self.model, d)
 
     def to_ctrl(self, tau):
-        """The plant's ctrl [nu] of joint torques ``tau`` [12] (JOINT_NAMES order)."""
+        """The plant's ctrl [nu] of joint torques ``tau`` [12] (joint order)."""
         return tau[self._act_joint] * self._act_scale
 
     def init_fn(self, qpos, qvel, v_cmd, key=None) -> State:
