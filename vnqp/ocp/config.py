@@ -98,8 +98,8 @@ RECORD_KEYS = ("gait_name", "cycle", "stance_fraction", *PROBLEM_FIELDS, "robot"
 def problem_record(gait: GaitConfig, ocp: OCPConfig) -> dict:
     """The flat dict a dataset's manifest (``config.problem``) and a checkpoint (``problem``)
     record: ``gait_name, cycle, stance_fraction``, :data:`PROBLEM_FIELDS` (numbers as
-    floats, ``q`` a list) and ``robot`` unless it is Solo12, in the order :data:`RECORD_KEYS`. Its JSON is part of the dataset
-    hash (:func:`vnqp.data.config_hash`)."""
+    floats, ``q`` a list) and ``robot`` unless it is Solo12, in the order
+    :data:`RECORD_KEYS`. Its JSON is part of the dataset hash (:func:`vnqp.data.config_hash`)."""
     rec = {"gait_name": str(gait.name), "cycle": float(gait.cycle),
            "stance_fraction": float(gait.stance_fraction)}
     for name in PROBLEM_FIELDS:

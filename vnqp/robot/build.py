@@ -115,7 +115,7 @@ def _go2_collision(spec: mujoco.MjSpec, r: Recipe) -> None:
     calf (radii from the leg meshes' widths)."""
     _robot_geom(spec.body("base"), name="base", type=mujoco.mjtGeom.mjGEOM_BOX,
                 size=[0.1881, 0.04675, 0.057], rgba=GREY)
-    for leg, prefix in zip(FOOT_NAMES, r.legs):
+    for leg, prefix in zip(FOOT_NAMES, r.legs, strict=True):
         _robot_geom(spec.body(f"{prefix}_thigh"), name=f"{leg}_upper",
                     type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.02, 0, 0],
                     fromto=[0, 0, 0, 0, 0, -r.segment], rgba=GREY)
@@ -144,7 +144,7 @@ RECIPES = {
 
 
 def _add_feet(spec: mujoco.MjSpec, r: Recipe) -> None:
-    for leg, prefix in zip(FOOT_NAMES, r.legs):
+    for leg, prefix in zip(FOOT_NAMES, r.legs, strict=True):
         foot = spec.body(r.links[2].format(leg=prefix))
         _robot_geom(foot, name=f"{leg}_foot", type=mujoco.mjtGeom.mjGEOM_SPHERE,
                     size=[r.foot_radius, 0, 0], rgba=DARK)
