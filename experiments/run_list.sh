@@ -35,7 +35,7 @@ echo "--- finished runs" >> "$out/summary.txt"
 cat runs/done.txt >> "$out/summary.txt" 2>/dev/null
 for f in runs/*.log; do
   echo "--- $f" >> "$out/summary.txt"
-  grep -E "MJX Solo12|dataset:|valuenet:|Error|error" "$f" | tail -n 12 >> "$out/summary.txt"
+  grep -E "MJX |dataset:|valuenet:|Error|error" "$f" | tail -n 12 >> "$out/summary.txt"
 done
 # Small files only: metrics, logs, plots, the newest checkpoint of each run.
 find runs -path runs/jax_cache -prune -o \( -name '*.json' -o -name '*.log' -o -name '*.png' \

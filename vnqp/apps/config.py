@@ -62,7 +62,7 @@ class EvalConfig:
     <gait>``, :func:`vnqp.apps.evaluate.resolve_checkpoint`); ``checkpoint_step``: its epoch
     (None: latest). ``source``: the value fed to the force QP, the ValueNet or
     receding-horizon BoxDDP (``ddp_iterations`` per solve). ``sim``: ``centroidal`` model
-    or Solo12 on ``mjx``. ``num_robots``: robots in
+    or the robot (``ocp.robot``) on ``mjx``. ``num_robots``: robots in
     the batch (0: one per command); robot i follows ``commands[i % len]`` unless
     ``command_schedule`` (rows ``[t, vx, vy]``: from time t on; the first t is 0) is given,
     which all robots then follow. ``control_hz``: QP rate; the value source runs every
@@ -215,9 +215,9 @@ class Config:
     # Closed loop on the centroidal model after training, one robot per command:
     eval_seconds: float = 2.0  # ValueNet-fed QP at 500 Hz; 0: skip
     eval_exact_seconds: float = 1.0  # BoxDDP-fed QP (the reference) at 250 Hz; 0: skip
-    # Closed loop on Solo12 in MJX, one robot per command, at 500 Hz: this run's ValueNet
-    # and, as the reference, the committed paper-scale ValueNets of reference_gaits
-    # (vnqp/assets/valuenet/<gait>; []: none); 0: skip.
+    # Closed loop of the robot (ocp.robot) in MJX, one robot per command, at 500 Hz: this
+    # run's ValueNet and, as the reference, the robot's committed ValueNets of
+    # reference_gaits (Solo12's: vnqp/assets/valuenet/<gait>; []: none); 0: skip.
     mjx_seconds: float = 10.0
     reference_gaits: list[str] = field(default_factory=lambda: ["trot", "bound"])
     seed: int = 0

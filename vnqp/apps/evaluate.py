@@ -2,7 +2,8 @@
 
 :func:`evaluate` turns a :class:`vnqp.apps.config.Config` into the numeric stages' objects
 and runs them: the plant (``eval.sim``: the centroidal model, :class:`vnqp.sim.plants.
-CentroidalPlant`, or Solo12 in MJX with the scenario's obstacles, :mod:`vnqp.sim.mjx_plant`),
+CentroidalPlant`, or the robot, ``ocp.robot``, in MJX with the scenario's obstacles,
+:mod:`vnqp.sim.mjx_plant`),
 the controller (:func:`controller_config` → :func:`vnqp.sim.controller.controller_params`),
 the value source (``eval.source``: the ValueNet, or receding-horizon BoxDDP with the OCP
 settings whole; held for ``eval.value_divisor`` steps), the scenario's runtime arrays

@@ -8,8 +8,9 @@
    predicted (g, Vvv) against the forces with the true ones;
 5. the closed loop on the centroidal model, one robot per command: the QP fed by the
    ValueNet (500 Hz) and, as the reference, by receding-horizon BoxDDP (250 Hz);
-6. the closed loop on Solo12 in MJX, one robot per command: this run's ValueNet and, as
-   the reference, the committed paper-scale nets (``metrics["closed_loop_mjx"]``).
+6. the closed loop on the robot (Solo12 by default) in MJX, one robot per command: this
+   run's ValueNet and, as the reference, the committed paper-scale nets
+   (``metrics["closed_loop_mjx"]``).
 
 :func:`run` writes ``metrics.json`` into ``cfg.out_dir`` and returns the metrics.
 """
@@ -171,11 +172,12 @@ def closed_loop_eval(cfg: Config, params) -> dict:
 
 
 def mjx_eval(cfg: Config, own_checkpoint: str | None) -> dict:
-    """The closed loop on Solo12 in MJX, one robot per command of ``cfg.commands``,
-    ``cfg.mjx_seconds`` at 500 Hz (:func:`vnqp.apps.evaluate.run`): ``own``, this run's
-    ValueNet (``own_checkpoint``, its latest epoch; None: not evaluated) on the run's gait,
-    and ``committed``, the committed ValueNets of ``cfg.reference_gaits``
-    (``vnqp/assets/valuenet/<gait>``, trained at paper scale on a GPU), each with the gait
+    """The closed loop of ``ocp.robot`` (Solo12 by default) in MJX, one robot per command of
+    ``cfg.commands``, ``cfg.mjx_seconds`` at 500 Hz (:func:`vnqp.apps.evaluate.run`):
+    ``own``, this run's ValueNet (``own_checkpoint``, its latest epoch; None: not
+    evaluated) on the run's gait,
+    and ``committed``, the robot's committed ValueNets of ``cfg.reference_gaits``
+    (:func:`vnqp.valuenet.committed.committed_checkpoint`), each with the gait
     and OCP settings its checkpoint records. Per net: ``falls`` (a count), ``commands``,
     ``velocity_rmse`` and ``fell`` (one value per command), and the ``vnqp-eval`` outputs
     in ``<out_dir>/mjx_<own|committed>_<gait>``."""
@@ -203,7 +205,8 @@ def mjx_table(cfg: Config, checkpoint: str, out_dir: str) -> dict:
                              settle=min(cfg.eval.settle, cfg.mjx_seconds / 2))
     m = evaluate.run(dataclasses.replace(cfg, gait=gait, ocp=ocp, eval=ev, out_dir=out_dir))
     rows = m["robots"]
-    return {"checkpoint": checkpoint, "epoch": (m["checkpoint"] or {}).get("epoch"),
+    return {"checkpoint": checkpoint, "robot": ocp.robot,
+            "epoch": (m["checkpoint"] or {}).get("epoch"),
             "out_dir": out_dir, "falls": int(m["aggregate"]["falls"]),
             "commands": [r["v_cmd"] for r in rows],
             "velocity_rmse": [r["velocity_rmse"] for r in rows],
@@ -323,8 +326,9 @@ def summary_mjx(kind: str, gait: str, r: dict, seconds: float) -> str:
               + ", ".join(f"({c[0]:+.2f}, {c[1]:+.2f})"
                           for c, f in zip(r["commands"], r["fell"], strict=True) if f) + ")")
     rmse = ", ".join(_num(v, ".3f") for v in r["velocity_rmse"])
-    return (f"MJX Solo12, {who} {gait} ValueNet, {seconds:g} s per command: {walked}; "
-            f"velocity RMSE per command [{rmse}] m/s")
+    robot = r.get("robot", "solo12").capitalize()
+    return (f"MJX {robot}, {who} {gait} ValueNet, {seconds:g} s per "
+            f"command: {walked}; velocity RMSE per command [{rmse}] m/s")
 
 
 def summary_ocp(metrics: dict) -> str:

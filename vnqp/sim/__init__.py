@@ -1,6 +1,6 @@
 """The closed loop (DESIGN §7): one controller (:mod:`vnqp.sim.controller`), value sources
 (:mod:`vnqp.sim.sources`), plants behind one interface (:mod:`vnqp.sim.plants`: the
-centroidal model; :mod:`vnqp.sim.mjx_plant`: Solo12 in MJX), one scenario
+centroidal model; :mod:`vnqp.sim.mjx_plant`: a robot in MJX), one scenario
 (:mod:`vnqp.sim.scenario`), one rollout (:mod:`vnqp.sim.rollout`), one metrics module
 (:mod:`vnqp.sim.metrics`) and the differentiable objective (:mod:`vnqp.sim.tuning`).
 Import the MJX plant directly, so that ``import vnqp.sim`` does not load MJX."""

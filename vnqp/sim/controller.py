@@ -11,8 +11,8 @@ Every control step (``control_dt``) of one robot, from a plant's :class:`Estimat
 
 A plant that applies forces directly (the centroidal model) gives an estimate without leg
 kinematics (``leg_jac`` None); the impedance law is then skipped and its outputs are zero.
-A whole-body plant (Solo12 in MJX, MuJoCo C, a robot) applies ``Output.tau`` (joint order
-FL, FR, HL, HR × HAA, HFE, KFE; :data:`vnqp.robot.JOINT_NAMES`).
+A whole-body plant (a robot in MJX, MuJoCo C, the real one) applies ``Output.tau`` (joint
+order FL, FR, HL, HR × abduction, hip, knee; :attr:`vnqp.robot.RobotSpec.joint_names`).
 
 The foot contact point used by the centroidal model (QP, φ) is the foot centre minus the
 sphere radius in z, so that a standing foot sits at z = 0 as in the dataset's plans.

@@ -12,7 +12,7 @@ A plant is an object with these pure functions over its own state pytree (one ro
 
 and ``standing(n, dtype) -> start`` (n robots at rest, standing), ``timestep`` [s] and
 ``mass`` [kg]. :class:`CentroidalPlant` is the centroidal model (forces applied directly at
-the planned footholds); :class:`vnqp.sim.mjx_plant.MJXPlant` is Solo12 in MuJoCo MJX
+the planned footholds); :class:`vnqp.sim.mjx_plant.MJXPlant` is a robot in MuJoCo MJX
 (torques through the legs, soft contacts).
 """
 
