@@ -2,8 +2,10 @@
 
     python experiments/mujoco_c_loop.py --gait trot --seconds 5 --vx 0.3
     python experiments/mujoco_c_loop.py --gait bound --mjcf my_solo12.xml
+    python experiments/mujoco_c_loop.py --robot go2 --vx 0.6
 
-Loads vnqp's Solo12 MjModel (or ``--mjcf``), builds ``Controller.load(gait, plant=model)``
+Loads vnqp's MjModel of ``--robot`` (or ``--mjcf``, a model of that robot), builds
+``Controller.load(gait, plant=model, robot=robot)``
 and steps the physics ``ctrl.dt / timestep`` times between control steps, holding
 ``d.ctrl``. Prints the CoM velocity tracking RMSE (after ``--settle`` s, against the
 command) and whether the robot fell (CoM z < 0.1 m or |roll|, |pitch| > 0.8 rad).
@@ -71,17 +73,20 @@ def main(argv=None):
     ap.add_argument("--vx", type=float, default=0.3)
     ap.add_argument("--vy", type=float, default=0.0)
     ap.add_argument("--settle", type=float, default=0.5)
-    ap.add_argument("--mjcf", default=None, help="a Solo12 MJCF with vnqp's joint names")
+    ap.add_argument("--robot", default="solo12", help="vnqp.robot.ROBOTS name")
+    ap.add_argument("--mjcf", default=None, help="an MJCF of the robot with its joint names")
     ap.add_argument("--checkpoint", default=None, help="ValueNet dir (default: committed)")
     args = ap.parse_args(argv)
 
     from vnqp import Controller
     from vnqp.robot import load_model
 
-    model = load_model() if args.mjcf is None else mujoco.MjModel.from_xml_path(args.mjcf)
+    model = (load_model(args.robot) if args.mjcf is None
+             else mujoco.MjModel.from_xml_path(args.mjcf))
     t0 = time.perf_counter()
-    ctrl = Controller.load(args.gait, checkpoint=args.checkpoint, plant=model)
-    print(f"controller: {args.gait}, dt {ctrl.dt} s, physics {model.opt.timestep} s, "
+    ctrl = Controller.load(args.gait, checkpoint=args.checkpoint, plant=model,
+                           robot=args.robot)
+    print(f"controller: {args.robot} {args.gait}, dt {ctrl.dt} s, physics {model.opt.timestep} s, "
           f"built in {time.perf_counter() - t0:.1f} s")
     r = run(ctrl, model, args.seconds, (args.vx, args.vy), settle=args.settle)
     from vnqp.qp import QPStatus
