@@ -60,6 +60,21 @@ def test_bound_preset_sets_its_own_ocp_weights():
     assert to_config(_compose(["gait=bound", f"ocp.q={mine}"])).ocp.q == mine
 
 
+def test_robot_preset_sets_the_robot_and_its_problem():
+    """``robot=go2`` sets the OCP's robot with its force bounds, force weight and CoM height,
+    and no Solo12 net as the MJX reference; the default is Solo12 with OCPConfig's values."""
+    from vnqp.ocp import OCPConfig
+
+    go2 = to_config(_compose(["robot=go2"]))
+    assert go2.ocp.robot == "go2" and go2.reference_gaits == []
+    assert (go2.ocp.fz_max, go2.ocp.f_xy_max, go2.ocp.r, go2.ocp.com_height) == (
+        193.0, 116.0, 2.4e-5, 0.27)
+    solo = to_config(_compose([]))
+    assert solo.ocp == OCPConfig() and solo.ocp.robot == "solo12"
+    bound = to_config(_compose(["robot=go2", "gait=bound"]))
+    assert bound.ocp.robot == "go2" and bound.ocp.q[4] == 10.0  # bound's own weights kept
+
+
 def test_unknown_key_and_wrong_type_fail_at_compose():
     with pytest.raises(ConfigCompositionException, match="ocp.horizon_cylces"):
         _compose(["ocp.horizon_cylces=3"])
@@ -72,6 +87,7 @@ def test_unknown_key_and_wrong_type_fail_at_compose():
     ("commands=[[0.9,0.0]]", "commands"), ("ocp.hessian=newton", "ocp.hessian"),
     ("ocp.fz_max=0", "ocp.fz_max"),
     ("reference_gaits=[pace]", "reference_gaits: no committed solo12 ValueNet for 'pace'"),
+    ("ocp.robot=spot", "ocp.robot: unknown robot 'spot'"),
 ])
 def test_bad_values_fail_naming_the_field(override, field):
     with pytest.raises(ValueError, match=field):

@@ -115,13 +115,18 @@ def c_loop(ctrl):
 
 @pytest.fixture(scope="module")
 def mjx_loop(ctrl):
+    return _mjx_run(ctrl)
+
+
+def _mjx_run(ctrl, seconds=SECONDS):
+    """The MJX rollout of ``ctrl``'s params and source on its robot, one robot at V_CMD."""
     from vnqp.sim.metrics import finalize
     from vnqp.sim.mjx_plant import load_mjx_model
     from vnqp.sim.rollout import RolloutConfig, make_rollout
     from vnqp.sim.scenario import make_scenario
 
-    plant = load_mjx_model()
-    steps = int(round(SECONDS / ctrl.dt))
+    plant = load_mjx_model(robot=ctrl.robot)
+    steps = int(round(seconds / ctrl.dt))
     fn = make_rollout(plant, ctrl.params, ctrl.source, RolloutConfig(steps=steps, log=()))
     res = fn(make_scenario(plant, 1, V_CMD))
     m = finalize(res.acc)
@@ -317,5 +322,64 @@ def test_wrong_gait_for_checkpoint_is_named():
 
     with pytest.raises(ValueError, match=r"is a 'bound' ValueNet, not 'trot'"):
         Controller.load("trot", checkpoint=committed_checkpoint("bound"))
-    with pytest.raises(ValueError, match=r"no committed ValueNet for gait 'gallop'"):
+    with pytest.raises(ValueError, match=r"no committed solo12 ValueNet for gait 'gallop'"):
         Controller.load("gallop")
+
+
+# --- 6. another robot: Go2 through the same public controller -----------------------------
+
+GO2_SECONDS = 3.0
+
+
+@pytest.fixture(scope="module")
+def go2_ctrl():
+    return Controller.load("trot", robot="go2")
+
+
+@pytest.fixture(scope="module")
+def go2_c_loop(go2_ctrl):
+    return _example().run(go2_ctrl, load_model("go2"), GO2_SECONDS, V_CMD)
+
+
+def test_go2_controller_matches_its_names_and_bias(go2_ctrl):
+    """Go2's committed trot net: its robot, joints matched by Go2's own names, the standing
+    keyframe, the URDF's per-joint torque limits; the step's bias forces against MuJoCo C's
+    qfrc_bias (relative error below 1e-4 at 4 random states, float32)."""
+    from vnqp.robot import robot_spec
+
+    model = load_model("go2")
+    assert go2_ctrl.robot == "go2" and go2_ctrl.problem["robot"] == "go2"
+    names = [model.joint(int(model.dof_jntid[d])).name for d in go2_ctrl.layout.qvel_index[6:]]
+    assert tuple(names) == robot_spec("go2").joint_names
+    np.testing.assert_array_equal(go2_ctrl.standing_qpos, model.key("standing").qpos)
+    np.testing.assert_allclose(go2_ctrl.params.torque_limit, [23.7, 23.7, 45.43] * 4)
+    assert _bias_error(go2_ctrl, model, random_states(4, seed=5)) < 1e-4
+
+
+def test_go2_trots_in_mujoco_c(go2_ctrl, go2_c_loop):
+    """``Controller.load("trot", robot="go2")`` on Go2 in MuJoCo C, 3 s at (0.3, 0) m/s:
+    no fall, velocity RMSE (after 0.5 s) below 0.1 m/s, torques within the limits, the
+    QP certified on every step."""
+    r = go2_c_loop
+    assert not r["fell"] and r["velocity_rmse"] < 0.1, r["velocity_rmse"]
+    assert np.all(np.abs(r["u"]) <= np.asarray(go2_ctrl.params.torque_limit) + 1e-6)
+    assert np.all(np.asarray(QPStatus.accurate(r["qp_status"])))
+
+
+@pytest.mark.slow
+def test_go2_mujoco_c_matches_the_mjx_rollout(go2_ctrl, go2_c_loop):
+    """As for Solo12: MuJoCo C under Controller and the MJX rollout of the same params agree
+    in velocity RMSE within 0.01 m/s and mean CoM height within 5 mm."""
+    m = _mjx_run(go2_ctrl, GO2_SECONDS)
+    assert not m["fell"]
+    assert abs(go2_c_loop["velocity_rmse"] - m["velocity_rmse"]) < 0.01
+    assert abs(go2_c_loop["x"][:, 2].mean() - m["x"][:, 2].mean()) < 5e-3
+
+
+def test_wrong_robot_for_checkpoint_is_named():
+    from vnqp.valuenet.committed import committed_checkpoint
+
+    with pytest.raises(ValueError, match=r"is a 'solo12' ValueNet, not 'go2'"):
+        Controller.load("trot", checkpoint=committed_checkpoint("trot"), robot="go2")
+    with pytest.raises(ValueError, match=r"unknown robot 'spot'"):
+        Controller.load("trot", robot="spot")

@@ -79,7 +79,7 @@ def test_auto_checkpoint_is_the_gaits_committed_valuenet(gait):
 
 def test_auto_checkpoint_without_a_committed_net():
     cfg = to_config(_compose(["experiment=tracking", "gait=pace"]))
-    with pytest.raises(checkpoints.EvalSetupError, match="no committed ValueNet"):
+    with pytest.raises(checkpoints.EvalSetupError, match="no committed solo12 ValueNet"):
         checkpoints.resolve_checkpoint(cfg)
     cfg = to_config(_compose(["experiment=vs_boxddp", "gait=pace", "eval.source=boxddp"]))
     assert checkpoints.resolve_checkpoint(cfg) is None
