@@ -65,15 +65,15 @@ ROBOTS = {
         gains=dict(kp_swing=400.0, kd_swing=8.0, kp_stance=50.0, kd_stance=6.0,
                    apex_height=0.05)),
     # Unitree Go2 (example-robot-data's go2.urdf): hind legs RL, RR. Stance gains: Solo12's
-    # scaled by the leg mass ratio (2.20 kg / 0.335 kg = 6.6); swing gains 10× Solo12's
-    # (on MJX 20-30 % lower velocity RMSE than 6.6×, docs/robots.md); the apex by the leg
+    # scaled by the leg mass ratio (2.20 kg / 0.335 kg = 6.6); swing gains 15× Solo12's
+    # (on MJX up to 30 % lower velocity RMSE than 6.6×, docs/robots.md); the apex by the leg
     # length ratio (1.33).
     "go2": RobotSpec(
         name="go2",
         joint_names=tuple(f"{leg}_{j}_joint" for leg in ("FL", "FR", "RL", "RR")
                           for j in ("hip", "thigh", "calf")),
         base_body="base", hip_bodies=_legs("{leg}_hip", ("FL", "FR", "RL", "RR")),
-        gains=dict(kp_swing=4000.0, kd_swing=80.0, kp_stance=330.0, kd_stance=40.0,
+        gains=dict(kp_swing=6000.0, kd_swing=120.0, kp_stance=330.0, kd_stance=40.0,
                    apex_height=0.07)),
 }
 
