@@ -181,16 +181,19 @@ def test_standing_feet_on_ground(model, consts):
 
 # --- simulation --------------------------------------------------------------------------
 
-def test_pd_standing_holds(model, consts):
-    """0.5 s of joint PD on the keyframe angles, torques clipped: CoM within 2 cm, upright."""
+@pytest.mark.parametrize("robot,kp,kd", [("solo12", 30.0, 0.3), ("go2", 200.0, 4.0)])
+def test_pd_standing_holds(robot, kp, kd):
+    """0.5 s of joint PD on the keyframe angles, torques clipped to the robot's limits: CoM
+    within 2 cm, upright, at rest."""
+    model, consts = load_model(robot), robot_constants(robot)
     data = _standing(model)
-    q0, kp, kd = consts.qpos_standing[7:], 30.0, 0.3
+    q0 = consts.qpos_standing[7:]
     for _ in range(500):
         tau = kp * (q0 - data.qpos[7:]) - kd * data.qvel[6:]
         data.ctrl[:] = np.clip(tau, -consts.torque_limit, consts.torque_limit)
         mujoco.mj_step(model, data)
     assert abs(data.subtree_com[0, 2] - consts.com_height) < 0.02
-    assert data.xmat[model.body("base_link").id].reshape(3, 3)[2, 2] > 0.99
+    assert data.xmat[model.body(robot_spec(robot).base_body).id].reshape(3, 3)[2, 2] > 0.99
     assert np.abs(data.qvel).max() < 0.05
 
 
@@ -300,8 +303,8 @@ def test_go2_names_and_geometry(go2):
 
 
 def test_go2_standing(go2):
-    """Feet on the floor under the hips, knees within the URDF's range, CoM at 0.27 m; joint
-    PD holds it for 0.5 s."""
+    """Feet on the floor under the hips, knees within the URDF's range, CoM at 0.27 m (the
+    joint PD holding it: test_pd_standing_holds)."""
     model, consts = go2
     data = _standing(model)
     np.testing.assert_allclose(data.subtree_com[1, 2], consts.com_height, atol=1e-12)
@@ -313,10 +316,3 @@ def test_go2_standing(go2):
     for leg in FOOT_NAMES:
         foot = model.geom(f"{leg}_foot").id
         assert abs(data.geom_xpos[foot, 2] - model.geom_size[foot, 0]) < 1e-3
-    q0, kp, kd = consts.qpos_standing[7:], 200.0, 2.0
-    for _ in range(500):
-        tau = kp * (q0 - data.qpos[7:]) - kd * data.qvel[6:]
-        data.ctrl[:] = np.clip(tau, -consts.torque_limit, consts.torque_limit)
-        mujoco.mj_step(model, data)
-    assert abs(data.subtree_com[1, 2] - consts.com_height) < 0.02
-    assert data.xmat[model.body("base").id].reshape(3, 3)[2, 2] > 0.99
