@@ -114,8 +114,11 @@ def as_one_loop(fn, *args):
     small-while-loop pass, see ``vnqp/__init__.py``), where the same ops at the top level run
     as one thunk each. The loop stops on a flag that the body sets; its initial value is a
     test that is always false but that XLA cannot fold (``x ≠ x and x = 0``), so the loop
-    is neither removed nor peeled. Not reverse-differentiable (use it inside a
-    ``custom_vjp``); results equal ``fn(*args)``.
+    is neither removed nor peeled. The arguments pass an ``optimization_barrier`` first:
+    parameters bound at trace time (μ, the inertia, ...) would otherwise be folded into the
+    kernel as constants, and XLA:CPU wraps every constant buffer of an executable anew on
+    each call (23 fewer constant buffers in the force QP). Not reverse-differentiable (use
+    it inside a ``custom_vjp``); results equal ``fn(*args)``.
     """
     out = jax.eval_shape(fn, *args)
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), out)
@@ -127,4 +130,5 @@ def as_one_loop(fn, *args):
         _, a, _ = carry
         return jnp.ones((), bool), a, fn(*a)
 
+    args = lax.optimization_barrier(args)
     return lax.while_loop(lambda c: ~c[0], body, (never, args, zeros))[2]
