@@ -10,9 +10,12 @@ its own; batched throughput.
 Latency runs with JAX's synchronous CPU dispatch (``--dispatch sync``, the setting for a
 controller that calls one solve per control step and waits for it, as the C solvers do); a
 second process repeats the JAX-vs-ProxQP latencies with JAX's default asynchronous dispatch
-(``async_dispatch`` in the JSON). Two interleavings are reported: ``per_call`` (the solvers
-take turns call by call: every call starts with caches the other solvers used) and
-``blocks`` (each solver solves an instance 5 times in a row, the first discarded).
+(``async_dispatch`` in the JSON). Three interleavings are reported: ``per_call`` (the
+solvers take turns call by call: every call starts with caches the other 17 callables
+used, which inflates every call, JAX's longer dispatch path most), ``sequences`` (each
+solver runs a whole 25-step control sequence, new data every call, as a controller calls
+it, then the next solver's turn) and ``blocks`` (each solver solves an instance 5 times in
+a row, the first discarded).
 """
 
 import argparse
@@ -27,12 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vnqp.benchmarking import environment
-from vnqp.qp import ForceQPParams, ForceQPResult, solve_force_qp
-from vnqp.qp import testing as T
-from vnqp.valuenet import load_checkpoint, make_predict, predict
-
-FIELDS = T.Instances._fields
+# vnqp is imported inside the functions, after main() has set the dispatch mode: importing
+# it starts JAX's CPU backend, after which jax_cpu_enable_async_dispatch no longer takes
+# effect (until 2026-12-15 this benchmark's "sync" runs were asynchronous for that reason).
+FIELDS = ("g", "H", "v", "com", "foot_pos", "contact")  # vnqp.qp.testing.Instances' fields
 JAX_SOLVERS = ("active_set", "ipm", "ipm_lapack", "jaxopt")
 NET_DIR = os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets", "valuenet", "trot")
 
@@ -55,11 +56,18 @@ def main():
                     help="only JAX-vs-ProxQP latency (the async-dispatch subprocess)")
     ap.add_argument("--no-async-run", action="store_true",
                     help="skip the second, async-dispatch process")
+    ap.add_argument("--only", default=None,
+                    help="with --latency-only: time this one callable alone (a process each)")
     ap.add_argument("--out", default="experiments/results/bench_qp_cpu.json")
     a = ap.parse_args()
     jax.config.update("jax_enable_x64", a.x64)
     jax.config.update("jax_cpu_enable_async_dispatch", a.dispatch == "async")
     dtype = np.float64 if a.x64 else np.float32
+    from vnqp.benchmarking import environment
+    from vnqp.qp import ForceQPParams
+    from vnqp.qp import testing as T
+
+    assert tuple(T.Instances._fields) == FIELDS
     inst = T.random_instances(a.n, seed=123, dtype=dtype)
     seqs = [T.control_sequence(a.steps, seed=1000 + k, dtype=dtype) for k in range(a.seqs)]
     seq = T.Instances(*(np.concatenate([getattr(q, f) for q in seqs]) for f in FIELDS))
@@ -75,13 +83,17 @@ def main():
     if a.latency_only:
         out["latency"] = latency(a, seq, params, short=True)
     elif not a.batched_only:
-        out["accuracy"] = accuracy(inst, params)
-        out["accuracy_latency_instances"] = accuracy(seq, params, jax_solvers=("active_set",))
+        # Latency first: once a batched (vmapped) solve has run in a process, its single
+        # solves take longer (36 -> 55 µs for the same call on this 2-core CPU), and a
+        # controller's process runs none.
         out["latency"] = latency(a, seq, params)
         out["valuenet_forward"] = valuenet_forward(a, out["latency"])
-        out["checks"] = checks(out)
+        out["accuracy"] = accuracy(inst, params)
+        out["accuracy_latency_instances"] = accuracy(seq, params, jax_solvers=("active_set",))
         if a.dispatch == "sync" and not a.no_async_run:
             out["async_dispatch"] = async_run(a)
+            out["isolated"] = isolated_run(a)
+        out["checks"] = checks(out)
     out["load_average_after_latency"] = os.getloadavg()
     if not a.latency_only:
         out["batched"] = batched(a, inst, params)
@@ -103,6 +115,9 @@ def _version(pkg):
 # ------------------------------------------------------------------------------ accuracy
 def accuracy(inst, params, jax_solvers=JAX_SOLVERS):
     """Max / p99 force error [N] against certified references and iteration counts."""
+    from vnqp.qp import solve_force_qp
+    from vnqp.qp import testing as T
+
     x_ref, certified, _ = T.reference_batch(inst)
     res = {"reference_certified": int(certified.sum()), "instances": len(x_ref)}
     args = [jnp.asarray(getattr(inst, k)) for k in FIELDS]
@@ -139,6 +154,8 @@ def _references(inst, prev=None):
     is only run as configured (it warm-starts from its previous solve, its default)."""
     import daqp
     from proxsuite import proxqp
+
+    from vnqp.qp import testing as T
 
     n = inst.g.shape[0]
     prev = np.full(n, -1) if prev is None else prev
@@ -219,7 +236,25 @@ def _interleave(calls, n, rounds, block=1, seed=0):
     return {k: _stats(v) for k, v in samples.items()}
 
 
-def _lean(res: ForceQPResult):
+def _interleave_sequences(calls, n, steps, rounds, seed=0):
+    """Medians/p99s of ``calls[name](i)`` where each solver runs a whole control sequence
+    (``steps`` consecutive instances, as a controller calls it once per control step) before
+    the next solver's turn; the solvers take turns per sequence in a shuffled order."""
+    samples = {k: [] for k in calls}
+    rng = np.random.default_rng(seed)
+    names = list(calls)
+    for _ in range(rounds):
+        for s0 in range(0, n, steps):
+            for k in rng.permutation(names):
+                f = calls[k]
+                for i in range(s0, min(s0 + steps, n)):
+                    t = time.perf_counter()
+                    f(i)
+                    samples[k].append(time.perf_counter() - t)
+    return {k: _stats(v) for k, v in samples.items()}
+
+
+def _lean(res):
     """What a controller keeps from a solve: forces, status, the next warm start."""
     return res.forces, res.status, res.active
 
@@ -238,6 +273,9 @@ def _ratios(m):
 
 
 def latency(a, inst, params, short=False):
+    from vnqp.qp import ForceQPResult, solve_force_qp
+    from vnqp.valuenet import load_checkpoint, make_predict, predict
+
     n = inst.g.shape[0]
     steps = a.steps
     prev = np.where(np.arange(n) % steps == 0, -1, np.arange(n) - 1)
@@ -295,10 +333,13 @@ def latency(a, inst, params, short=False):
         others["osqp_cold"] = lambda i, f=refs["osqp"]: f(i, "cold")
         for s in JAX_SOLVERS[1:]:
             others[s + "_cold"] = timed(jax.jit(lambda *x, s=s: qp(*x, s=s)), *args_t)
+    if a.only is not None:  # one callable alone in this process (isolated_run)
+        calls, others = {a.only: calls[a.only]}, {}
     for f in list(calls.values()) + list(others.values()):  # compile and warm up
         f(0)
         f(1 % n)
-    res = {"per_call": _interleave(calls, n, a.rounds)}
+    res = {"per_call": _interleave(calls, n, a.rounds),
+           "sequences": _interleave_sequences(calls, n, steps, max(1, a.rounds // 2))}
     if not short:
         res["blocks"] = _interleave(calls, n, max(1, a.rounds // 3), block=5)
         res["other_solvers_per_call"] = _interleave(others, n, max(1, a.rounds // 3))
@@ -336,6 +377,8 @@ def _transpose(args):
 def valuenet_forward(a, lat):
     """The committed trot ValueNet's forward pass on its own: weights bound as constants
     (make_predict) vs passed as arguments, and what fusing it with the QP adds."""
+    from vnqp.valuenet import load_checkpoint, make_predict, predict
+
     net = load_checkpoint(NET_DIR).params
     phi = jnp.asarray(np.random.default_rng(0).normal(size=net.feature_dim), jnp.float32)
     as_const = make_predict(net)
@@ -361,15 +404,24 @@ def valuenet_forward(a, lat):
 def checks(out):
     """The issue's acceptance numbers, from this run."""
     res = {}
-    for mode in ("per_call", "blocks"):
+    for mode in ("per_call", "sequences", "blocks"):
         m = out["latency"][mode]
         for w in WARM:
             for k in ("active_set", "active_set_lean"):
                 res[f"{k}_{w}_below_proxqp_{w}_{mode}"] = bool(
                     m[f"{k}_{w}"]["median_us"] < m[f"proxqp_{w}"]["median_us"])
+    for mode in ("per_call", "sequences"):
+        for w in WARM:
+            res[f"valuenet_qp_{w}_le_100us_{mode}"] = bool(
+                out["latency"][mode][f"valuenet_qp_{w}"]["median_us"] <= 100.0)
+    iso = out.get("isolated", {})
     for w in WARM:
-        res[f"valuenet_qp_{w}_le_100us_per_call"] = bool(
-            out["latency"]["per_call"][f"valuenet_qp_{w}"]["median_us"] <= 100.0)
+        if f"active_set_lean_{w}" in iso and f"proxqp_{w}" in iso:
+            res[f"active_set_lean_{w}_below_proxqp_{w}_isolated"] = bool(
+                iso[f"active_set_lean_{w}"]["median_us"] < iso[f"proxqp_{w}"]["median_us"])
+        if f"valuenet_qp_{w}" in iso:
+            res[f"valuenet_qp_{w}_le_100us_isolated"] = bool(
+                iso[f"valuenet_qp_{w}"]["median_us"] <= 100.0)
     tol = 1e-6 if out["dtype"] == "float64" else 1e-3
     res["active_set_within_tolerance"] = bool(
         out["accuracy"]["active_set"]["max_force_err_N"] <= tol)
@@ -386,12 +438,43 @@ def async_run(a):
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         with open(path) as fh:
             lat = json.load(fh)["latency"]
-    return {"per_call": lat["per_call"], "per_call_ratios": lat["per_call_ratios"]}
+    return {k: lat[k] for k in ("per_call", "per_call_ratios", "sequences", "sequences_ratios")}
+
+
+ISOLATED = ("active_set_lean_cold", "active_set_lean_warm_prev", "valuenet_qp_warm_prev",
+            "valuenet_alone", "trivial_jit", "daqp_cold", "proxqp_cold", "proxqp_warm_prev")
+
+
+def isolated_run(a):
+    """Each of ``ISOLATED`` timed alone in a process of its own, over the control sequences
+    (as a controller process that runs only that solver): the in-process interleavings run
+    18 callables in one process, where every JAX call measured about 3x slower than the same
+    call in a fresh process on this CPU."""
+    res = {}
+    with tempfile.TemporaryDirectory() as d:
+        for name in ISOLATED:
+            path = os.path.join(d, f"{name}.json")
+            cmd = [sys.executable, os.path.abspath(__file__), "--latency-only", "--only", name,
+                   "--seqs", str(a.seqs), "--steps", str(a.steps), "--rounds", str(a.rounds),
+                   "--out", path] + (["--x64"] if a.x64 else [])
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+            with open(path) as fh:
+                res[name] = json.load(fh)["latency"]["sequences"][name]
+    for w in WARM:
+        for k in ("active_set_lean", "valuenet_qp"):
+            if f"{k}_{w}" in res and f"proxqp_{w}" in res:
+                res[f"{k}_{w}/proxqp_{w}"] = (res[f"{k}_{w}"]["median_us"]
+                                             / res[f"proxqp_{w}"]["median_us"])
+    return res
 
 
 # ------------------------------------------------------------------------------- batched
 def batched(a, inst, params):
     """Batched (vmap) solves per second at the ``--batch`` sizes on device 0."""
+    from vnqp.qp import solve_force_qp
+    from vnqp.qp import testing as T
+
     res = {}
     for n in a.batch:
         big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
