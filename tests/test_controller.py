@@ -356,6 +356,7 @@ def test_go2_controller_matches_its_names_and_bias(go2_ctrl):
     assert _bias_error(go2_ctrl, model, random_states(4, seed=5)) < 1e-4
 
 
+@pytest.mark.slow  # 3 s of MuJoCo C with its own controller compile (~30 s); CI time
 def test_go2_trots_in_mujoco_c(go2_ctrl, go2_c_loop):
     """``Controller.load("trot", robot="go2")`` on Go2 in MuJoCo C, 3 s at (0.3, 0) m/s:
     no fall, velocity RMSE (after 0.5 s) below 0.1 m/s, torques within the limits, the
