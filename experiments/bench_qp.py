@@ -32,8 +32,7 @@ import numpy as np
 
 # vnqp is imported inside the functions, after main() has set the dispatch mode: importing
 # it starts JAX's CPU backend, after which jax_cpu_enable_async_dispatch no longer takes
-# effect (until 2026-12-15 this benchmark's "sync" runs were asynchronous for that reason).
-FIELDS = ("g", "H", "v", "com", "foot_pos", "contact")  # vnqp.qp.testing.Instances' fields
+# effect (docs/results.md, "Force-QP latency on one CPU core").
 JAX_SOLVERS = ("active_set", "ipm", "ipm_lapack", "jaxopt")
 NET_DIR = os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets", "valuenet", "trot")
 
@@ -67,10 +66,9 @@ def main():
     from vnqp.qp import ForceQPParams
     from vnqp.qp import testing as T
 
-    assert tuple(T.Instances._fields) == FIELDS
     inst = T.random_instances(a.n, seed=123, dtype=dtype)
     seqs = [T.control_sequence(a.steps, seed=1000 + k, dtype=dtype) for k in range(a.seqs)]
-    seq = T.Instances(*(np.concatenate([getattr(q, f) for q in seqs]) for f in FIELDS))
+    seq = T.Instances(*(np.concatenate([getattr(q, f) for q in seqs]) for f in T.Instances._fields))
     params = ForceQPParams(solver="active_set")  # the other solvers by solver=
     out = {**environment(), "dtype": np.dtype(dtype).name,
            "accuracy_instances": f"testing.random_instances({a.n}, seed=123): cond(H) ≤ 1e4, "
@@ -83,9 +81,8 @@ def main():
     if a.latency_only:
         out["latency"] = latency(a, seq, params, short=True)
     elif not a.batched_only:
-        # Latency first: once a batched (vmapped) solve has run in a process, its single
-        # solves take longer (36 -> 55 µs for the same call on this 2-core CPU), and a
-        # controller's process runs none.
+        # Latency first: after a batched (vmapped) solve in the same process single solves
+        # measured slower, and a controller's process runs none.
         out["latency"] = latency(a, seq, params)
         out["valuenet_forward"] = valuenet_forward(a, out["latency"])
         out["accuracy"] = accuracy(inst, params)
@@ -120,7 +117,7 @@ def accuracy(inst, params, jax_solvers=JAX_SOLVERS):
 
     x_ref, certified, _ = T.reference_batch(inst)
     res = {"reference_certified": int(certified.sum()), "instances": len(x_ref)}
-    args = [jnp.asarray(getattr(inst, k)) for k in FIELDS]
+    args = [jnp.asarray(getattr(inst, k)) for k in inst._fields]
     for s in jax_solvers:
         r = jax.jit(jax.vmap(lambda *x, s=s: solve_force_qp(*x, params, solver=s)))(*args)
         err = np.abs(np.asarray(r.forces, np.float64) - x_ref).max(axis=1)
@@ -279,7 +276,7 @@ def latency(a, inst, params, short=False):
     n = inst.g.shape[0]
     steps = a.steps
     prev = np.where(np.arange(n) % steps == 0, -1, np.arange(n) - 1)
-    args = [[jnp.asarray(getattr(inst, k)[i]) for k in FIELDS] for i in range(n)]
+    args = [[jnp.asarray(getattr(inst, k)[i]) for k in inst._fields] for i in range(n)]
     net = load_checkpoint(NET_DIR).params
     phi = [jnp.asarray(p, args[0][0].dtype)
            for p in np.random.default_rng(0).normal(size=(n, net.feature_dim))]
@@ -447,9 +444,8 @@ ISOLATED = ("active_set_lean_cold", "active_set_lean_warm_prev", "valuenet_qp_wa
 
 def isolated_run(a):
     """Each of ``ISOLATED`` timed alone in a process of its own, over the control sequences
-    (as a controller process that runs only that solver): the in-process interleavings run
-    18 callables in one process, where every JAX call measured about 3x slower than the same
-    call in a fresh process on this CPU."""
+    (as a controller process that runs only that solver), beside the in-process
+    interleavings of all 18 callables."""
     res = {}
     with tempfile.TemporaryDirectory() as d:
         for name in ISOLATED:
@@ -478,7 +474,7 @@ def batched(a, inst, params):
     res = {}
     for n in a.batch:
         big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
-        bargs = [jnp.asarray(getattr(big, k)) for k in FIELDS]
+        bargs = [jnp.asarray(getattr(big, k)) for k in big._fields]
         small = n <= a.jaxopt_batch_max
         names = JAX_SOLVERS if small else ("active_set", "ipm", "ipm_lapack")
         for solver in ("active_set_nofallback",) + names:
