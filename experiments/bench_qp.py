@@ -270,7 +270,7 @@ def _ratios(m):
 
 
 def latency(a, inst, params, short=False):
-    from vnqp.qp import ForceQPResult, solve_force_qp
+    from vnqp.qp import ForceQPResult, ForceQPSolver, solve_force_qp
     from vnqp.valuenet import load_checkpoint, make_predict, predict
 
     n = inst.g.shape[0]
@@ -316,6 +316,16 @@ def latency(a, inst, params, short=False):
         calls[f"active_set_{w}"] = timed(jit["full_warm"], *args_t, a0)
         calls[f"active_set_lean_{w}"] = timed(jit["lean_warm"], *args_t, a0)
         calls[f"valuenet_qp_{w}"] = timed(jit["net"], phi, *args_t, a0)
+    # the re-used solver object (vnqp.qp.ForceQPSolver): numpy in, numpy out, one buffer each
+    # way; warm starts passed explicitly, the same as the rows above
+    nargs = _transpose([[np.asarray(getattr(inst, k)[i]) for k in inst._fields]
+                        for i in range(n)])
+    obj = ForceQPSolver(params, dtype=args[0][0].dtype, warm_start=False)
+    calls["active_set_object_cold"] = lambda i: obj.solve(*(y[i] for y in nargs))
+    for w, a0 in warm.items():
+        a0n = [np.asarray(a) for a in a0]
+        calls[f"active_set_object_{w}"] = lambda i, a0n=a0n: obj.solve(
+            *(y[i] for y in nargs), active0=a0n[i])
     calls["valuenet_alone"] = timed(jit["net_alone"], phi)
     calls["jax_floor_6in_6out"] = timed(jit["floor"], *args_t)
     calls["trivial_jit"] = timed(jit["trivial"], args_t[0])
@@ -357,7 +367,9 @@ def latency(a, inst, params, short=False):
                     "controller carries. osqp_cold: re-used object, warm-starting from its "
                     "previous solve (its default). *_lean: the jitted call returns (forces, "
                     "status, active), what a controller keeps, instead of the 6-array "
-                    "ForceQPResult. jax_floor_6in_6out: an empty jitted call with "
+                    "ForceQPResult. *_object_*: vnqp.qp.ForceQPSolver, the re-used solver object "
+                    "(numpy inputs packed into one buffer, one result buffer unpacked, the "
+                    "whole ForceQPResult). jax_floor_6in_6out: an empty jitted call with "
                     "solve_force_qp's 6 inputs and 6 outputs (JAX's own dispatch cost). "
                     "valuenet_qp_*: ValueNet forward + QP in one jitted call, lean outputs. "
                     "other_solvers_per_call: the interior point, jaxopt and OSQP, interleaved "
@@ -404,7 +416,7 @@ def checks(out):
     for mode in ("per_call", "sequences", "blocks"):
         m = out["latency"][mode]
         for w in WARM:
-            for k in ("active_set", "active_set_lean"):
+            for k in ("active_set", "active_set_lean", "active_set_object"):
                 res[f"{k}_{w}_below_proxqp_{w}_{mode}"] = bool(
                     m[f"{k}_{w}"]["median_us"] < m[f"proxqp_{w}"]["median_us"])
     for mode in ("per_call", "sequences"):
@@ -413,9 +425,10 @@ def checks(out):
                 out["latency"][mode][f"valuenet_qp_{w}"]["median_us"] <= 100.0)
     iso = out.get("isolated", {})
     for w in WARM:
-        if f"active_set_lean_{w}" in iso and f"proxqp_{w}" in iso:
-            res[f"active_set_lean_{w}_below_proxqp_{w}_isolated"] = bool(
-                iso[f"active_set_lean_{w}"]["median_us"] < iso[f"proxqp_{w}"]["median_us"])
+        for k in ("active_set_lean", "active_set_object"):
+            if f"{k}_{w}" in iso and f"proxqp_{w}" in iso:
+                res[f"{k}_{w}_below_proxqp_{w}_isolated"] = bool(
+                    iso[f"{k}_{w}"]["median_us"] < iso[f"proxqp_{w}"]["median_us"])
         if f"valuenet_qp_{w}" in iso:
             res[f"valuenet_qp_{w}_le_100us_isolated"] = bool(
                 iso[f"valuenet_qp_{w}"]["median_us"] <= 100.0)
@@ -438,8 +451,10 @@ def async_run(a):
     return {k: lat[k] for k in ("per_call", "per_call_ratios", "sequences", "sequences_ratios")}
 
 
-ISOLATED = ("active_set_lean_cold", "active_set_lean_warm_prev", "valuenet_qp_warm_prev",
-            "valuenet_alone", "trivial_jit", "daqp_cold", "proxqp_cold", "proxqp_warm_prev")
+ISOLATED = ("active_set_lean_cold", "active_set_lean_warm_prev", "active_set_object_cold",
+            "active_set_object_warm_prev", "active_set_object_warm", "valuenet_qp_warm_prev",
+            "valuenet_alone", "trivial_jit", "daqp_cold", "proxqp_cold", "proxqp_warm_prev",
+            "proxqp_warm")
 
 
 def isolated_run(a):
@@ -458,7 +473,7 @@ def isolated_run(a):
             with open(path) as fh:
                 res[name] = json.load(fh)["latency"]["sequences"][name]
     for w in WARM:
-        for k in ("active_set_lean", "valuenet_qp"):
+        for k in ("active_set_lean", "active_set_object", "valuenet_qp"):
             if f"{k}_{w}" in res and f"proxqp_{w}" in res:
                 res[f"{k}_{w}/proxqp_{w}"] = (res[f"{k}_{w}"]["median_us"]
                                              / res[f"proxqp_{w}"]["median_us"])

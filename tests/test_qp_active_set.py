@@ -300,3 +300,55 @@ def test_thousand_instances_every_contact_pattern():
             res = jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, _params())))(*_args(inst))
         assert (np.asarray(res.status) == QPStatus.SOLVED).all()
         assert np.abs(np.asarray(res.forces, np.float64) - x_ref).max() <= tol
+
+
+# ----------------------------------------------------------------- re-used solver object
+def test_solver_object_matches_the_certified_reference_and_warm_starts():
+    """ForceQPSolver (one buffer in, one out, warm start carried) along a control sequence:
+    forces within the float32 budget (1e-3 N) of the KKT-certified float64 reference, status
+    SOLVED, fewer iterations than cold starts in total; float64 within 1e-9 N of it."""
+    from vnqp.qp.single import ForceQPSolver
+
+    seq = T.control_sequence(40, seed=17, dtype=np.float32)
+    x_ref, certified, _ = T.reference_batch(seq)
+    assert certified.all()
+    warm, cold = ForceQPSolver(), ForceQPSolver(warm_start=False)
+    it_warm = it_cold = 0
+    for i in range(40):
+        w, c = warm.solve(*seq.arrays(i)), cold.solve(*seq.arrays(i))
+        assert w.status == c.status == QPStatus.SOLVED, i
+        np.testing.assert_allclose(w.forces, x_ref[i], atol=1e-3)
+        np.testing.assert_allclose(c.forces, x_ref[i], atol=1e-3)
+        it_warm, it_cold = it_warm + w.iterations, it_cold + c.iterations
+        assert w.active.shape == (24,) and w.active.dtype == bool
+    assert it_warm < it_cold, (it_warm, it_cold)
+    with jax.enable_x64(True):
+        s64 = ForceQPSolver(dtype=np.float64)
+        seq64 = T.control_sequence(40, seed=17, dtype=np.float64)
+        x64, certified, _ = T.reference_batch(seq64)
+        for i in range(40):
+            res = s64.solve(*seq64.arrays(i))
+            assert res.status == QPStatus.SOLVED and certified[i]
+            np.testing.assert_allclose(res.forces, x64[i], atol=1e-9)
+
+
+def test_solver_object_bad_input():
+    """A wrong shape names the argument; NaN input gives zero forces and NONFINITE_INPUT;
+    solvers it does not run and float64 without x64 are refused at construction."""
+    from vnqp.qp.single import ForceQPSolver
+
+    s = ForceQPSolver()
+    inst = T.random_instances(1, seed=3, dtype=np.float32)
+    args = inst.arrays(0)
+    with pytest.raises(ValueError, match="foot_pos must have shape"):
+        s.solve(*args[:4], np.zeros((3, 3)), args[5])
+    bad = list(args)
+    bad[1] = np.full((6, 6), np.nan, np.float32)
+    res = s.solve(*bad)
+    assert res.status == QPStatus.NONFINITE_INPUT and np.all(res.forces == 0.0)
+    assert s.solve(*args).status == QPStatus.SOLVED
+    with pytest.raises(ValueError, match="'ipm'"):
+        ForceQPSolver(ForceQPParams(solver="ipm"))
+    if not jax.config.jax_enable_x64:
+        with pytest.raises(ValueError, match="jax_enable_x64"):
+            ForceQPSolver(dtype=np.float64)

@@ -1,4 +1,5 @@
-"""One-step force QP (DESIGN §6): PSD projection, problem build, solvers."""
+"""One-step force QP (DESIGN §6): PSD projection, problem build, solvers, and a re-usable
+single-robot solver object (:class:`ForceQPSolver`)."""
 
 from vnqp.qp.force_qp import (
     SOLVERS,
@@ -10,6 +11,7 @@ from vnqp.qp.force_qp import (
     solve_force_qp,
 )
 from vnqp.qp.psd import project_psd
+from vnqp.qp.single import ForceQPSolver
 from vnqp.qp.solvers import QPStatus, constraint_rows, solve_ipm, solve_jaxopt
 
 __all__ = [
@@ -17,6 +19,7 @@ __all__ = [
     "ForceQP",
     "ForceQPParams",
     "ForceQPResult",
+    "ForceQPSolver",
     "QPStatus",
     "build_force_qp",
     "constraint_rows",

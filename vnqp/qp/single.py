@@ -1,0 +1,148 @@
+"""One robot's force QP on a CPU, call after call: a re-usable solver object.
+
+:class:`ForceQPSolver` is :func:`vnqp.qp.solve_force_qp` (solver ``"active_set"``) for a
+control loop that solves one QP per control step and waits for it, as one uses a C solver's
+re-used object::
+
+    solver = ForceQPSolver(ForceQPParams())                 # compiles on the first solve
+    res = solver.solve(g, H, v, com, foot_pos, contact)     # numpy in, numpy out
+    # next control step: warm-started from this solve's active set
+    res = solver.solve(g, H, v, com, foot_pos, contact)
+
+The same kernel as :func:`solve_force_qp`; what differs is the call. JAX pays a fixed cost
+per argument and result array of a jitted call (on the 2-core CPU of
+``experiments/bench_qp.py`` an empty jitted call with ``solve_force_qp``'s 6 inputs and 6
+outputs takes ~20 µs, one with 1 and 1 ~8 µs). Here the inputs, the warm start and the
+parameters travel in one buffer and the results come back in another, which is unpacked as
+numpy views. No derivatives (use :func:`solve_force_qp` for those) and one robot only (vmap
+:func:`solve_force_qp` for batches).
+
+Set ``jax.config.update("jax_cpu_enable_async_dispatch", False)`` before JAX's first
+computation for single solves on a CPU; with the default asynchronous dispatch every call
+pays a thread hand-off (docs/results.md, "Force-QP latency on one CPU core").
+"""
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vnqp.qp import active_set
+from vnqp.qp.force_qp import ForceQPParams, ForceQPResult, _as_core, _ASStatic
+
+# The input buffer: (name, size) in order, then the parameters, written once.
+_INPUTS = (("g", 6), ("H", 36), ("v", 6), ("com", 3), ("foot_pos", 12), ("contact", 4),
+           ("active0", 24))
+_PARAMS = (("r", 12), ("mass", 1), ("inertia", 9), ("dt", 1), ("mu", 1), ("fz_max", 1),
+           ("psd_floor", 1))
+# The output buffer: forces [12], status, violation, iterations, objective, active [24].
+_N_OUT = 12 + 4 + 24
+
+
+def _offsets(fields, start=0):
+    out, k = {}, start
+    for name, n in fields:
+        out[name] = slice(k, k + n)
+        k += n
+    return out, k
+
+
+_IN, _N_IN = _offsets(_INPUTS)
+_PAR, _N_BUF = _offsets(_PARAMS, _N_IN)
+
+
+def _packed_core(static: _ASStatic, z):
+    """The kernel on one buffer z [_N_BUF] -> one buffer [_N_OUT]."""
+    f = {k: z[s] for k, s in {**_IN, **_PAR}.items()}
+    phys = (f["mass"][0], f["inertia"].reshape(3, 3), f["dt"][0], f["mu"][0], f["fz_max"][0])
+    res, _ = _as_core(static, f["g"], f["H"].reshape(6, 6), f["v"], f["com"],
+                      f["foot_pos"].reshape(4, 3), f["r"], f["contact"] > 0.5, phys,
+                      active_set.rows_from_24(f["active0"] > 0.5), f["psd_floor"][0])
+    d = z.dtype
+    return jnp.concatenate([res.forces, jnp.stack([res.status.astype(d), res.violation,
+                                                   res.iterations.astype(d), res.objective]),
+                            res.active.astype(d)])
+
+
+def _packed_solve(static: _ASStatic, z):
+    from vnqp.qp.linalg import as_one_loop
+
+    return as_one_loop(partial(_packed_core, static), z)
+
+
+class ForceQPSolver:
+    """A re-usable single-robot force-QP solver (module docstring).
+
+    Args:
+      params: :class:`ForceQPParams` (``solver="active_set"``, ``constrained=True``; its
+        ``max_iter``, ``tol`` and ``fallback`` apply as in :func:`solve_force_qp`).
+      dtype: float32 (default) or float64 (needs ``jax_enable_x64``).
+      warm_start: start each solve from the previous solve's active set (:meth:`reset`
+        forgets it); it changes the iteration count, never the answer.
+    """
+
+    def __init__(self, params: ForceQPParams | None = None, dtype=np.float32,
+                 warm_start: bool = True):
+        params = ForceQPParams() if params is None else params
+        if params.solver != "active_set" or not params.constrained:
+            raise ValueError("ForceQPSolver runs the constrained 'active_set' solver; got "
+                             f"solver={params.solver!r}, constrained={params.constrained}")
+        dtype = np.dtype(dtype)
+        if dtype not in (np.float32, np.float64):
+            raise ValueError(f"dtype must be float32 or float64, got {dtype}")
+        if dtype == np.float64 and not jax.config.jax_enable_x64:
+            raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
+        tol = active_set.default_tol(dtype) if params.tol is None else params.tol
+        max_iter = 40 if params.max_iter is None else params.max_iter
+        self.params, self.dtype, self.warm_start = params, dtype, warm_start
+        self._fn = jax.jit(partial(_packed_solve, _ASStatic(max_iter, tol, 1, params.fallback)))
+        self._buf = np.zeros(_N_BUF, dtype)
+        values = {"r": np.broadcast_to(np.asarray(params.r, dtype), (12,)),
+                  "inertia": np.ravel(np.asarray(params.inertia, dtype))}
+        for name, s in _PAR.items():
+            self._buf[s] = values.get(name, getattr(params, name))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start: the next solve starts cold."""
+        self._buf[_IN["active0"]] = 0.0
+
+    def solve(self, g, H, v, com, foot_pos, contact, active0=None) -> ForceQPResult:
+        """One solve; arguments as :func:`vnqp.qp.solve_force_qp`'s (numpy or anything
+        array-like). ``active0`` [24] bool overrides the warm start for this solve.
+
+        Returns:
+          :class:`ForceQPResult` of numpy values (``forces`` [12] and ``active`` [24] are
+          arrays of this solve's own; ``status`` and ``iterations`` Python ints,
+          ``violation`` and ``objective`` floats).
+        """
+        b = self._buf
+        try:
+            b[_IN["g"]] = g
+            b[_IN["H"]] = np.ravel(H)
+            b[_IN["v"]] = v
+            b[_IN["com"]] = com
+            b[_IN["foot_pos"]] = np.ravel(foot_pos)
+            b[_IN["contact"]] = contact
+            if active0 is not None:
+                b[_IN["active0"]] = active0
+        except ValueError as e:  # a wrong shape: say which argument
+            self._check_shapes(g, H, v, com, foot_pos, contact, active0)
+            raise e
+        out = np.asarray(self._fn(b))
+        active = out[16:] > 0.5
+        b[_IN["active0"]] = active if self.warm_start else 0.0
+        return ForceQPResult(out[:12].copy(), int(out[12]), float(out[13]), int(out[14]),
+                             float(out[15]), active)
+
+    @staticmethod
+    def _check_shapes(g, H, v, com, foot_pos, contact, active0):
+        want = {"g": (6,), "H": (6, 6), "v": (6,), "com": (3,), "foot_pos": (4, 3),
+                "contact": (4,), "active0": (24,)}
+        got = {"g": g, "H": H, "v": v, "com": com, "foot_pos": foot_pos, "contact": contact,
+               "active0": active0}
+        for name, shape in want.items():
+            if got[name] is not None and np.shape(got[name]) != shape:
+                raise ValueError(f"ForceQPSolver.solve: {name} must have shape {shape}, got "
+                                 f"{np.shape(got[name])}")
