@@ -10,12 +10,11 @@ re-used object::
     res = solver.solve(g, H, v, com, foot_pos, contact)
 
 The same kernel as :func:`solve_force_qp`; what differs is the call. JAX pays a fixed cost
-per argument and result array of a jitted call (on the 2-core CPU of
-``experiments/bench_qp.py`` an empty jitted call with ``solve_force_qp``'s 6 inputs and 6
-outputs takes ~20 µs, one with 1 and 1 ~8 µs). Here the inputs, the warm start and the
-parameters travel in one buffer and the results come back in another, which is unpacked as
-numpy views. No derivatives (use :func:`solve_force_qp` for those) and one robot only (vmap
-:func:`solve_force_qp` for batches).
+per argument and result array of a jitted call, so here the inputs, the warm start and the
+parameters travel in one buffer and the whole result comes back in another, unpacked with
+numpy (measurements: docs/results.md, "Force-QP latency on one CPU core"). No derivatives
+(use :func:`solve_force_qp` for those) and one robot only (vmap :func:`solve_force_qp` for
+batches).
 
 Set ``jax.config.update("jax_cpu_enable_async_dispatch", False)`` before JAX's first
 computation for single solves on a CPU; with the default asynchronous dispatch every call
