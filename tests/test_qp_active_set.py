@@ -333,7 +333,7 @@ def test_solver_object_matches_the_certified_reference_and_warm_starts():
 
 
 def test_solver_object_bad_input():
-    """A wrong shape names the argument; NaN input gives zero forces and NONFINITE_INPUT;
+    """A wrong shape (also one numpy would broadcast) names the argument; NaN input gives zero forces and NONFINITE_INPUT;
     solvers it does not run and float64 without x64 are refused at construction."""
     from vnqp.qp.single import ForceQPSolver
 
@@ -342,6 +342,8 @@ def test_solver_object_bad_input():
     args = inst.arrays(0)
     with pytest.raises(ValueError, match="foot_pos must have shape"):
         s.solve(*args[:4], np.zeros((3, 3)), args[5])
+    with pytest.raises(ValueError, match="g must have shape"):  # would broadcast silently
+        s.solve(np.zeros(1), *args[1:])
     bad = list(args)
     bad[1] = np.full((6, 6), np.nan, np.float32)
     res = s.solve(*bad)

@@ -116,32 +116,31 @@ class ForceQPSolver:
           arrays of this solve's own; ``status`` and ``iterations`` Python ints,
           ``violation`` and ``objective`` floats).
         """
+        _check_shapes(g, H, v, com, foot_pos, contact, active0)
         b = self._buf
-        try:
-            b[_IN["g"]] = g
-            b[_IN["H"]] = np.ravel(H)
-            b[_IN["v"]] = v
-            b[_IN["com"]] = com
-            b[_IN["foot_pos"]] = np.ravel(foot_pos)
-            b[_IN["contact"]] = contact
-            if active0 is not None:
-                b[_IN["active0"]] = active0
-        except ValueError as e:  # a wrong shape: say which argument
-            self._check_shapes(g, H, v, com, foot_pos, contact, active0)
-            raise e
+        b[_IN["g"]] = g
+        b[_IN["H"]] = np.ravel(H)
+        b[_IN["v"]] = v
+        b[_IN["com"]] = com
+        b[_IN["foot_pos"]] = np.ravel(foot_pos)
+        b[_IN["contact"]] = contact
+        if active0 is not None:
+            b[_IN["active0"]] = active0
         out = np.asarray(self._fn(b))
         active = out[16:] > 0.5
         b[_IN["active0"]] = active if self.warm_start else 0.0
         return ForceQPResult(out[:12].copy(), int(out[12]), float(out[13]), int(out[14]),
                              float(out[15]), active)
 
-    @staticmethod
-    def _check_shapes(g, H, v, com, foot_pos, contact, active0):
-        want = {"g": (6,), "H": (6, 6), "v": (6,), "com": (3,), "foot_pos": (4, 3),
-                "contact": (4,), "active0": (24,)}
-        got = {"g": g, "H": H, "v": v, "com": com, "foot_pos": foot_pos, "contact": contact,
-               "active0": active0}
-        for name, shape in want.items():
-            if got[name] is not None and np.shape(got[name]) != shape:
-                raise ValueError(f"ForceQPSolver.solve: {name} must have shape {shape}, got "
-                                 f"{np.shape(got[name])}")
+
+_SHAPES = (("g", (6,)), ("H", (6, 6)), ("v", (6,)), ("com", (3,)), ("foot_pos", (4, 3)),
+           ("contact", (4,)), ("active0", (24,)))
+
+
+def _check_shapes(*args):
+    """ValueError naming the first argument of ``ForceQPSolver.solve`` with a wrong shape
+    (numpy would broadcast e.g. a [1] ``g`` into the buffer silently)."""
+    for (name, shape), x in zip(_SHAPES, args, strict=True):
+        if x is not None and getattr(x, "shape", None) != shape and np.shape(x) != shape:
+            raise ValueError(f"ForceQPSolver.solve: {name} must have shape {shape}, got "
+                             f"{np.shape(x)}")
