@@ -538,3 +538,21 @@ def test_disc_command_sampling_keeps_the_range_and_moves_mass_to_full_speed():
                                   np.stack([sp * np.cos(ang), sp * np.sin(ang)], axis=-1))
     with pytest.raises(ValueError, match="data.command_sampling"):
         generate(dataclasses.replace(TINY, command_sampling="ring"), GAIT, OCP, log=_quiet)
+
+
+def test_short_stage_progress_lines():
+    """A shard of several batches logs a line per batch (done/n, rate, ETA); a shard of one
+    batch logs none (its shard line says it); no log, no callback."""
+    from vnqp.data.solves import _progress_line
+
+    logs = []
+    p = _progress_line(logs.append, "short problems")
+    for done in (4, 8, 10):
+        p(done, 10)
+    assert [m.split(" (")[0] for m in logs] == [f"[datagen] short problems {d}/10"
+                                                for d in (4, 8, 10)]
+    assert all("/s, ETA" in m for m in logs) and logs[-1].endswith("ETA 0 s)")
+    one = []
+    q = _progress_line(one.append, "short problems")
+    q(10, 10)
+    assert one == [] and _progress_line(None, "x") is None

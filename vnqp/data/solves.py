@@ -107,12 +107,34 @@ def bucket(n: int, cap: int) -> int:
     return int(min(cap, max(16, 1 << max(0, int(n - 1).bit_length()))))
 
 
-def _map_chunked(fn, inputs, replicated, chunk: int) -> dict:
-    """device_map over ``inputs`` in chunks of ``chunk`` (all padded to that size)."""
+def _map_chunked(fn, inputs, replicated, chunk: int, progress=None) -> dict:
+    """device_map over ``inputs`` in chunks of ``chunk`` (all padded to that size);
+    ``progress(done, n)`` after each chunk."""
     n = jax.tree.leaves(inputs)[0].shape[0]
-    outs = [device_map(fn, jax.tree.map(lambda x, a=a: x[a:a + chunk], inputs), replicated,
-                       pad_to=chunk) for a in range(0, n, chunk)]
+    outs = []
+    for a in range(0, n, chunk):
+        outs.append(device_map(fn, jax.tree.map(lambda x, a=a: x[a:a + chunk], inputs),
+                               replicated, pad_to=chunk))
+        if progress is not None:
+            progress(min(a + chunk, n), n)
     return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def _progress_line(log, what: str):
+    """A ``progress(done, n)`` that logs ``what done/n (rate/s, ETA)`` per chunk, silent
+    where the whole job is one chunk (None without a log)."""
+    if log is None:
+        return None
+    t0, calls = time.perf_counter(), [0]
+
+    def progress(done, n):
+        calls[0] += 1
+        if done == n and calls[0] == 1:
+            return
+        dt = max(time.perf_counter() - t0, 1e-9)
+        log(f"[datagen] {what} {done}/{n} ({done / dt:.1f}/s, ETA {dt / done * (n - done):.0f} s)")
+
+    return progress
 
 
 def auto_batch(bytes_per_problem: float, fallback: int) -> int:
@@ -340,12 +362,13 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
 
 
 def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, lo: int,
-                hi: int, warm: bool = True, limit: int | None = None):
+                hi: int, warm: bool = True, limit: int | None = None, log=None):
     """Short solves from long trajectories [lo, hi): (samples dict, counts dict).
 
     Long trajectories that did not converge start no short problems; their knots count as
     failures. ``limit``: solve only the first ``limit`` short problems (for probes).
-    Stragglers are compacted as in :func:`solve_long`.
+    Stragglers are compacted as in :func:`solve_long`. ``log``: a line per batch of the
+    first pass (rate, ETA) where the shard takes more than one.
     """
     st = _Statics(data, gait, ocp)
     starts = np.arange(0, st.ocp.knots(data.sample_cycles, st.gait), data.knot_stride)
@@ -379,7 +402,8 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
         # [n, 1, 12] placeholder broadcasts.
         inp = (np.asarray(js), np.asarray(ts), np.zeros((n, 1, 12), dtype),
                np.full(n, 0 if warm else 1))
-        out = _map_chunked(_short_fn(st, first), inp, dev_long, chunk)
+        out = _map_chunked(_short_fn(st, first), inp, dev_long, chunk,
+                           _progress_line(log, f"short problems of shard [{lo}, {hi})"))
         # Stragglers of the whole shard continue together, warm-started where they stopped.
         redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
         if redo.size and first < data.max_iterations_short:
