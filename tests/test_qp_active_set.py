@@ -333,8 +333,9 @@ def test_solver_object_matches_the_certified_reference_and_warm_starts():
 
 
 def test_solver_object_bad_input():
-    """A wrong shape (also one numpy would broadcast) names the argument; NaN input gives zero forces and NONFINITE_INPUT;
-    solvers it does not run and float64 without x64 are refused at construction."""
+    """A wrong shape (also one numpy would broadcast) names the argument; NaN input gives
+    zero forces and NONFINITE_INPUT; solvers it does not run and float64 without x64 are
+    refused (at construction, and at a solve after x64 was turned off)."""
     from vnqp.qp.single import ForceQPSolver
 
     s = ForceQPSolver()
@@ -354,3 +355,7 @@ def test_solver_object_bad_input():
     if not jax.config.jax_enable_x64:
         with pytest.raises(ValueError, match="jax_enable_x64"):
             ForceQPSolver(dtype=np.float64)
+        with jax.enable_x64(True):
+            s64 = ForceQPSolver(dtype=np.float64)
+        with pytest.raises(ValueError, match="jax_enable_x64 on only"):  # not float32 silently
+            s64.solve(*args)

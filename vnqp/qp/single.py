@@ -29,14 +29,16 @@ import numpy as np
 
 from vnqp.qp import active_set
 from vnqp.qp.force_qp import ForceQPParams, ForceQPResult, _as_core, _ASStatic
+from vnqp.qp.linalg import as_one_loop
 
-# The input buffer: (name, size) in order, then the parameters, written once.
-_INPUTS = (("g", 6), ("H", 36), ("v", 6), ("com", 3), ("foot_pos", 12), ("contact", 4),
-           ("active0", 24))
+# The input buffer: solve()'s arguments (name, shape) in order, then the parameters,
+# written once. The output buffer: forces [12], status, violation, iterations, objective,
+# active [24].
+_SHAPES = (("g", (6,)), ("H", (6, 6)), ("v", (6,)), ("com", (3,)), ("foot_pos", (4, 3)),
+           ("contact", (4,)), ("active0", (24,)))
+_INPUTS = tuple((name, int(np.prod(shape))) for name, shape in _SHAPES)
 _PARAMS = (("r", 12), ("mass", 1), ("inertia", 9), ("dt", 1), ("mu", 1), ("fz_max", 1),
            ("psd_floor", 1))
-# The output buffer: forces [12], status, violation, iterations, objective, active [24].
-_N_OUT = 12 + 4 + 24
 
 
 def _offsets(fields, start=0):
@@ -52,7 +54,7 @@ _PAR, _N_BUF = _offsets(_PARAMS, _N_IN)
 
 
 def _packed_core(static: _ASStatic, z):
-    """The kernel on one buffer z [_N_BUF] -> one buffer [_N_OUT]."""
+    """The kernel on one buffer z [_N_BUF] -> one buffer [40]."""
     f = {k: z[s] for k, s in {**_IN, **_PAR}.items()}
     phys = (f["mass"][0], f["inertia"].reshape(3, 3), f["dt"][0], f["mu"][0], f["fz_max"][0])
     res, _ = _as_core(static, f["g"], f["H"].reshape(6, 6), f["v"], f["com"],
@@ -65,8 +67,6 @@ def _packed_core(static: _ASStatic, z):
 
 
 def _packed_solve(static: _ASStatic, z):
-    from vnqp.qp.linalg import as_one_loop
-
     return as_one_loop(partial(_packed_core, static), z)
 
 
@@ -95,6 +95,7 @@ class ForceQPSolver:
         tol = active_set.default_tol(dtype) if params.tol is None else params.tol
         max_iter = 40 if params.max_iter is None else params.max_iter
         self.params, self.dtype, self.warm_start = params, dtype, warm_start
+        self._x64 = dtype == np.float64
         self._fn = jax.jit(partial(_packed_solve, _ASStatic(max_iter, tol, 1, params.fallback)))
         self._buf = np.zeros(_N_BUF, dtype)
         values = {"r": np.broadcast_to(np.asarray(params.r, dtype), (12,)),
@@ -117,6 +118,8 @@ class ForceQPSolver:
           ``violation`` and ``objective`` floats).
         """
         _check_shapes(g, H, v, com, foot_pos, contact, active0)
+        if self._x64 and not jax.config.jax_enable_x64:  # JAX would compute in float32
+            raise ValueError("a float64 ForceQPSolver solves with jax_enable_x64 on only")
         b = self._buf
         b[_IN["g"]] = g
         b[_IN["H"]] = np.ravel(H)
@@ -131,10 +134,6 @@ class ForceQPSolver:
         b[_IN["active0"]] = active if self.warm_start else 0.0
         return ForceQPResult(out[:12].copy(), int(out[12]), float(out[13]), int(out[14]),
                              float(out[15]), active)
-
-
-_SHAPES = (("g", (6,)), ("H", (6, 6)), ("v", (6,)), ("com", (3,)), ("foot_pos", (4, 3)),
-           ("contact", (4,)), ("active0", (24,)))
 
 
 def _check_shapes(*args):
