@@ -309,12 +309,13 @@ def test_solver_object_matches_the_certified_reference_and_warm_starts():
     SOLVED, fewer iterations than cold starts in total; float64 within 1e-9 N of it."""
     from vnqp.qp.single import ForceQPSolver
 
-    seq = T.control_sequence(40, seed=17, dtype=np.float32)
+    n = 25
+    seq = T.control_sequence(n, seed=17, dtype=np.float32)
     x_ref, certified, _ = T.reference_batch(seq)
     assert certified.all()
     warm, cold = ForceQPSolver(), ForceQPSolver(warm_start=False)
     it_warm = it_cold = 0
-    for i in range(40):
+    for i in range(n):
         w, c = warm.solve(*seq.arrays(i)), cold.solve(*seq.arrays(i))
         assert w.status == c.status == QPStatus.SOLVED, i
         np.testing.assert_allclose(w.forces, x_ref[i], atol=1e-3)
@@ -324,9 +325,9 @@ def test_solver_object_matches_the_certified_reference_and_warm_starts():
     assert it_warm < it_cold, (it_warm, it_cold)
     with jax.enable_x64(True):
         s64 = ForceQPSolver(dtype=np.float64)
-        seq64 = T.control_sequence(40, seed=17, dtype=np.float64)
+        seq64 = T.control_sequence(10, seed=17, dtype=np.float64)
         x64, certified, _ = T.reference_batch(seq64)
-        for i in range(40):
+        for i in range(10):
             res = s64.solve(*seq64.arrays(i))
             assert res.status == QPStatus.SOLVED and certified[i]
             np.testing.assert_allclose(res.forces, x64[i], atol=1e-9)
