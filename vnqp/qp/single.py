@@ -21,6 +21,7 @@ computation for single solves on a CPU; with the default asynchronous dispatch e
 pays a thread hand-off (docs/results.md, "Force-QP latency on one CPU core").
 """
 
+import functools
 from functools import partial
 
 import jax
@@ -66,8 +67,11 @@ def _packed_core(static: _ASStatic, z):
                             res.active.astype(d)])
 
 
-def _packed_solve(static: _ASStatic, z):
-    return as_one_loop(partial(_packed_core, static), z)
+@functools.cache
+def _kernel(static: _ASStatic):
+    """The jitted kernel for these static settings, shared by every solver that has them
+    (one compilation per settings and dtype, not per object)."""
+    return jax.jit(lambda z: as_one_loop(partial(_packed_core, static), z))
 
 
 class ForceQPSolver:
@@ -96,7 +100,7 @@ class ForceQPSolver:
         max_iter = 40 if params.max_iter is None else params.max_iter
         self.params, self.dtype, self.warm_start = params, dtype, warm_start
         self._x64 = dtype == np.float64
-        self._fn = jax.jit(partial(_packed_solve, _ASStatic(max_iter, tol, 1, params.fallback)))
+        self._fn = _kernel(_ASStatic(max_iter, tol, 1, params.fallback))
         self._buf = np.zeros(_N_BUF, dtype)
         values = {"r": np.broadcast_to(np.asarray(params.r, dtype), (12,)),
                   "inertia": np.ravel(np.asarray(params.inertia, dtype))}
