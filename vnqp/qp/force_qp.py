@@ -275,6 +275,14 @@ class _ASStatic(NamedTuple):
     with_sens: bool = False
 
 
+def _as_static(params: ForceQPParams, dtype) -> _ASStatic:
+    """The active-set kernel's static settings from ``params`` (defaults: 40 adds + drops,
+    the dtype's tolerance, one refinement step)."""
+    tol = active_set.default_tol(dtype) if params.tol is None else params.tol
+    max_iter = 40 if params.max_iter is None else params.max_iter
+    return _ASStatic(max_iter, tol, 1, params.fallback)
+
+
 def _sanitise(g, H, v, com, foot_pos, r):
     """(finite, inputs with non-finite ones replaced by a harmless instance)."""
     finite = _finite(g, H, v, com, foot_pos, r)
@@ -409,10 +417,7 @@ def solve_force_qp(
     r = jnp.broadcast_to(jnp.asarray(params.r, dtype), (12,))
     contact = jnp.asarray(contact).astype(bool)
     if solver == "active_set" and params.constrained:
-        tol = active_set.default_tol(dtype) if params.tol is None else params.tol
-        max_iter = 40 if params.max_iter is None else params.max_iter
-        n_refine = 1
-        static = _ASStatic(max_iter, tol, n_refine, params.fallback)
+        static = _as_static(params, dtype)
         a0 = None if active0 is None else active_set.rows_from_24(active0)
         return _as_solve(static, g, H, v, com, foot_pos, r, contact, _physical(params, dtype),
                          a0, jnp.asarray(params.psd_floor, dtype))

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vnqp.qp import active_set
-from vnqp.qp.force_qp import ForceQPParams, ForceQPResult, _as_core, _ASStatic
+from vnqp.qp.force_qp import ForceQPParams, ForceQPResult, _as_core, _as_static, _ASStatic
 from vnqp.qp.linalg import as_one_loop
 
 # The input buffer: solve()'s arguments (name, shape) in order, then the parameters,
@@ -96,11 +96,9 @@ class ForceQPSolver:
             raise ValueError(f"dtype must be float32 or float64, got {dtype}")
         if dtype == np.float64 and not jax.config.jax_enable_x64:
             raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
-        tol = active_set.default_tol(dtype) if params.tol is None else params.tol
-        max_iter = 40 if params.max_iter is None else params.max_iter
         self.params, self.dtype, self.warm_start = params, dtype, warm_start
         self._x64 = dtype == np.float64
-        self._fn = _kernel(_ASStatic(max_iter, tol, 1, params.fallback))
+        self._fn = _kernel(_as_static(params, dtype))
         self._buf = np.zeros(_N_BUF, dtype)
         values = {"r": np.broadcast_to(np.asarray(params.r, dtype), (12,)),
                   "inertia": np.ravel(np.asarray(params.inertia, dtype))}
