@@ -67,6 +67,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from vnqp.qp.linalg import vall, vany, vdot
+
 NV = 12
 NFEET = 4
 RPF = 5  # rows per foot in this solver
@@ -185,7 +187,7 @@ def sweep_inverse(A):
     def step(k, A):
         on = idx == k
         c = A @ on.astype(A.dtype)
-        d = on.astype(A.dtype) @ c
+        d = vdot(on.astype(A.dtype), c)
         cd = c / d
         return jnp.where(on[:, None] | on[None, :],
                          jnp.where(on[:, None] & on[None, :], -1.0 / d,
@@ -320,7 +322,7 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
         sk = S @ ek
         keep = ridx != k
         return jnp.where(keep[:, None] & keep[None, :],
-                         S - sk[:, None] * (sk / (ek @ sk))[None, :], 0.0)
+                         S - sk[:, None] * (sk / vdot(ek, sk))[None, :], 0.0)
 
     if active0 is not None:
         clean = _clean_bits(_pattern(active0 & rmask))
@@ -349,7 +351,7 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
         stat = _argmax(jnp.abs(residual(x, lam)))[1] <= dtol
         tight = _argmax(jnp.abs(jnp.where(act, _g_apply(Gf, x) - h, 0.0)))[1] <= ptol
         dual = _argmax(jnp.where(act, -lam, -jnp.inf))[1] <= dtol
-        return stat & tight & dual & most_violated(x, act)[1] & jnp.all(jnp.isfinite(x))
+        return stat & tight & dual & most_violated(x, act)[1] & vall(jnp.isfinite(x))
 
     def cond(st):
         return (~st.done) & (~st.fail) & (st.it < max_iter)
@@ -364,10 +366,10 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
         # (which, near dependence, left z_n with the wrong sign in float32)
         u = _g_apply_t(Gf, epf - r)
         z = Pi @ u
-        zn = u @ z
-        dep = jnp.any(_dependent_bits(_pattern(st.act | ep))
-                      & jnp.any(ep.reshape(NFEET, RPF), axis=1))
-        viol = (_g_apply(Gf, st.x) - h) @ epf
+        zn = vdot(u, z)
+        dep = vany(_dependent_bits(_pattern(st.act | ep))
+                   & vany(ep.reshape(NFEET, RPF), axis=1))
+        viol = vdot(_g_apply(Gf, st.x) - h, epf)
         cand = st.act & (r > 0)
         k, neg_t1 = _argmax(jnp.where(cand, -st.lam / jnp.where(cand, r, 1.0), -jnp.inf))
         t1 = -neg_t1  # partial step: λ_k reaches 0
@@ -414,7 +416,7 @@ def solve_active_set(P, q, foot_on, mu, fz_max, factors=None, active0=None,
         x, lam = st.x, st.lam
         for _ in range(n_refine + 2):
             x, lam = refine(x, lam, S, st.act)
-        pending = (lam @ ((ridx == st.p) & ~st.act).astype(dtype)) > 0
+        pending = vdot(lam, ((ridx == st.p) & ~st.act).astype(dtype)) > 0
         p, done = most_violated(x, st.act)
         return st._replace(S=S, x=x, lam=lam, p=jnp.where(pending, st.p, p),
                            done=done & ~pending)

@@ -31,7 +31,7 @@ from vnqp.dynamics import velocity_input_matrix
 from vnqp.dynamics.centroidal import GRAVITY
 from vnqp.ocp.config import OCPConfig
 from vnqp.qp import active_set
-from vnqp.qp.linalg import as_one_loop, inv3, matmul
+from vnqp.qp.linalg import as_one_loop, inv3, matmul, vany, vdot, vsum
 from vnqp.qp.psd import project_psd_jacobi, project_psd_min
 from vnqp.qp.solvers import (
     LAPACK,
@@ -198,8 +198,8 @@ def qp_objective(forces, g, Hp, v, b_f, b_0, r):
 
 def _finite(*xs):
     """True when every entry of ``xs`` is finite: one sum of ``x·0`` (0 for finite x, NaN for
-    NaN/inf; no overflow), a single reduction where ``all(isfinite)`` per array is one each."""
-    return jnp.sum(jnp.concatenate([jnp.ravel(x) for x in xs]) * 0.0) == 0.0
+    NaN/inf; no overflow), one reduction where ``all(isfinite)`` per array is one each."""
+    return vsum(jnp.concatenate([jnp.ravel(x) for x in xs]) * 0.0) == 0.0
 
 
 # --------------------------------------------------------------- fused default path ("ipm")
@@ -314,11 +314,11 @@ def _as_core(static: _ASStatic, g, H, v, com, foot_pos, r, contact, phys, active
                        int(QPStatus.POLISH_FAILED))
     status = jnp.where(sol.certified, 0, failed)
     status = status | jnp.where(pd, 0, int(QPStatus.H_PROJECTED))
-    status = jnp.where(jnp.any(contact), status, int(QPStatus.NO_CONTACT))
+    status = jnp.where(vany(contact), status, int(QPStatus.NO_CONTACT))
     status = jnp.where(finite, status, int(QPStatus.NONFINITE_INPUT)).astype(jnp.int32)
     violation = jnp.where(finite, violation, 0.0).astype(g.dtype)
     vn = v + qp.B_0 + b_f @ forces
-    objective = g @ vn + 0.5 * vn @ (hp @ vn) + 0.5 * (r * forces) @ forces
+    objective = vdot(g, vn) + 0.5 * vdot(vn, hp @ vn) + 0.5 * vdot(r * forces, forces)
     active = active_set.rows_to_24(sol.active) & qp.row_mask
     return ForceQPResult(forces, status, violation, sol.iterations, objective, active), sol.Z
 

@@ -18,6 +18,8 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
+from vnqp.qp.linalg import vdot, vsum
+
 
 def _sym(a: jax.Array) -> jax.Array:
     return 0.5 * (a + jnp.swapaxes(a, -1, -2))
@@ -87,10 +89,10 @@ def project_psd_jacobi(A: jax.Array, floor, skip=False, max_sweeps: int = 12) ->
     idx = jnp.arange(n)
     pairs = jnp.array([(p, q) for p in range(n - 1) for q in range(p + 1, n)], jnp.int32)
     off_mask = idx[:, None] != idx[None, :]
-    scale = jnp.sqrt(jnp.sum(A * A)) + jnp.finfo(dtype).tiny
+    scale = jnp.sqrt(vsum(A * A)) + jnp.finfo(dtype).tiny
 
     def off(a):
-        return jnp.sqrt(jnp.sum(jnp.where(off_mask, a * a, 0.0)))
+        return jnp.sqrt(vsum(jnp.where(off_mask, a * a, 0.0)))
 
     def rotate(i, c):
         """Zero a[p, q] for the i-th pair by a rotation on rows/columns p, q."""
@@ -99,7 +101,7 @@ def project_psd_jacobi(A: jax.Array, floor, skip=False, max_sweeps: int = 12) ->
         ip, iq = idx == p, idx == q
         ep, eq = ip.astype(dtype), iq.astype(dtype)
         ap, aq = a @ ep, a @ eq  # columns p, q (a symmetric)
-        app, aqq, apq = ep @ ap, eq @ aq, ep @ aq
+        app, aqq, apq = vdot(ep, ap), vdot(eq, aq), vdot(ep, aq)
         nz = apq != 0
         tau = (aqq - app) / (2.0 * jnp.where(nz, apq, 1.0))
         t = jnp.where(tau >= 0, 1.0, -1.0) / (jnp.abs(tau) + jnp.sqrt(1.0 + tau * tau))
