@@ -70,6 +70,29 @@ def test_row_layouts():
     np.testing.assert_array_equal(np.flatnonzero(np.asarray(AS.rows_from_24(a24))), [5, 6, 7])
 
 
+def test_halving_reductions_equal_numpy():
+    """vsum/vany/vall/vdot (the kernel's reductions without an XLA reduce) against numpy, on
+    odd and even lengths and every axis; float64 sums to round-off (1e-12 relative)."""
+    from vnqp.qp import linalg
+
+    vsum, vany, vall = (jax.jit(getattr(linalg, f), static_argnums=1)
+                        for f in ("vsum", "vany", "vall"))
+    vdot = jax.jit(linalg.vdot)
+    rng = np.random.default_rng(3)
+    with jax.enable_x64(True):
+        for shape in ((1,), (5,), (75,), (4, 5), (3, 7, 2)):
+            x = rng.normal(size=shape)
+            b = rng.random(shape) < 0.2
+            for axis in (None, *range(len(shape))):
+                np.testing.assert_allclose(vsum(jnp.asarray(x), axis), x.sum(axis), rtol=1e-12,
+                                           atol=1e-12)
+                np.testing.assert_array_equal(vany(jnp.asarray(b), axis), b.any(axis))
+                np.testing.assert_array_equal(vall(jnp.asarray(~b), axis), (~b).all(axis))
+            a, c = rng.normal(size=shape[-1]), rng.normal(size=shape[-1])
+            np.testing.assert_allclose(vdot(jnp.asarray(a), jnp.asarray(c)), a @ c, rtol=1e-12,
+                                       atol=1e-12)
+
+
 def test_linear_algebra_blocks():
     rng = np.random.default_rng(1)
     with jax.enable_x64(True):
