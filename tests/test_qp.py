@@ -30,8 +30,11 @@ def refs():
     return out
 
 
-@pytest.mark.parametrize("solver", ["active_set", "ipm"])
-@pytest.mark.parametrize("name,tol", [("f64", 1e-6), ("f32", 1e-3)])
+# The interior point (not the default since issue 17) in float32 and its degenerate
+# inputs run with -m slow: ~35 s of compiles on a cold CI machine.
+@pytest.mark.parametrize("solver,name,tol", [
+    ("active_set", "f64", 1e-6), ("active_set", "f32", 1e-3), ("ipm", "f64", 1e-6),
+    pytest.param("ipm", "f32", 1e-3, marks=pytest.mark.slow)])
 def test_matches_kkt_reference(refs, name, tol, solver):
     """The default (active_set) and the interior point against certified references."""
     inst, x_ref, certified, _ = refs[name]
@@ -97,7 +100,7 @@ def _instance(seed=3, dtype=np.float64):
     return _args(inst, 0)
 
 
-@pytest.mark.parametrize("solver", ["ipm", "active_set"])
+@pytest.mark.parametrize("solver", [pytest.param("ipm", marks=pytest.mark.slow), "active_set"])
 def test_degenerate_inputs(solver):
     p = ForceQPParams(solver=solver)
     solve = jax.jit(lambda *a: solve_force_qp(*a, p))
@@ -141,6 +144,8 @@ def _loss(g, H, v, r, com, feet, contact, w):
     return jnp.dot(w, solve_force_qp(g, H, v, com, feet, contact, p).forces)
 
 
+@pytest.mark.slow  # ~56 s cold; the default solver's JVP/VJP against finite differences
+# (g, H, v, com, foot_pos, r) is tests/test_qp_active_set.py's, in the default run
 def test_gradients_match_finite_differences():
     """d(wᵀF)/d(g, H, v, r) by implicit differentiation vs central differences (float64),
     on instances whose active set (zero pattern of F and the active faces) is unchanged."""
@@ -180,7 +185,8 @@ def test_gradients_match_finite_differences():
         assert checked >= 8
 
 
-@pytest.mark.parametrize("x64,atol", [(True, 1e-9), (False, 1e-3)])
+@pytest.mark.parametrize("x64,atol", [pytest.param(True, 1e-9, marks=pytest.mark.slow),
+                                      (False, 1e-3)])  # float64: -m slow (~28 s cold)
 def test_vmap_equals_single_and_no_retrace(x64, atol):
     """Batched and single solves agree to round-off: 1e-9 N in float64; in float32 to the
     float32 accuracy budget (1e-3 N, cond H ≤ 1e3 as in the float32 accuracy test). The

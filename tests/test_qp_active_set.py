@@ -153,6 +153,8 @@ def test_warm_start_changes_only_the_iteration_count(fns):
                                        atol=1e-9, err_msg=name)
 
 
+@pytest.mark.slow  # ~24 s cold; the solver-object test below carries warm starts along a
+# control sequence in the default run
 def test_warm_start_along_a_trajectory(fns):
     """A controller's sequence: instances that drift slowly; carrying ``active`` from step to
     step takes fewer iterations than cold starts, with the same forces (float32)."""
