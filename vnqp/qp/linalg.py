@@ -90,9 +90,12 @@ def matmul(A: jax.Array, B: jax.Array, unroll: bool = False) -> jax.Array:
     return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
 
 
-def _halving(x: jax.Array, op, axis: int) -> jax.Array:
-    """``op``-reduction of x along ``axis`` by halving: op(first half, second half) until one
-    entry is left (an odd entry carried along), elementwise ops and slices only."""
+def _halving(x: jax.Array, op, axis: int | None) -> jax.Array:
+    """``op``-reduction of x along ``axis`` (None: all entries) by halving: op(first half,
+    second half) until one entry is left (an odd entry carried along), slices and
+    elementwise ops only."""
+    if axis is None:
+        x, axis = jnp.ravel(x), 0
     axis = axis % x.ndim
     while x.shape[axis] > 1:
         n = x.shape[axis]
@@ -104,29 +107,27 @@ def _halving(x: jax.Array, op, axis: int) -> jax.Array:
     return jnp.squeeze(x, axis)
 
 
-# Short reductions without an XLA ``reduce``. In an XLA:CPU executable each ``reduce`` keeps
-# its reducer's scalars as buffer allocations, and PjRt wraps every allocation anew (an
-# aligned heap allocation and its free) on every call: ~0.3 µs a reduce per call on the
-# benchmark's CPU, far more than its arithmetic on 4–24 entries. The halving forms fuse into
-# their neighbours and cost nothing per call (docs/results.md, "Force-QP latency on one CPU
-# core"). Pairwise summation: round-off no worse than a sequential sum's.
+# Short reductions without an XLA ``reduce``: in an XLA:CPU executable each ``reduce`` keeps
+# its reducer's scalars as buffer allocations, which PjRt wraps anew (a heap allocation and
+# its free) on every call, far more than the arithmetic on 4–24 entries costs. The halving
+# forms fuse into their neighbours and allocate nothing (measurements: docs/results.md,
+# "Heap allocations per call"). Pairwise summation: round-off no worse than a sequential
+# sum's.
 
 
 def vsum(x: jax.Array, axis: int | None = None) -> jax.Array:
-    """``jnp.sum(x, axis)`` by halving (``axis=None``: over all entries)."""
-    return _halving(jnp.ravel(x), jnp.add, 0) if axis is None else _halving(x, jnp.add, axis)
+    """``jnp.sum(x, axis)`` by halving."""
+    return _halving(x, jnp.add, axis)
 
 
 def vany(x: jax.Array, axis: int | None = None) -> jax.Array:
     """``jnp.any(x, axis)`` of a bool array by halving."""
-    return (_halving(jnp.ravel(x), jnp.logical_or, 0) if axis is None
-            else _halving(x, jnp.logical_or, axis))
+    return _halving(x, jnp.logical_or, axis)
 
 
 def vall(x: jax.Array, axis: int | None = None) -> jax.Array:
     """``jnp.all(x, axis)`` of a bool array by halving."""
-    return (_halving(jnp.ravel(x), jnp.logical_and, 0) if axis is None
-            else _halving(x, jnp.logical_and, axis))
+    return _halving(x, jnp.logical_and, axis)
 
 
 def vdot(a: jax.Array, b: jax.Array) -> jax.Array:
