@@ -2,7 +2,15 @@
 
 import os
 
-import jax
+# The tests compile far more than they run: LLVM at -O0 makes the cold suite ~15 % faster on
+# 2 cores (docs/results.md, "Test-suite time"). XLA's graph passes are the same, so results
+# differ from the default level only by round-off. VNQP_TEST_XLA_O0=0 tests at the default.
+if os.environ.get("VNQP_TEST_XLA_O0", "1") != "0" and \
+        "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + " --xla_backend_optimization_level=0").strip()
+
+import jax  # noqa: E402  (after XLA_FLAGS: the backend reads them when it starts)
 
 _CACHE = os.environ.get("VNQP_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..",
                                                        ".jax_cache"))

@@ -185,20 +185,20 @@ def test_jvp_vjp_match_finite_differences():
     checked = 0
 
     def all_of(prim, tang, contact, w):
-        """(loss, its JVP along tang, its gradient, active set): one compiled function."""
+        """(loss, its JVP along tang, its gradient, active set): one compiled function, one
+        solve (the VJP is the transpose of the linearisation the JVP evaluates)."""
         def loss(*p):
             res = solve_force_qp(*p[:5], contact, _params(r=p[5]))
             return jnp.dot(w, res.forces) + 1e-3 * res.objective, res.active
 
-        (val, act), (jvp, _) = jax.jvp(loss, prim, tang)
-        _, pullback, _ = jax.vjp(loss, *prim, has_aux=True)
-        return val, jvp, pullback(jnp.ones_like(val)), act
+        val, lin, act = jax.linearize(loss, *prim, has_aux=True)
+        return val, lin(*tang), jax.linear_transpose(lin, *prim)(jnp.ones_like(val)), act
 
     with jax.enable_x64(True):
         f = jax.jit(all_of)
         for i in range(10):
             g, H, v, com, feet, contact = _args(inst, i)
-            r = jnp.full(12, 1e-3)
+            r = jnp.full(12, 1e-3, jnp.float64)  # not weak-typed: one compile
             w = jnp.asarray(rng.normal(size=12))
             prim = (g, H, v, com, feet, r)
             zeros = tuple(jnp.zeros_like(x) for x in prim)

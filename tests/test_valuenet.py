@@ -131,8 +131,9 @@ def test_predict_symmetric_matches_numpy_and_vmaps():
     g1, v1 = jax.vmap(predict, in_axes=(None, 0))(params, phi)
     g0, v0 = predict(params, phi[0])
     assert g0.shape == (6,) and v0.shape == (6, 6)
-    np.testing.assert_allclose(np.asarray(g1), np.asarray(g), rtol=1e-6, atol=1e-6 * scale_g.max())
-    np.testing.assert_allclose(np.asarray(v1), np.asarray(v), rtol=1e-6, atol=1e-3)
+    assert (np.abs(np.asarray(g1) - g_ref) <= 1e-5 * scale_g).all()  # vmapped: same bound
+    assert (np.abs(np.asarray(v1) - v_ref) <= 1e-5 * np.maximum(scale_v, scale_v.T)).all()
+    assert (np.abs(np.asarray(g0) - g_ref[0]) <= 1e-5 * scale_g).all()
 
 
 def test_velocity_targets_round_trip_and_reject_indefinite_vvv():
