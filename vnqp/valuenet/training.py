@@ -666,9 +666,13 @@ def train(cfg: TrainConfig, dataset, *,
                                cfg.model)
             m["epoch_time_s"] = dt
             history.append(m)
-            if mngr is not None and (epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs):
+            due = epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs
+            if mngr is not None and due:
                 save(epoch)
-            if cfg.log_dir and is_main:
+            # Rewriting the whole history costs O(epochs): at the checkpoint or progress
+            # cadence only (every epoch made 1024 epochs 2.5x slower on a CPU).
+            if cfg.log_dir and is_main and (due or (cfg.log_every and
+                                                    epoch % cfg.log_every == 0)):
                 write_metrics(cfg.log_dir, history)
             if cfg.log_every and is_main and (epoch % cfg.log_every == 0
                                               or epoch == cfg.epochs):
