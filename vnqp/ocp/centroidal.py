@@ -197,23 +197,27 @@ def solve(ocp: CentroidalOCP, x0, us_init=None, max_iterations: int = 100,
     _check(ocp, x0, us_init)
     if us_init is None:
         us_init = gravity_compensation(ocp.contact, ocp.mass).astype(jnp.result_type(x0))
-    opts = options or BoxDDPOptions()
-    opts = opts._replace(max_iterations=max_iterations, tolerance=tolerance, hessian=hessian)
+    opts = (options or BoxDDPOptions())._replace(max_iterations=0, tolerance=None,
+                                                  hessian=hessian)
+    # The stopping rule travels as traced scalars: another iteration limit or tolerance
+    # reuses the compiled solver instead of compiling BoxDDP again.
+    dt = jnp.result_type(x0)
+    tol = _ddp.default_tolerance(dt) if tolerance is None else tolerance
+    stop = (jnp.asarray(max_iterations, jnp.int32), jnp.asarray(tol, dt))
     if feedback is not None:
         T = ocp.foot_pos.shape[-3]
         xs_ref, K_ref = feedback
         if np.shape(xs_ref) != (T + 1, NX) or np.shape(K_ref) != (T, NU, NX):
             raise ValueError(f"feedback must be (xs_ref [{T + 1}, {NX}], K [{T}, {NU}, {NX}]), "
                              f"got shapes {list(np.shape(xs_ref))}, {list(np.shape(K_ref))}")
-        dt = jnp.result_type(x0)
         feedback = (jnp.asarray(xs_ref, dt), jnp.asarray(K_ref, dt))
-    return _solve(ocp, jnp.asarray(x0), jnp.asarray(us_init, jnp.result_type(x0)), opts,
-                  feedback)
+    return _solve(ocp, jnp.asarray(x0), jnp.asarray(us_init, dt), opts, stop, feedback)
 
 
 @functools.partial(jax.jit, static_argnames="options")
-def _solve(ocp: CentroidalOCP, x0, us_init, options: BoxDDPOptions,
+def _solve(ocp: CentroidalOCP, x0, us_init, options: BoxDDPOptions, stop,
            feedback=None) -> BoxDDPSolution:
+    options = options._replace(max_iterations=stop[0], tolerance=stop[1])
     params = _Params(ocp, jnp.linalg.inv(ocp.inertia))
     return boxddp(_dynamics, _cost, _terminal_cost, x0, us_init, params, ocp.u_lb, ocp.u_ub,
                   options, feedback)
