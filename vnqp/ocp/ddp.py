@@ -56,7 +56,8 @@ class Status(IntEnum):
 
 
 class BoxDDPOptions(NamedTuple):
-    """Hyperparameters (static under jit)."""
+    """Hyperparameters, static under jit except ``max_iterations`` and ``tolerance``: they
+    may be traced scalars (:func:`vnqp.ocp.solve` passes them so)."""
 
     max_iterations: int = 100
     tolerance: float | None = None  # None: 1e-4 (float32) / 1e-9 (float64)
