@@ -2,9 +2,9 @@
 
 import os
 
-# The tests compile far more than they run: LLVM at -O0 makes the cold suite ~15 % faster on
-# 2 cores (docs/testing.md). XLA's graph passes are the same, so results
-# differ from the default level only by round-off. VNQP_TEST_XLA_O0=0 tests at the default.
+# The tests compile far more than they run, so LLVM runs at -O0 (measured: docs/testing.md).
+# XLA's graph passes are the same, so results differ from the default level only by
+# round-off. VNQP_TEST_XLA_O0=0 tests at the default level.
 if os.environ.get("VNQP_TEST_XLA_O0", "1") != "0" and \
         "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")

@@ -290,6 +290,22 @@ def test_vmap_equals_single_solves_and_no_retrace():
         np.testing.assert_allclose(one.us, sol.us[i], rtol=1e-4, atol=1e-3)
         np.testing.assert_allclose(one.cost, sol.cost[i], rtol=1e-5)
     assert float(jnp.mean(sol.converged)) > 0.9
+    # The stopping rule is traced: other limits reuse the compiled single solve, stop where
+    # told (MAX_ITERATIONS after 3 iterations of a problem that needed more) and, given the
+    # iterations the 60-limit solve took, end on the same iterate.
+    from vnqp.ocp import centroidal
+
+    compiled = centroidal._solve._cache_size()
+    i = int(jnp.argmax(sol.iterations))
+    ocp_i = jax.tree.map(lambda a: a[i], ocps)
+    k = int(sol.iterations[i])
+    assert k > 3
+    short = solve(ocp_i, x0s[i], max_iterations=3)
+    assert int(short.iterations) == 3 and int(short.status) == Status.MAX_ITERATIONS
+    exact = solve(ocp_i, x0s[i], max_iterations=k, tolerance=1e-4)
+    np.testing.assert_array_equal(np.asarray(exact.us), np.asarray(
+        solve(ocp_i, x0s[i], max_iterations=60).us))
+    assert centroidal._solve._cache_size() == compiled
 
 
 def test_float64_reaches_tight_tolerance(x64):

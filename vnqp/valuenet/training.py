@@ -669,8 +669,8 @@ def train(cfg: TrainConfig, dataset, *,
             due = epoch % cfg.checkpoint_every == 0 or epoch == cfg.epochs
             if mngr is not None and due:
                 save(epoch)
-            # Rewriting the whole history costs O(epochs): at the checkpoint or progress
-            # cadence only (every epoch made 1024 epochs 2.5x slower on a CPU).
+            # Each write rewrites the whole history (O(epochs)): at the checkpoint or
+            # progress cadence, not every epoch, so a long run is not O(epochs²).
             if cfg.log_dir and is_main and (due or (cfg.log_every and
                                                     epoch % cfg.log_every == 0)):
                 write_metrics(cfg.log_dir, history)
