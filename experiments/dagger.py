@@ -58,7 +58,7 @@ def collect(cfg, params, n: int, seconds: float, every: int, seed: int, offset: 
     plant = load_mjx_model()
     ctrl = controller_params(ev.controller_config(cfg), cfg.gait_model(), cfg.ocp,
                              solo12_constants())
-    rc = RolloutConfig(steps=int(round(seconds * cfg.eval.control_hz)) // every * every,
+    rc = RolloutConfig(steps=int(round(seconds * cfg.eval.controller.control_hz)) // every * every,
                        log_every=every, settle=0.5, log=("source_inputs",))
     fn = make_rollout(plant, ctrl, valuenet_source(params), rc)
     cmd = _commands(n, MAX_SPEED[cfg.gait.name], seed)

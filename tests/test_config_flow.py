@@ -96,4 +96,47 @@ def test_the_main_jobs_reference_loop_passes_the_config_whole(monkeypatch):
     pipeline.closed_loop_eval(Config(ocp=ocp, eval_seconds=0.0, eval_exact_seconds=0.2), None)
     (cfg,) = calls
     assert cfg.eval.source == "boxddp" and cfg.ocp == ocp
-    assert cfg.eval.control_hz == pytest.approx(1.0 / ocp.dt)  # one knot per control step
+    assert cfg.eval.controller.control_hz == pytest.approx(1.0 / ocp.dt)  # one knot per control step
+
+
+CONTROLLER_CHANGED = {"control_hz": 250.0, "value_divisor": 4, "command_accel": 0.5,
+                      "constrained": False, "qp_solver": "ipm", "mu": 0.8, "psd_floor": 1e-4,
+                      "kp_swing": 300.0, "kd_swing": 5.0, "kp_stance": 40.0, "kd_stance": 4.0,
+                      "apex_height": 0.04, "bias_compensation": False, "rolling_anchor": False,
+                      "latency_buffer": 3}
+
+
+def test_every_controller_field_on_the_command_line_reaches_the_controller(monkeypatch):
+    """``eval.controller.<field>=...`` for every ControllerConfig field at once, composed by
+    Hydra as the apps do: the controller the evaluation builds holds each value (the QP's
+    solver and bounds, gains, switches, rates, delay line) and the value source is held for
+    ``value_divisor`` steps."""
+    from hydra import compose, initialize_config_dir
+
+    from vnqp.apps.cli import CONF_DIR, to_config
+    from vnqp.sim.controller import ControllerConfig
+
+    assert set(CONTROLLER_CHANGED) == {f.name for f in dataclasses.fields(ControllerConfig)}
+    overrides = [f"eval.controller.{k}={v}" for k, v in CONTROLLER_CHANGED.items()]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = to_config(compose(config_name="config", overrides=overrides))
+    want = ControllerConfig(**CONTROLLER_CHANGED)
+    assert evaluate.controller_config(cfg) == want
+    assert ControllerConfig() != want and all(  # the defaults differ in every field
+        getattr(ControllerConfig(), k) != v for k, v in CONTROLLER_CHANGED.items())
+    p = controller_params(evaluate.controller_config(cfg), cfg.gait_model(), cfg.ocp,
+                          robot_constants(cfg.ocp.robot))
+    assert (p.qp.solver, p.qp.constrained) == ("ipm", False)
+    assert float(p.qp.mu) == pytest.approx(0.8) and float(p.qp.psd_floor) == pytest.approx(1e-4)
+    for k in ("kp_swing", "kd_swing", "kp_stance", "kd_stance", "apex_height"):
+        assert float(getattr(p, k)) == pytest.approx(CONTROLLER_CHANGED[k]), k
+    assert (p.bias_compensation, p.rolling_anchor, p.latency_buffer) == (False, False, 3)
+    assert p.command_accel == 0.5 and p.control_dt == pytest.approx(1 / 250.0)
+    every = []
+    monkeypatch.setattr(evaluate, "held", lambda src, k: every.append(k) or src)
+    evaluate.make_source(cfg, None, p)
+    assert every == [4]
+    # A scenario latency beyond the buffer lengthens the delay line (0.02 s at 250 Hz: 5
+    # steps > 3).
+    late = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval, latency=0.02))
+    assert evaluate.controller_config(late).latency_buffer == 5

@@ -73,20 +73,28 @@ def test_eval_config_composes_with_defaults():
     cfg = to_config(_compose([]))
     assert isinstance(cfg, Config) and isinstance(cfg.eval, EvalConfig)
     ev = cfg.eval
-    assert (ev.source, ev.sim, ev.control_hz, ev.value_divisor) == ("valuenet", "centroidal",
-                                                                    500.0, 1)
-    assert ev.robots() == 1 and ev.steps() == 1000 and ev.constrained
-    cfg = to_config(_compose(["eval.source=boxddp", "eval.num_robots=6", "eval.value_divisor=8",
+    c = ev.controller
+    assert (ev.source, ev.sim, c.control_hz, c.value_divisor) == ("valuenet", "centroidal",
+                                                                  500.0, 1)
+    assert ev.robots() == 1 and ev.steps() == 1000 and c.constrained
+    cfg = to_config(_compose(["eval.source=boxddp", "eval.num_robots=6",
+                              "eval.controller.value_divisor=8",
                               "eval.pushes=[{time:0.5,duration:0.1,force:[5.0,0.0,0.0],robots:[1]}]",
                               "eval.command_schedule=[[0.0,0.1,0.0],[1.0,0.3,0.0]]"]))
     ev = cfg.eval
-    assert ev.robots() == 6 and ev.control_hz / ev.value_divisor == 62.5
+    assert ev.robots() == 6 and ev.controller.control_hz / ev.controller.value_divisor == 62.5
     assert ev.pushes[0].force == [5.0, 0.0, 0.0] and ev.pushes[0].robots == [1]
 
 
 @pytest.mark.parametrize("override,field", [
     ("eval.source=mpc", "eval.source"), ("eval.sim=bullet", "eval.sim"),
-    ("eval.seconds=-1", "eval.seconds"), ("eval.value_divisor=0", "eval.value_divisor"),
+    ("eval.seconds=-1", "eval.seconds"),
+    ("eval.controller.value_divisor=0", "eval.controller.value_divisor"),
+    ("eval.controller.control_hz=0", "eval.controller.control_hz"),
+    ("eval.controller.qp_solver=osqp", "eval.controller.qp_solver"),
+    ("eval.controller.mu=0", "eval.controller.mu"),
+    ("eval.controller.kp_swing=-1", "eval.controller.kp_swing"),
+    ("eval.controller.latency_buffer=-1", "eval.controller.latency_buffer"),
     ("eval.commands=[[0.9,0.0]]", r"eval.commands\[0\]"),
     ("eval.commands=[[0.1,0.0,0.0]]", r"eval.commands\[0\]"),
     ("eval.command_schedule=[[0.5,0.1,0.0]]", r"eval.command_schedule\[0\]"),
@@ -94,7 +102,7 @@ def test_eval_config_composes_with_defaults():
     ("eval.pushes=[{robots:[3]}]", r"eval.pushes\[0\].robots"),
     ("eval.noise_std=[0.1]", "eval.noise_std"), ("eval.latency=-0.01", "eval.latency"),
     ("eval.obstacle_height=0.5", "eval.obstacle_height"), ("eval.settle=5", "eval.settle"),
-    ("eval.command_accel=-1.0", "eval.command_accel"),
+    ("eval.controller.command_accel=-1.0", "eval.controller.command_accel"),
     ("eval.checkpoint=/nonexistent/ckpt", "eval.checkpoint='/nonexistent/ckpt'"),
 ])
 def test_bad_eval_values_fail_naming_the_field(override, field):
@@ -115,7 +123,7 @@ def test_valuenet_source_needs_a_checkpoint(tmp_path):
 def _reference(params, steps):
     """The centroidal closed loop built by hand from the stages (not through the app)."""
     plant = CentroidalPlant(ROBOT)
-    ctrl = controller_params(ControllerConfig(command_accel=EvalConfig().command_accel),
+    ctrl = controller_params(ControllerConfig(),
                              trot(), OCPConfig(), ROBOT)
     sc = make_scenario(plant, 2, jnp.asarray(CMDS))
     res = jax.jit(lambda s: rollout(plant, ctrl, valuenet_source(params), s,
@@ -240,7 +248,8 @@ def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
         return jnp.zeros(6), jnp.eye(6) * 1e-3, ctx.aux
 
     source = held(ValueSource(zero, lambda aux, dtype: jnp.zeros((), dtype)), 4)
-    ev = EvalConfig(seconds=0.02, settle=0.0, control_hz=500, value_divisor=4,
+    ev = EvalConfig(seconds=0.02, settle=0.0,
+                    controller=ControllerConfig(control_hz=500, value_divisor=4),
                     commands=[[0.0, 0.0]], num_robots=3,
                     pushes=[dict_push(0.004, 0.004, [5.0, 0.0, 0.0], [0])])
     plant = CentroidalPlant(ROBOT)
@@ -377,7 +386,7 @@ def test_multirun_over_sources(ckpt, tmp_path):
     path, _ = ckpt
     cmd = [sys.executable, "-c", "from vnqp.apps.cli import evaluate; evaluate()", "-m",
            "eval.source=valuenet,boxddp", f"eval.checkpoint={path}", "eval.seconds=0.08",
-           "eval.settle=0.0", "eval.control_hz=250", "ocp.horizon_cycles=0.5",
+           "eval.settle=0.0", "eval.controller.control_hz=250", "ocp.horizon_cycles=0.5",
            "eval.commands=[[0.2,0.0]]", f"hydra.sweep.dir={tmp_path}",
            "hydra.callbacks={}"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=1200)

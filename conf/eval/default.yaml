@@ -7,19 +7,27 @@
 #   source            valuenet | boxddp (receding-horizon BoxDDP, the reference)
 #   sim               centroidal | mjx
 #   num_robots        0: one per command (robot i follows commands[i % len])
-#   seconds, control_hz
-#   value_divisor     value source every k-th control step: 1,2,4,8,16 -> 500..31.25 Hz
+#   seconds
+#   controller        the controller, whole (vnqp.sim.ControllerConfig):
+#     control_hz      QP rate [Hz]
+#     value_divisor   value source every k-th control step: 1,2,4,8,16 -> 500..31.25 Hz
+#     command_accel   [m/s^2] the followed command ramps to the commanded one (0: steps)
+#     constrained     QP friction / unilateral / fz bounds
+#     qp_solver       force-QP solver (active_set, ipm, ipm_lapack, jaxopt); null: default
+#     mu, psd_floor   QP friction coefficient; eigenvalue floor of the PSD projection
+#     kp_swing, kd_swing, kp_stance, kd_stance, apex_height
+#                     impedance gains and swing apex [m]; null: the robot's
+#     bias_compensation, rolling_anchor
+#                     whole-body controller switches (docs/controller.md)
+#     latency_buffer  delay buffer [control steps] (>= latency; fix it over a latency sweep)
 #   commands          [vx, vy] per robot [m/s]
 #   command_schedule  rows [t, vx, vy] (t from 0, increasing) for all robots; overrides
 #                     commands
 #   pushes            [{time, duration, force: [fx, fy, fz], robots: []}], robots [] = all
 #   obstacle_height   [m], 0: none (mjx only); obstacle_distance [m] ahead of the start
 #   noise_std         state-estimate noise: position m, angle rad, velocity m/s, rate rad/s
-#   latency           state-estimate delay [s]; latency_buffer: delay buffer [control
-#                     steps] (>= latency; fix it over a latency sweep)
-#   constrained       QP friction / unilateral / fz bounds
+#   latency           state-estimate delay [s] (controller.latency_buffer is raised to it)
 #   settle            [s] before the velocity RMSE counts
-#   command_accel     [m/s^2] the followed command ramps to the commanded one (0: steps)
 #   ddp_iterations    per receding-horizon BoxDDP solve (source=boxddp)
 #   require_gait      refuse a checkpoint that does not record its gait
 #   log_every         log decimation for plots / rendering (metrics use every step)

@@ -15,4 +15,4 @@ hydra:
   sweeper:
     params:
       gait: trot,bound
-      eval.constrained: true,false
+      eval.controller.constrained: true,false

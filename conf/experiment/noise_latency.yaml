@@ -9,7 +9,8 @@ eval:
   seconds: 3.0
   settle: 1.0
   commands: [[0.3, 0.0], [-0.3, 0.0], [0.0, 0.3], [0.0, 0.0]]
-  latency_buffer: 10
+  controller:
+    latency_buffer: 10
   plot_robots: 4
   log_every: 5
 hydra:

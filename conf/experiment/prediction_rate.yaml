@@ -14,4 +14,4 @@ hydra:
   sweeper:
     params:
       gait: trot,bound
-      eval.value_divisor: 1,2,4,8,16
+      eval.controller.value_divisor: 1,2,4,8,16

@@ -1,7 +1,8 @@
 """Typed configuration of the whole pipeline (plain dataclasses; no Hydra here).
 
 Each stage owns its config: :class:`vnqp.gait.GaitConfig`, :class:`vnqp.ocp.OCPConfig`,
-:class:`vnqp.data.DataConfig`, :class:`vnqp.valuenet.TrainConfig`; the evaluation's is here.
+:class:`vnqp.data.DataConfig`, :class:`vnqp.valuenet.TrainConfig`,
+:class:`vnqp.sim.ControllerConfig` (nested in the evaluation's, which is here).
 :class:`Config` nests them. The Hydra entry points (:mod:`vnqp.apps.cli`) register it as the
 structured-config schema, so a wrong key or type fails at start naming the key, and turn
 the composed config back into these dataclasses before calling library code.
@@ -16,10 +17,12 @@ from dataclasses import dataclass, field
 from vnqp.data.config import DataConfig
 from vnqp.gait.config import GaitConfig
 from vnqp.ocp.config import OCPConfig
+from vnqp.sim.controller import ControllerConfig
 from vnqp.valuenet.committed import committed_valuenets
 from vnqp.valuenet.config import TrainConfig
 
-__all__ = ["Config", "EvalConfig", "GaitConfig", "OCPConfig", "PushConfig", "PushGridConfig"]
+__all__ = ["Config", "ControllerConfig", "EvalConfig", "GaitConfig", "OCPConfig", "PushConfig",
+           "PushGridConfig"]
 
 
 @dataclass
@@ -65,16 +68,14 @@ class EvalConfig:
     or the robot (``ocp.robot``) on ``mjx``. ``num_robots``: robots in
     the batch (0: one per command); robot i follows ``commands[i % len]`` unless
     ``command_schedule`` (rows ``[t, vx, vy]``: from time t on; the first t is 0) is given,
-    which all robots then follow. ``control_hz``: QP rate; the value source runs every
-    ``value_divisor``-th step (at 500 Hz: 1, 2, 4, 8, 16 give 500, 250, 125, 62.5,
-    31.25 Hz). ``noise_std``: Gaussian noise on the controller's state estimate,
+    which all robots then follow. ``controller``: the controller's settings, whole
+    (:class:`vnqp.sim.ControllerConfig`: control rate, the value source's divisor, command
+    ramp, QP solver and bounds, gains, delay-line length; ``eval.controller.<field>`` on
+    the command line). ``noise_std``: Gaussian noise on the controller's state estimate,
     [position m, angle rad, velocity m/s, angular velocity rad/s]; ``latency`` [s], rounded
-    to control steps; ``latency_buffer``: its ring-buffer length in steps (at least the
-    latency; set it to a sweep's largest latency so the sweep shares one compiled loop).
-    ``constrained``: the QP's friction/unilateral/fz bounds. ``settle`` [s]: the velocity
-    RMSE is measured after it (against the scenario's command). ``command_accel`` [m/s²]:
-    the command the controller follows ramps from the initial velocity towards the
-    scenario's at this rate (:func:`vnqp.sim.ramp_command`; 0: steps).
+    to control steps (the controller's ``latency_buffer`` is raised to it; set that to a
+    sweep's largest latency so the sweep shares one compiled loop). ``settle`` [s]: the
+    velocity RMSE is measured after it (against the scenario's command).
     ``obstacle_height`` [m] (0: none): a box across the path at ``obstacle_distance`` [m]
     ahead of the start (MJX only). ``require_gait``: refuse a
     checkpoint that does not record its gait. ``log_every``: decimation of the logs kept for
@@ -92,8 +93,7 @@ class EvalConfig:
     sim: str = "centroidal"
     num_robots: int = 0
     seconds: float = 2.0
-    control_hz: float = 500.0
-    value_divisor: int = 1
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
     commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0]])
     command_schedule: list[list[float]] = field(default_factory=list)
     pushes: list[PushConfig] = field(default_factory=list)
@@ -101,11 +101,8 @@ class EvalConfig:
     obstacle_distance: float = 0.3
     noise_std: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
     latency: float = 0.0
-    latency_buffer: int = 0
-    constrained: bool = True
     seed: int = 0
     settle: float = 0.5
-    command_accel: float = 1.5
     ddp_iterations: int = 30
     require_gait: bool = True
     log_every: int = 1
@@ -124,10 +121,10 @@ class EvalConfig:
 
     def steps(self) -> int:
         """Control steps."""
-        return int(round(self.seconds * self.control_hz))
+        return int(round(self.seconds * self.controller.control_hz))
 
     def latency_steps(self) -> int:
-        return int(round(self.latency * self.control_hz))
+        return int(round(self.latency * self.controller.control_hz))
 
     def validate(self, require_checkpoint: bool = False) -> "EvalConfig":
         """Raise ValueError naming the first bad field (``eval.<name>``)."""
@@ -142,15 +139,12 @@ class EvalConfig:
                              "(a ValueNet checkpoint directory, e.g. <run dir>/checkpoints)")
         if self.num_robots < 0:
             raise ValueError(f"eval.num_robots must be >= 0, got {self.num_robots}")
-        if not self.seconds > 0 or not self.control_hz > 0:
-            raise ValueError(f"eval.seconds and eval.control_hz must be > 0, got "
-                             f"{self.seconds}, {self.control_hz}")
+        self.controller.validate("eval.controller.")
+        if not self.seconds > 0:
+            raise ValueError(f"eval.seconds must be > 0, got {self.seconds}")
         if self.steps() < 1:
             raise ValueError(f"eval.seconds={self.seconds} is shorter than one control step")
-        if not self.command_accel >= 0:
-            raise ValueError(f"eval.command_accel must be >= 0 (0: steps), got "
-                             f"{self.command_accel}")
-        for name in ("value_divisor", "ddp_iterations", "log_every", "render_fps"):
+        for name in ("ddp_iterations", "log_every", "render_fps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"eval.{name} must be >= 1, got {getattr(self, name)}")
         if not self.commands and not self.command_schedule:
@@ -189,9 +183,8 @@ class EvalConfig:
         if len(self.noise_std) != 4 or min(self.noise_std) < 0:
             raise ValueError(f"eval.noise_std must be 4 non-negative numbers [position, "
                              f"angle, velocity, angular velocity], got {self.noise_std}")
-        if self.latency < 0 or self.latency_buffer < 0:
-            raise ValueError(f"eval.latency and eval.latency_buffer must be >= 0, got "
-                             f"{self.latency}, {self.latency_buffer}")
+        if self.latency < 0:
+            raise ValueError(f"eval.latency must be >= 0, got {self.latency}")
         if self.obstacle_height < 0 or self.obstacle_height > 0.1:
             raise ValueError(f"eval.obstacle_height must be in [0, 0.1] m, got "
                              f"{self.obstacle_height}")

@@ -6,7 +6,7 @@ CentroidalPlant`, or the robot, ``ocp.robot``, in MJX with the scenario's obstac
 :mod:`vnqp.sim.mjx_plant`),
 the controller (:func:`controller_config` → :func:`vnqp.sim.controller.controller_params`),
 the value source (``eval.source``: the ValueNet, or receding-horizon BoxDDP with the OCP
-settings whole; held for ``eval.value_divisor`` steps), the scenario's runtime arrays
+settings whole; held for ``eval.controller.value_divisor`` steps), the scenario's runtime arrays
 (:func:`vnqp.sim.scenario.scenario_from_config`) and one jitted
 :func:`vnqp.sim.rollout.rollout`. Metrics are :mod:`vnqp.sim.metrics`' (the same names on
 both plants). :func:`run` writes ``metrics.json``, ``velocity.png``, ``forces.png`` (and
@@ -49,11 +49,11 @@ class EvalResult(NamedTuple):
 
 
 def controller_config(cfg: Config) -> ControllerConfig:
-    """The controller settings of ``cfg.eval`` (rates, ramp, QP bounds, latency buffer)."""
+    """``cfg.eval.controller``, whole, with its delay line long enough for the scenario's
+    latency."""
     ev = cfg.eval
-    return ControllerConfig(control_hz=ev.control_hz, value_divisor=ev.value_divisor,
-                            command_accel=ev.command_accel, constrained=ev.constrained,
-                            latency_buffer=max(ev.latency_steps(), ev.latency_buffer))
+    return dataclasses.replace(ev.controller, latency_buffer=max(
+        ev.latency_steps(), ev.controller.latency_buffer))
 
 
 def make_plant(cfg: Config):
@@ -104,12 +104,12 @@ def make_source(cfg: Config, params, ctrl):
     ev = cfg.eval
     robot = robot_constants(cfg.ocp.robot)
     if ev.source == "valuenet":
-        return held(valuenet_source(params), ev.value_divisor), None
+        return held(valuenet_source(params), ev.controller.value_divisor), None
     from vnqp.gait import plan_footholds
     from vnqp.ocp import problem_from_config, solve
 
     o, gait = cfg.ocp, ctrl.gait
-    shift = int(round(ev.value_divisor * ctrl.control_dt / o.dt))
+    shift = int(round(ev.controller.value_divisor * ctrl.control_dt / o.dt))
     src = ddp_source(gait, o, ctrl.shoulders, max_iterations=ev.ddp_iterations, shift=shift,
                      robot=robot)
 
@@ -121,7 +121,7 @@ def make_source(cfg: Config, params, ctrl):
         return solve(problem, x0, max_iterations=o.max_iterations, tolerance=o.tolerance,
                      hessian=o.hessian).us
 
-    return held(src, ev.value_divisor), warm
+    return held(src, ev.controller.value_divisor), warm
 
 
 def evaluate(cfg: Config, params=None) -> EvalResult:
@@ -221,9 +221,10 @@ def run(cfg: Config) -> dict:
         timings["render_s"] = time.perf_counter() - t0
     metrics = {
         "gait": cfg.gait.name, "source": ev.source, "sim": ev.sim, "seed": ev.seed,
-        "control_hz": ev.control_hz, "value_hz": ev.control_hz / ev.value_divisor,
+        "control_hz": ev.controller.control_hz,
+        "value_hz": ev.controller.control_hz / ev.controller.value_divisor,
         "steps": ev.steps(), "seconds": ev.seconds, "settle": ev.settle,
-        "constrained": ev.constrained, "checkpoint": ck_info,
+        "constrained": ev.controller.constrained, "checkpoint": ck_info,
         "aggregate": agg, "robots": rows, "experiment": experiment, "files": files,
         "timings": timings,
         "config": dataclasses.asdict(cfg), "environment": environment(),
@@ -250,7 +251,7 @@ def plot_eval(res: EvalResult, cfg: Config, out_dir: str) -> dict:
     n = min(n, 8)  # robots drawn (more may be logged for an experiment's analysis)
     if n == 0:
         return {}
-    t = (np.arange(T) * ev.log_every + 1) / ev.control_hz
+    t = (np.arange(T) * ev.log_every + 1) / ev.controller.control_hz
     fig, ax = plt.subplots(n, 1, figsize=(8, 2.2 * n + 0.6), sharex=True, squeeze=False)
     for i in range(n):
         a = ax[i, 0]

@@ -133,7 +133,8 @@ def _tracking(res, cfg, rows):
            "fell": [r["fell"] for r in rows]}
     n = res.log.x.shape[0]
     if n:
-        k = min(int(round(ev.settle * ev.control_hz / ev.log_every)), res.log.x.shape[1] - 1)
+        k = min(int(round(ev.settle * ev.controller.control_hz / ev.log_every)),
+                res.log.x.shape[1] - 1)
         mv = np.asarray(res.log.x)[:, k:, 6:8].mean(axis=1)
         bias = np.linalg.norm(mv - np.asarray(res.log.v_cmd)[:, k:].mean(axis=1), axis=-1)
         out["mean_velocity"] = mv.tolist() + [None] * (len(rows) - n)
@@ -160,7 +161,7 @@ def _push(res, cfg, rows):
     ev = cfg.eval
     err = None
     if res.log.x.shape[0] >= len(rows):
-        err = velocity_error(res.log, 1.0 / ev.control_hz, ev.log_every)
+        err = velocity_error(res.log, 1.0 / ev.controller.control_hz, ev.log_every)
     out = push_table(rows, pg.impulses, pg.directions, err)
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5, 3))
@@ -180,7 +181,7 @@ def _force_smoothness(res, cfg, rows):
     ev = cfg.eval
     if ev.log_every != 1 or res.log.forces.shape[0] == 0:
         return {"note": "needs eval.log_every=1 and eval.plot_robots >= 1"}, {}
-    dt = 1.0 / ev.control_hz
+    dt = 1.0 / ev.controller.control_hz
     out = {"first_second": force_stats(res.log.forces[:1], res.log.contact[:1], dt, 1.0),
            "whole_run": force_stats(res.log.forces[:1], res.log.contact[:1], dt)}
     plt = _plt()
@@ -206,19 +207,20 @@ def _force_smoothness(res, cfg, rows):
 
 def _constraints(res, cfg, rows):
     ev = cfg.eval
-    out = {"constrained": ev.constrained,
+    out = {"constrained": ev.controller.constrained,
            "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows),
            "min_fz": min((r["min_fz"] for r in rows if r["min_fz"] is not None),
                          default=None),
            "slip": [r["slip"] for r in rows]}
     if ev.log_every == 1 and res.log.forces.shape[0]:
-        out["forces"] = force_stats(res.log.forces, res.log.contact, 1.0 / ev.control_hz)
+        out["forces"] = force_stats(res.log.forces, res.log.contact,
+                                    1.0 / ev.controller.control_hz)
     return out, {}
 
 
 def _prediction_rate(res, cfg, rows):
-    ev = cfg.eval
-    return {"value_hz": ev.control_hz / ev.value_divisor, "value_divisor": ev.value_divisor,
+    c = cfg.eval.controller
+    return {"value_hz": c.control_hz / c.value_divisor, "value_divisor": c.value_divisor,
             "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows)}, {}
 
 
@@ -227,7 +229,7 @@ def _vs_boxddp(res, cfg, rows):
     pg = cfg.eval.push_grid
     if pg.impulses:
         ev = cfg.eval
-        err = (velocity_error(res.log, 1.0 / ev.control_hz, ev.log_every)
+        err = (velocity_error(res.log, 1.0 / ev.controller.control_hz, ev.log_every)
                if res.log.x.shape[0] >= len(rows) else None)
         out["push"] = push_table(rows, pg.impulses, pg.directions, err)
     return out, {}
@@ -235,7 +237,8 @@ def _vs_boxddp(res, cfg, rows):
 
 def _noise_latency(res, cfg, rows):
     ev = cfg.eval
-    return {"noise_std": list(ev.noise_std), "latency_s": ev.latency_steps() / ev.control_hz,
+    return {"noise_std": list(ev.noise_std),
+            "latency_s": ev.latency_steps() / ev.controller.control_hz,
             "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows)}, {}
 
 

@@ -149,8 +149,9 @@ def closed_loop_eval(cfg: Config, params) -> dict:
 
     out = {}
 
-    def table(seconds, **eval_fields):
-        ev = dataclasses.replace(cfg.eval, sim="centroidal", seconds=seconds,
+    def table(seconds, control_hz, **eval_fields):
+        ctrl = dataclasses.replace(cfg.eval.controller, control_hz=control_hz, value_divisor=1)
+        ev = dataclasses.replace(cfg.eval, sim="centroidal", seconds=seconds, controller=ctrl,
                                  commands=[list(c) for c in cfg.commands], num_robots=0,
                                  command_schedule=[], pushes=[], log_every=1,
                                  settle=min(0.5, seconds / 2), plot_robots=0, render=False,
@@ -162,11 +163,10 @@ def closed_loop_eval(cfg: Config, params) -> dict:
 
     t0 = time.perf_counter()
     if cfg.eval_seconds > 0:
-        out["valuenet"] = table(cfg.eval_seconds, source="valuenet", control_hz=500.0,
-                                value_divisor=1)
+        out["valuenet"] = table(cfg.eval_seconds, 500.0, source="valuenet")
     if cfg.eval_exact_seconds > 0:
-        out["boxddp"] = table(cfg.eval_exact_seconds, source="boxddp",
-                              control_hz=1.0 / cfg.ocp.dt, value_divisor=1, ddp_iterations=30)
+        out["boxddp"] = table(cfg.eval_exact_seconds, 1.0 / cfg.ocp.dt, source="boxddp",
+                              ddp_iterations=30)
     out["seconds"] = time.perf_counter() - t0
     return out
 

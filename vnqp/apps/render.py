@@ -165,7 +165,7 @@ def render_log(log, cfg, path: str, obstacles=()) -> str | None:
         return None
     robot = cfg.ocp.robot
     qpos = log.qpos[i] if log.qpos is not None else qpos_from_centroidal(log.x[i], robot)
-    done = render_gif(qpos, path, dt=ev.log_every / ev.control_hz, fps=ev.render_fps,
+    done = render_gif(qpos, path, dt=ev.log_every / ev.controller.control_hz, fps=ev.render_fps,
                       obstacles=obstacles, robot=robot)
     return None if done is None else os.path.basename(done)
 

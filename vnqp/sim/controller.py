@@ -126,6 +126,30 @@ class ControllerConfig:
     def control_dt(self) -> float:
         return 1.0 / self.control_hz
 
+    def validate(self, prefix: str = "") -> "ControllerConfig":
+        """Raise ValueError naming the first bad field (``<prefix><name>``; the Hydra apps
+        pass ``eval.controller.``)."""
+        from vnqp.qp import SOLVERS
+
+        def bad(name, want):
+            return ValueError(f"{prefix}{name} must be {want}, got {getattr(self, name)!r}")
+
+        for name in ("control_hz", "mu", "psd_floor"):
+            if not getattr(self, name) > 0:
+                raise bad(name, "> 0")
+        if self.value_divisor < 1:
+            raise bad("value_divisor", ">= 1")
+        if not self.command_accel >= 0:
+            raise bad("command_accel", ">= 0 (0: steps)")
+        if self.latency_buffer < 0:
+            raise bad("latency_buffer", ">= 0")
+        if self.qp_solver is not None and self.qp_solver not in SOLVERS:
+            raise bad("qp_solver", f"one of {SOLVERS} or None")
+        for name in GAIN_FIELDS:
+            if getattr(self, name) is not None and not getattr(self, name) >= 0:
+                raise bad(name, ">= 0 or None (the robot's)")
+        return self
+
 
 def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> ControllerParams:
     """Runtime parameters from the controller's settings, the gait, the OCP settings
@@ -134,6 +158,7 @@ def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> Controll
     where ``cfg`` leaves them None)."""
     import numpy as np
 
+    cfg.validate()
     qp_kw = {} if cfg.qp_solver is None else {"solver": cfg.qp_solver}
     qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(np.asarray(robot.inertia)),
                        dt=ocp.dt, mu=cfg.mu, fz_max=ocp.fz_max, r=ocp.r,
