@@ -96,7 +96,7 @@ def test_the_main_jobs_reference_loop_passes_the_config_whole(monkeypatch):
     pipeline.closed_loop_eval(Config(ocp=ocp, eval_seconds=0.0, eval_exact_seconds=0.2), None)
     (cfg,) = calls
     assert cfg.eval.source == "boxddp" and cfg.ocp == ocp
-    assert cfg.eval.controller.control_hz == pytest.approx(1.0 / ocp.dt)  # one knot per control step
+    assert cfg.eval.controller.control_hz == pytest.approx(1.0 / ocp.dt)  # a knot a step
 
 
 CONTROLLER_CHANGED = {"control_hz": 250.0, "value_divisor": 4, "command_accel": 0.5,

@@ -126,8 +126,10 @@ class EvalConfig:
     def latency_steps(self) -> int:
         return int(round(self.latency * self.controller.control_hz))
 
-    def validate(self, require_checkpoint: bool = False) -> "EvalConfig":
-        """Raise ValueError naming the first bad field (``eval.<name>``)."""
+    def validate(self, *, max_speed: float,
+                 require_checkpoint: bool = False) -> "EvalConfig":
+        """Raise ValueError naming the first bad field (``eval.<name>``); ``max_speed``: the
+        gait's largest command [m/s] (:meth:`vnqp.gait.GaitConfig.max_speed`)."""
         if self.source not in EVAL_SOURCES:
             raise ValueError(f"eval.source={self.source!r} is not one of {EVAL_SOURCES}")
         if self.sim not in EVAL_SIMS:
@@ -152,14 +154,14 @@ class EvalConfig:
         for i, c in enumerate(self.commands):
             if len(c) != 2:
                 raise ValueError(f"eval.commands[{i}] must be [vx, vy], got {c}")
-            if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
-                raise ValueError(f"eval.commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
+            if (c[0] ** 2 + c[1] ** 2) ** 0.5 > max_speed + 1e-9:
+                raise ValueError(f"eval.commands[{i}]={c}: |v_cmd| must be <= {max_speed} m/s")
         for i, row in enumerate(self.command_schedule):
             if len(row) != 3:
                 raise ValueError(f"eval.command_schedule[{i}] must be [t, vx, vy], got {row}")
-            if (row[1] ** 2 + row[2] ** 2) ** 0.5 > 0.6 + 1e-9:
+            if (row[1] ** 2 + row[2] ** 2) ** 0.5 > max_speed + 1e-9:
                 raise ValueError(f"eval.command_schedule[{i}]={row}: |v_cmd| must be <= "
-                                 "0.6 m/s")
+                                 f"{max_speed} m/s")
             prev = self.command_schedule[i - 1][0] if i else None
             if (i == 0 and row[0] != 0) or (i and not row[0] > prev):
                 raise ValueError(f"eval.command_schedule[{i}]: times must start at 0 and "
@@ -227,8 +229,9 @@ class Config:
         for i, c in enumerate(self.commands):
             if len(c) != 2:
                 raise ValueError(f"commands[{i}] must be [vx, vy], got {c}")
-            if (c[0] ** 2 + c[1] ** 2) ** 0.5 > 0.6 + 1e-9:
-                raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= 0.6 m/s")
+            if (c[0] ** 2 + c[1] ** 2) ** 0.5 > self.gait.max_speed() + 1e-9:
+                raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= "
+                                 f"{self.gait.max_speed()} m/s")
         self.data.validate()
         for g in self.reference_gaits:
             if g not in committed_valuenets(self.ocp.robot):
@@ -237,7 +240,7 @@ class Config:
         for name in ("eval_seconds", "eval_exact_seconds", "mjx_seconds"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        self.eval.validate()
+        self.eval.validate(max_speed=self.gait.max_speed())
         try:
             self.valuenet.validate()
         except ValueError as e:

@@ -184,7 +184,7 @@ def run(cfg: Config) -> dict:
     cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval,
                                                             checkpoint=resolve_checkpoint(cfg)))
     ev = cfg.eval
-    ev.validate(require_checkpoint=ev.source == "valuenet")
+    ev.validate(max_speed=cfg.gait.max_speed(), require_checkpoint=ev.source == "valuenet")
     if ev.sim == "centroidal" and ev.obstacle_height > 0:
         raise EvalSetupError("eval.obstacle_height > 0 needs eval.sim=mjx (the centroidal "
                              "model has no terrain)")
