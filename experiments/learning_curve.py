@@ -31,6 +31,16 @@ def scheme(data: dict) -> str:
     return name + ("_disc" if data.get("command_sampling", "speed") == "disc" else "")
 
 
+def _datagen_seconds(m: dict) -> float | None:
+    """The dataset's generation cost [s]: the run's datagen wall time, or, where the run
+    resumed a dataset that an earlier run had (partly) made, the seconds its manifest
+    records for solving the long problems and every shard once (``solve_seconds``), if
+    larger."""
+    wall = m.get("timings", {}).get("datagen_s")
+    solve = m.get("dataset", {}).get("solve_seconds")
+    return wall if solve is None else max(solve, wall or 0.0)
+
+
 def point(path: str) -> dict | None:
     """One run's learning-curve point (None: not a main job with its own MJX result)."""
     with open(path) as f:
@@ -47,7 +57,7 @@ def point(path: str) -> dict | None:
             "num_long": cfg["data"]["num_long"], "knot_stride": cfg["data"].get("knot_stride", 1),
             "seed": cfg["data"]["seed"],
             "samples": ds["samples"], "short_solves": ds.get("attempted"),
-            "long_solves": ds.get("long"), "datagen_s": m.get("timings", {}).get("datagen_s"),
+            "long_solves": ds.get("long"), "datagen_s": _datagen_seconds(m),
             "train_s": m.get("timings", {}).get("train_and_qp_metric_s"),
             "device": m.get("environment", {}).get("device"),
             "epochs": m["valuenet"]["epochs"], "val_l1": m["valuenet"]["val_l1"],

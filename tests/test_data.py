@@ -20,6 +20,7 @@ from vnqp.data import (
     generate,
     load_dataset,
     save_dataset,
+    store,
 )
 from vnqp.gait import GaitConfig, contact_schedule, trot
 from vnqp.ocp import OCPConfig, configs_from_record, force_bounds, make_problem, solve
@@ -189,8 +190,16 @@ def test_kill_resume_and_corrupt_shard(tiny, tmp_path):
     with pytest.raises(CorruptDatasetError, match="did not finish"):
         load_dataset(out)
     first = os.stat(os.path.join(out, "shard_00000.npz")).st_mtime_ns
+    with open(os.path.join(out, store.part_file(0, 1))) as f:
+        killed = json.load(f)  # what the killed run had done: the long stage and shard 0
     logs = []
     resumed = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append)
+    # The generation cost counts the killed run's work once: its long stage and shard 0
+    # as recorded before the kill, plus the shards solved after.
+    after = resumed.manifest["shards"]
+    assert after[0]["seconds"] == killed["shards"][0]["seconds"] > 0
+    assert resumed.manifest["counts"]["solve_seconds"] == pytest.approx(
+        killed["long"]["seconds"] + sum(e["seconds"] for e in after))
     assert any("resuming" in m for m in logs)
     assert not any(m.startswith("[datagen] shard 1/") for m in logs), "shard 0 was redone"
     assert os.stat(os.path.join(out, "shard_00000.npz")).st_mtime_ns == first
@@ -229,7 +238,6 @@ def test_resumes_a_directory_written_before_the_parts(tiny, tmp_path):
     long solutions in long.npz, no manifest part) resumes: its shards and long solutions
     are reused after their checksums verify, the rest is generated, and the result is the
     dataset of one uninterrupted run."""
-    from vnqp.data import store
 
     out = str(tmp_path / "old")
     generate(TINY, GAIT, OCP, out_dir=out, log=_quiet)
@@ -252,7 +260,9 @@ def test_resumes_a_directory_written_before_the_parts(tiny, tmp_path):
     assert sum(m.startswith("[datagen] shard") for m in logs) == 2
     for name, a in tiny.arrays().items():
         np.testing.assert_array_equal(a, getattr(again, name), err_msg=name)
-    assert load_dataset(out).manifest["counts"] == tiny.manifest["counts"]
+    counts = dict(load_dataset(out).manifest["counts"])
+    assert counts.pop("solve_seconds") > 0  # this run's shards, the old long stage's
+    assert counts == {k: v for k, v in tiny.manifest["counts"].items() if k != "solve_seconds"}
 
 
 @pytest.mark.slow  # ~21 s (a subprocess with 2 host devices)

@@ -326,7 +326,8 @@ def test_reduced_vs_full_targets_claim():
 
 def test_learning_curve_table_from_main_job_runs(tmp_path):
     """experiments/learning_curve.py reads main-job metrics.json files: scheme from the data
-    config, falls and RMSE from closed_loop_mjx.own, the cost from the dataset counts."""
+    config, falls and RMSE from closed_loop_mjx.own, the cost from the dataset counts and
+    timings."""
     path = os.path.join(os.path.dirname(__file__), "..", "experiments", "learning_curve.py")
     spec = importlib.util.spec_from_file_location("learning_curve", path)
     lc = importlib.util.module_from_spec(spec)
@@ -340,7 +341,8 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
         run = tmp_path / name
         run.mkdir()
         (run / "metrics.json").write_text(json.dumps({
-            "config": cfg, "dataset": {"samples": 100, "attempted": 120, "long": 16},
+            "config": cfg, "dataset": {"samples": 100, "attempted": 120, "long": 16,
+                                       **({"solve_seconds": 25.0} if name == "b" else {})},
             "valuenet": {"epochs": 4, "val_l1": 0.2}, "timings": {"datagen_s": 10.0},
             "environment": {"device": "cpu:cpu"},
             "closed_loop_mjx": {"seconds": 10.0, "own": {"trot": {
@@ -352,6 +354,9 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
     assert [(q["scheme"], q["num_long"], q["falls"]) for q in pts] == [
         ("off_optimum_sparse", 80, 0), ("on_optimum", 16, 2)]
     assert pts[0]["rmse_max"] == pytest.approx(0.07) and pts[1]["rmse_median"] == 0.275
+    # b resumed a dataset made earlier (10 s of wall time here, 25 s of solves recorded):
+    # its cost is the recorded one; a's is its wall time.
+    assert (pts[0]["datagen_s"], pts[1]["datagen_s"]) == (25.0, 10.0)
     lc.main([str(tmp_path), "--out", str(tmp_path / "out")])
     assert (tmp_path / "out" / "learning_curve.png").stat().st_size > 10_000
     table = (tmp_path / "out" / "learning_curve.md").read_text()

@@ -189,8 +189,10 @@ def _generate_part(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir, 
             part["shards"].append(known[i])
             continue
         s_lo, s_hi = i * S, min((i + 1) * S, N)
+        t_shard = time.perf_counter()
         samples, counts = solve_shard(data, gait, ocp, long, s_lo, s_hi, log=log)
-        entry = {"index": i, "file": store.shard_file(i), "long": [s_lo, s_hi], **counts}
+        entry = {"index": i, "file": store.shard_file(i), "long": [s_lo, s_hi], **counts,
+                 "seconds": time.perf_counter() - t_shard}
         if disk:
             entry["sha256"] = store.write_shard(os.path.join(out_dir, entry["file"]), samples)
         part["shards"].append(entry)
