@@ -198,7 +198,7 @@ def test_kill_resume_and_corrupt_shard(tiny, tmp_path):
     # as recorded before the kill, plus the shards solved after.
     after = resumed.manifest["shards"]
     assert after[0]["seconds"] == killed["shards"][0]["seconds"] > 0
-    assert resumed.manifest["counts"]["solve_seconds"] == pytest.approx(
+    assert resumed.manifest["solve_seconds"] == pytest.approx(
         killed["long"]["seconds"] + sum(e["seconds"] for e in after))
     assert any("resuming" in m for m in logs)
     assert not any(m.startswith("[datagen] shard 1/") for m in logs), "shard 0 was redone"
@@ -260,9 +260,8 @@ def test_resumes_a_directory_written_before_the_parts(tiny, tmp_path):
     assert sum(m.startswith("[datagen] shard") for m in logs) == 2
     for name, a in tiny.arrays().items():
         np.testing.assert_array_equal(a, getattr(again, name), err_msg=name)
-    counts = dict(load_dataset(out).manifest["counts"])
-    assert counts.pop("solve_seconds") > 0  # this run's shards, the old long stage's
-    assert counts == {k: v for k, v in tiny.manifest["counts"].items() if k != "solve_seconds"}
+    assert load_dataset(out).manifest["counts"] == tiny.manifest["counts"]
+    assert load_dataset(out).manifest["solve_seconds"] > 0
 
 
 @pytest.mark.slow  # ~21 s (a subprocess with 2 host devices)

@@ -121,9 +121,16 @@ def test_datagen_over_two_processes_merges_to_the_one_process_dataset(tmp_path):
     for key in ("format", "format_version", "config", "config_hash", "num_shards", "counts",
                 "warm_start", "complete", "dtype", "hessian"):
         assert merged[key] == ref[key], key
-    # Shard entries agree but for the checksums (.npz files carry write times).
-    assert ([{k: v for k, v in s.items() if k != "sha256"} for s in merged["shards"]]
-            == [{k: v for k, v in s.items() if k != "sha256"} for s in ref["shards"]])
+    # Shard entries agree but for the checksums (.npz files carry write times) and the
+    # solve times; the merged cost is the two processes' work, each shard once.
+    def same(s):
+        return {k: v for k, v in s.items() if k not in ("sha256", "seconds")}
+
+    assert [same(s) for s in merged["shards"]] == [same(s) for s in ref["shards"]]
+    assert merged["solve_seconds"] == pytest.approx(
+        merged["long"]["seconds"] + sum(s["seconds"] for s in merged["shards"]))
+    assert merged["long"]["seconds"] == pytest.approx(
+        sum(p["seconds"] for p in merged["long"]["parts"]))
     assert merged["long"]["failed"] == ref["long"]["failed"]
     assert merged["long"]["mean_iterations"] == pytest.approx(ref["long"]["mean_iterations"])
     loaded = load_dataset(out)  # verifies every shard against the merged checksums

@@ -124,6 +124,7 @@ def train_and_evaluate(cfg: Config, dataset) -> dict:
     last = res.metrics[-1] if res.metrics else {}
     qp = qp_force_metric(cfg, res.params, dataset, res.val_index)
     m = {"dataset": {"samples": len(dataset), **dataset.manifest.get("counts", {}),
+                     "solve_seconds": dataset.manifest.get("solve_seconds"),
                      "warm_start": dataset.manifest.get("warm_start", {})},
          "valuenet": {"epochs": res.epoch, "resumed_from": res.resumed_from,
                       "train_l1": last.get("train_l1"), "val_l1": last.get("val_l1"),

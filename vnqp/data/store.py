@@ -191,10 +191,10 @@ def part_files(out_dir: str) -> list[str]:
 
 
 def summarise(manifest: dict) -> None:
-    """Fill ``manifest["counts"]`` from its shards (in place). ``solve_seconds``: the
-    seconds spent solving the long problems and every shard, each counted once however
-    many runs resumed the dataset (shards written before shards recorded their seconds
-    count 0; with several processes, a sum over them)."""
+    """Fill ``manifest["counts"]`` from its shards (in place), and
+    ``manifest["solve_seconds"]``: the seconds spent solving the long problems and every
+    shard, each counted once however many runs resumed the dataset (shards written before
+    shards recorded their seconds count 0; with several processes, a sum over them)."""
     shards = manifest["shards"]
     attempted = sum(s["attempted"] for s in shards)
     samples = sum(s["samples"] for s in shards)
@@ -202,9 +202,9 @@ def summarise(manifest: dict) -> None:
         "long": manifest["config"]["data"]["num_long"], "attempted": attempted,
         "samples": samples, "failed": attempted - samples,
         "failed_long": manifest.get("long", {}).get("failed", 0),
-        "convergence_rate": samples / attempted if attempted else 0.0,
-        "solve_seconds": float(manifest.get("long", {}).get("seconds", 0.0)
-                               + sum(s.get("seconds", 0.0) for s in shards))}
+        "convergence_rate": samples / attempted if attempted else 0.0}
+    manifest["solve_seconds"] = float(manifest.get("long", {}).get("seconds", 0.0)
+                                      + sum(s.get("seconds", 0.0) for s in shards))
 
 
 def known_shards(out_dir: str, config_hash: str) -> tuple[dict, dict, dict | None]:
