@@ -60,9 +60,9 @@ class DataConfig:
     batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
     cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
     # Straggler compaction: short solves first get this many iterations (long ones 4x);
-    # those still unconverged continue in a smaller batch. 0: one pass. (4: a batch runs
-    # as long as its slowest problem, and warm-started short solves take 2-3 iterations:
-    # the short stage in 0.47x the time of 15, experiments/results/bench_compaction_cpu.json.)
+    # those still unconverged continue in a smaller batch. 0: one pass. A batch runs as
+    # long as its slowest problem and warm-started short solves take 2-3 iterations, hence
+    # a short first pass (docs/data.md, "Straggler compaction").
     compaction_iterations: int = 4
 
     def validate(self) -> "DataConfig":
