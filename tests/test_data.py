@@ -302,14 +302,19 @@ def test_unknown_gait_fails_at_start():
 
 
 def test_straggler_compaction_gives_the_same_targets(tiny):
-    """Two-pass solves (2 iterations, then the rest) reach the one-pass optimum."""
+    """Two-pass solves (2 iterations, or the default 4, then the rest) reach the one-pass
+    optimum."""
+    one = generate(dataclasses.replace(TINY, compaction_iterations=0, cold_start_probe=0),
+                   GAIT, OCP, log=_quiet)
     two = generate(dataclasses.replace(TINY, compaction_iterations=2, cold_start_probe=0),
                    GAIT, OCP, log=_quiet)
-    assert len(two) == len(tiny)
-    assert np.all(two.iterations >= 2) and np.any(tiny.iterations > 2)
-    np.testing.assert_allclose(two.cost, tiny.cost, rtol=1e-9)
-    np.testing.assert_allclose(two.g, tiny.g, rtol=1e-5, atol=1e-6 * np.abs(tiny.g).max())
-    np.testing.assert_allclose(two.Vvv, tiny.Vvv, rtol=1e-5, atol=1e-6 * np.abs(tiny.Vvv).max())
+    assert np.all(two.iterations >= 2) and np.any(one.iterations > 2)
+    for ds in (two, tiny):
+        assert len(ds) == len(one)
+        np.testing.assert_allclose(ds.cost, one.cost, rtol=1e-9)
+        np.testing.assert_allclose(ds.g, one.g, rtol=1e-5, atol=1e-6 * np.abs(one.g).max())
+        np.testing.assert_allclose(ds.Vvv, one.Vvv, rtol=1e-5,
+                                   atol=1e-6 * np.abs(one.Vvv).max())
 
 
 @pytest.mark.slow  # the full-expansion targets are an ablation's; ~18 s
