@@ -2,8 +2,9 @@
 
 A vmapped BoxDDP batch runs until its slowest problem stops, so the short solves (about 2–3
 iterations warm-started, a few need tens) get a first pass of ``compaction_iterations``
-and the problems still unconverged continue together in a smaller batch; the long solves get
-four times as many. This times, in one process and after a warm-up call of each setting,
+and the problems still unconverged continue together in a smaller batch (the long solves:
+``compaction_iterations_long``; the JSON of 2026-12-15 was measured when they got four
+times the short setting). This times, in one process and after a warm-up call of each setting,
 the long stage and one shard of short solves at each setting (the first listed is the
 baseline), with their iteration counts and the largest difference of the targets to the
 baseline's, and writes JSON with the device, versions and the ratios.

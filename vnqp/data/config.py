@@ -59,18 +59,21 @@ class DataConfig:
     batch_long: int = 0  # long problems per solve call; 0: sized to the device memory
     batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
     cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
-    # Straggler compaction: short solves first get this many iterations (long ones 4x);
-    # those still unconverged continue in a smaller batch. 0: one pass. A batch runs as
-    # long as its slowest problem and warm-started short solves take 2-3 iterations, hence
-    # a short first pass (docs/data.md, "Straggler compaction").
+    # Straggler compaction: short solves first get this many iterations, long ones
+    # compaction_iterations_long; those still unconverged continue in a smaller batch.
+    # 0: one pass. A batch runs as long as its slowest problem and warm-started short
+    # solves take 2-3 iterations, hence a short first pass (docs/data.md, "Straggler
+    # compaction"); cold long solves take ~100.
     compaction_iterations: int = 4
+    compaction_iterations_long: int = 60
 
     def validate(self) -> "DataConfig":
         for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short",
                      "knot_stride"):
             if getattr(self, name) < 1:
                 raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("batch_long", "batch_short", "cold_start_probe", "compaction_iterations"):
+        for name in ("batch_long", "batch_short", "cold_start_probe", "compaction_iterations",
+                     "compaction_iterations_long"):
             if getattr(self, name) < 0:
                 raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
         for name in ("long_cycles", "short_cycles", "sample_cycles"):

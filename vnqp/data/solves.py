@@ -325,7 +325,7 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
                hi: int | None = None) -> dict:
     """Long problems [lo, hi) (default all), in batches: dict of NumPy arrays [hi - lo, ...].
 
-    Straggler compaction: a first pass of ``compaction_iterations``; problems still at
+    Straggler compaction: a first pass of ``compaction_iterations_long``; problems still at
     their iteration limit continue (warm-started from where they stopped) in a second,
     smaller batch, so one slow problem does not hold up a whole batch.
     """
@@ -335,7 +335,7 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
     x0, v_cmd = (a[lo:hi] for a in sample_long(data, st.ocp))
     T = st.ocp.knots(data.long_cycles, st.gait)
     batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
-    first = _first_pass(data.max_iterations_long, 4 * data.compaction_iterations)
+    first = _first_pass(data.max_iterations_long, data.compaction_iterations_long)
     batch = min(batch, bucket(data.num_long, batch))
     fn = _long_fn(st, first)
     parts = []
