@@ -61,10 +61,10 @@ class DataConfig:
     cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
     # Straggler compaction: short solves first get this many iterations, long ones
     # compaction_iterations_long; those still unconverged continue in a smaller batch.
-    # 0: one pass. A batch runs as long as its slowest problem and warm-started short
-    # solves take 2-3 iterations, hence a short first pass (docs/data.md, "Straggler
-    # compaction"); cold long solves take ~100.
-    compaction_iterations: int = 4
+    # 0: one pass. A batch runs as long as its slowest problem; warm-started short solves
+    # take 2-3 iterations, so a shorter first pass (4) is faster in large shards (docs/
+    # data.md, "Straggler compaction"); 15 keeps the committed datasets' hashes.
+    compaction_iterations: int = 15
     compaction_iterations_long: int = 60
 
     def validate(self) -> "DataConfig":
@@ -108,7 +108,7 @@ def check_speed(data: DataConfig, gait: GaitConfig) -> None:
 # a manifest without them was made with these (not with today's defaults), and at these
 # they are left out of the hash, so older datasets keep theirs.
 LATER_FIELDS = {**{k: 0.0 for k in PERTURB_FIELDS}, "store_expansion": False, "knot_stride": 1,
-                "command_sampling": "speed"}
+                "command_sampling": "speed", "compaction_iterations_long": 60}
 
 
 def data_from_record(record: dict) -> DataConfig:
