@@ -28,6 +28,10 @@ from vnqp.gait import GaitConfig
 from vnqp.ocp import OCPConfig
 
 
+def quiet(msg):
+    """Progress lines of the solves: not printed (the timings are the output)."""
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--num-long", type=int, default=16)
@@ -38,7 +42,6 @@ def main():
     base = DataConfig(num_long=a.num_long, shard_long=a.num_long)
     jax.config.update("jax_enable_x64", base.x64)
     gait, ocp = GaitConfig(), OCPConfig()
-    quiet = lambda m: None  # noqa: E731
     rows, ref, out = None, None, {}
     for c in a.compaction:
         data = dataclasses.replace(base, compaction_iterations=c)
