@@ -170,3 +170,57 @@ def test_augment_is_a_group_action():
     assert f.shape == (15, 32) and ga.shape == (15, 6) and Va.shape == (15, 6, 6)
     np.testing.assert_array_equal(f[5:10], turn.features(phi))
     np.testing.assert_array_equal(Va[10:], mx.targets(g, V)[1])
+
+
+def _recorded(n_traj, robot="solo12", seed=0):
+    """A synthetic 32-feature dataset whose manifest records a trot on ``robot``."""
+    from types import SimpleNamespace
+
+    from vnqp.ocp import problem_record
+    from vnqp.valuenet.testing import synthetic_dataset
+
+    d = synthetic_dataset(n_traj, 10, feature_dim=32, seed=seed)
+    problem = problem_record(GaitConfig("trot"), dataclasses.replace(OCP, robot=robot))
+    return SimpleNamespace(features=d.features, g=d.g, Vvv=d.Vvv, traj_id=d.traj_id,
+                           manifest={"config": {"problem": problem}}, manifest_hash="")
+
+
+def test_training_adds_the_symmetric_copies_of_the_training_split(tmp_path):
+    """With all three symmetries an epoch has 4× the steps, validation is unchanged and the
+    feature normaliser (fitted on the copies too) is invariant under every symmetry."""
+    from vnqp.valuenet import TrainConfig, ValueNetConfig, split_by_trajectory, train
+
+    data = _recorded(16)
+    base = dict(model=ValueNetConfig(width=8, depth=1), epochs=1, batch_size=16, log_every=0)
+    plain = train(TrainConfig(**base), data)
+    sym = train(TrainConfig(**base, symmetries=list(SYMMETRIES)), data)
+    tr, va = split_by_trajectory(data.traj_id, 0.1, 0)
+    assert plain.steps_per_epoch == len(tr) // 16
+    assert sym.steps_per_epoch == 4 * len(tr) // 16
+    np.testing.assert_array_equal(sym.train_index, tr)
+    np.testing.assert_array_equal(sym.val_index, va)
+    mean = np.asarray(sym.params.features.mean)
+    for s in SYMMETRIES.values():
+        np.testing.assert_allclose(s.features(mean), mean, atol=1e-12 * np.abs(mean).max())
+    assert not np.allclose(get("turn").features(np.asarray(plain.params.features.mean)),
+                           np.asarray(plain.params.features.mean))
+
+
+def test_symmetries_that_do_not_hold_fail_at_start():
+    from vnqp.apps.config import Config
+    from vnqp.valuenet import TrainConfig, ValueNetConfig, train
+
+    with pytest.raises(ValueError, match="unknown symmetry 'spin'"):
+        Config(valuenet=TrainConfig(symmetries=["spin"])).validate()
+    go2 = Config(ocp=dataclasses.replace(OCP, robot="go2"),
+                 valuenet=TrainConfig(symmetries=["mirror_y", "turn"]))
+    with pytest.raises(ValueError, match="symmetry 'turn' does not hold for robot 'go2'"):
+        go2.validate()
+    cfg = TrainConfig(model=ValueNetConfig(width=8, depth=1), epochs=1, batch_size=16,
+                      log_every=0, symmetries=["turn"])
+    with pytest.raises(ValueError, match="robot 'go2'"):  # the dataset's robot decides
+        train(cfg, _recorded(8, robot="go2"))
+    unrecorded = _recorded(8)
+    unrecorded.manifest = {}
+    with pytest.raises(ValueError, match="records its gait and robot"):
+        train(cfg, unrecorded)

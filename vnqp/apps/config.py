@@ -243,6 +243,10 @@ class Config:
         self.eval.validate(max_speed=self.gait.max_speed())
         try:
             self.valuenet.validate()
+            if self.valuenet.symmetries:
+                from vnqp.data.symmetry import check
+
+                check(self.valuenet.symmetries, self.gait, self.ocp.robot)
         except ValueError as e:
             raise ValueError(f"valuenet: {e}") from e
         return self

@@ -85,6 +85,11 @@ class TrainConfig:
     # Fine-tuning: start from this checkpoint's weights and keep its normalisers (a ckpt_dir;
     # its latest epoch), instead of a fresh network with normalisers fitted to this data.
     init_from: str | None = None
+    # Symmetries of the robot and gait (vnqp.data.symmetry: "turn", "mirror_y",
+    # "mirror_x") whose transformed copies of the training split are trained on as well
+    # (no extra solves; validation stays untransformed). Each must hold for the dataset's
+    # gait and robot. An epoch is then (1 + len(symmetries)) times as long.
+    symmetries: list[str] = field(default_factory=list)
 
     def validate(self) -> "TrainConfig":
         self.model.validate()
@@ -100,6 +105,12 @@ class TrainConfig:
                              f"{self.log_every}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
+        from vnqp.data.symmetry import get  # numpy only; raises naming an unknown one
+
+        for name in self.symmetries:
+            get(name)
+        if len(set(self.symmetries)) != len(self.symmetries):
+            raise ValueError(f"symmetries must not repeat, got {list(self.symmetries)}")
         return self
 
     def fingerprint(self) -> dict:
@@ -114,4 +125,8 @@ class TrainConfig:
             d.pop(k)
         if d["init_from"] is None:
             d.pop("init_from")
+        if not d["symmetries"]:  # checkpoints from before the field keep their fingerprint
+            d.pop("symmetries")
+        else:
+            d["symmetries"] = list(d["symmetries"])
         return d

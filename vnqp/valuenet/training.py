@@ -505,8 +505,34 @@ def dataset_problem(dataset) -> dict | None:
     return None if raw is None else problem_record(*configs_from_record(raw))
 
 
-def _full_targets_of(dataset) -> np.ndarray:
-    """The "full" targets [N, 156] from a dataset generated with data.store_expansion."""
+def _with_symmetric_copies(cfg: TrainConfig, dataset, data: DatasetArrays, train_idx):
+    """``data`` with the symmetric copies of its training rows appended (raw targets) and
+    the rows to train on (train_idx, then the copies): ValueError unless every symmetry
+    holds for the dataset's recorded gait and robot."""
+    from vnqp.data.symmetry import augment, check
+
+    problem = dataset_problem(dataset)
+    if problem is None:
+        raise ValueError("valuenet.symmetries needs a dataset that records its gait and robot "
+                         "(a manifest's config.problem)")
+    gait, ocp_config = configs_from_record(problem)
+    syms = check(cfg.symmetries, gait, ocp_config.robot)
+    n = len(data.features)
+    g, V = data.targets[:, :N_G], data.targets[:, N_G:].reshape(-1, N_G, N_G)
+    f2, g2, V2 = augment(data.features[train_idx], g[train_idx], V[train_idx], syms)
+    k = len(train_idx)
+    copies = np.concatenate([g2[k:], V2[k:].reshape(-1, N_G * N_G)], axis=1)
+    data = data._replace(features=np.concatenate([data.features, f2[k:]]),
+                         targets=np.concatenate([data.targets, copies]),
+                         traj_id=np.concatenate([data.traj_id,
+                                                 np.tile(data.traj_id[train_idx], len(syms))]))
+    return data, np.concatenate([train_idx, n + np.arange(len(syms) * k)])
+
+
+def _full_targets_of(dataset, symmetries=(), train_idx=None) -> np.ndarray:
+    """The "full" targets [N, 156] from a dataset generated with data.store_expansion (then
+    those of each symmetry's copy of the rows ``train_idx``, as appended by
+    :func:`_with_symmetric_copies`)."""
     extra = getattr(dataset, "extra", None) or {}
     missing = [k for k in ("Vx1", "Vxx1", "x1") if k not in extra]
     if missing:
@@ -517,7 +543,16 @@ def _full_targets_of(dataset) -> np.ndarray:
     if abs(dt - FULL_DT) > 1e-12:
         raise ValueError(f"valuenet.model.targets=full assumes the knot interval {FULL_DT} s; "
                          f"the dataset's is {dt}")
-    y = full_targets(extra["Vx1"], extra["Vxx1"], extra["x1"], dataset.x0)
+    parts = [(extra["Vx1"], extra["Vxx1"], extra["x1"], dataset.x0)]
+    if symmetries:
+        from vnqp.data.symmetry import get
+
+        rows = [np.asarray(a)[train_idx] for a in parts[0]]
+        for sym in map(get, symmetries):  # V^x, x transform with the state's signs
+            q = sym.state_signs
+            parts.append((rows[0] * q, rows[1] * (q[:, None] * q[None, :]), rows[2] * q,
+                          rows[3] * q))
+    y = np.concatenate([full_targets(*p) for p in parts])
     if not np.isfinite(y).all():
         raise ValueError("dataset expansion (Vx1, Vxx1, x1) contains non-finite values")
     return y
@@ -538,18 +573,23 @@ def train(cfg: TrainConfig, dataset, *,
     t_start = time.perf_counter()
     data = as_arrays(dataset)
     data_hash = dataset_hash(data)
+    train_idx, val_idx = split_by_trajectory(data.traj_id, cfg.val_fraction, cfg.seed)
+    if len(train_idx) < cfg.batch_size:
+        raise ValueError(f"training split has {len(train_idx)} samples, fewer than one batch "
+                         f"({cfg.batch_size})")
+    # Rows trained on: the training split and its symmetric copies (after the dataset's
+    # rows, so train_idx/val_idx keep indexing the dataset).
+    rows = train_idx
+    if cfg.symmetries:
+        data, rows = _with_symmetric_copies(cfg, dataset, data, train_idx)
     if cfg.model.targets == "full":
-        data = data._replace(targets=_full_targets_of(dataset))
+        data = data._replace(targets=_full_targets_of(dataset, cfg.symmetries, train_idx))
     else:
         data = data._replace(targets=encode_targets(
             cfg.model, data.features, data.targets[:, :N_G],
             data.targets[:, N_G:].reshape(-1, N_G, N_G)))
     F = data.features.shape[1]
     dtype = jnp.asarray(0.0).dtype
-    train_idx, val_idx = split_by_trajectory(data.traj_id, cfg.val_fraction, cfg.seed)
-    if len(train_idx) < cfg.batch_size:
-        raise ValueError(f"training split has {len(train_idx)} samples, fewer than one batch "
-                         f"({cfg.batch_size})")
     data = data._replace(features=input_features(cfg.model, np.asarray(data.features)))
     n_y = data.targets.shape[1]
     base = None
@@ -557,12 +597,12 @@ def train(cfg: TrainConfig, dataset, *,
         base = load_checkpoint(cfg.init_from, model=cfg.model, feature_dim=F)
         t_norm, f_norm = base.params.targets, base.params.features
     else:
-        t_norm = (fit_normalizer(data.targets[train_idx]) if cfg.model.normalize_targets
+        t_norm = (fit_normalizer(data.targets[rows]) if cfg.model.normalize_targets
                   else Normalizer(np.zeros(n_y), np.ones(n_y)))
-        f_norm = (fit_normalizer(data.features[train_idx]) if cfg.model.normalize_features
+        f_norm = (fit_normalizer(data.features[rows]) if cfg.model.normalize_features
                   else Normalizer(np.zeros(F), np.ones(F)))
-    x_tr = jnp.asarray(f_norm.normalize(data.features[train_idx].astype(np.float64)), dtype)
-    y_tr = jnp.asarray(t_norm.normalize(data.targets[train_idx].astype(np.float64)), dtype)
+    x_tr = jnp.asarray(f_norm.normalize(data.features[rows].astype(np.float64)), dtype)
+    y_tr = jnp.asarray(t_norm.normalize(data.targets[rows].astype(np.float64)), dtype)
     if len(val_idx):
         x_va = jnp.asarray(f_norm.normalize(data.features[val_idx].astype(np.float64)), dtype)
         y_va_np = t_norm.normalize(data.targets[val_idx].astype(np.float64))
@@ -570,7 +610,7 @@ def train(cfg: TrainConfig, dataset, *,
         val_var = y_va_np.var(axis=0)
         val_var = np.where(val_var > 1e-24, val_var, 0.0)
         val_abs_mean = np.abs(data.targets[val_idx]).mean(axis=0)
-    steps_per_epoch = len(train_idx) // cfg.batch_size
+    steps_per_epoch = len(rows) // cfg.batch_size
     lr = jnp.asarray(cfg.learning_rate, dtype)
     mesh = train_mesh(cfg.devices)
     x_tr, y_tr = _replicated((x_tr, y_tr), mesh)
@@ -636,7 +676,7 @@ def train(cfg: TrainConfig, dataset, *,
                 "epoch": epoch, "step": epoch * steps_per_epoch,
                 "steps_per_epoch": steps_per_epoch,
                 "targets": t_norm.to_json(), "features": f_norm.to_json(),
-                "n_train": len(train_idx), "n_val": len(val_idx),
+                "n_train": len(rows), "n_val": len(val_idx),
                 "val_traj": [int(t) for t in np.unique(data.traj_id[val_idx])],
                 "metrics": [dict(m) for m in history],  # a copy: the save may be async
                 # The dataset's gait/OCP settings (vnqp-eval checks the gait against them).
