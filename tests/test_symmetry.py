@@ -192,8 +192,9 @@ def test_training_adds_the_symmetric_copies_of_the_training_split(tmp_path):
 
     data = _recorded(16)
     base = dict(model=ValueNetConfig(width=8, depth=1), epochs=1, batch_size=16, log_every=0)
-    plain = train(TrainConfig(**base), data)
+    plain = train(TrainConfig(**base, symmetries=[]), data)
     sym = train(TrainConfig(**base, symmetries=list(SYMMETRIES)), data)
+    assert sym.symmetries_used == tuple(SYMMETRIES) and plain.symmetries_used == ()
     tr, va = split_by_trajectory(data.traj_id, 0.1, 0)
     assert plain.steps_per_epoch == len(tr) // 16
     assert sym.steps_per_epoch == 4 * len(tr) // 16
@@ -204,6 +205,18 @@ def test_training_adds_the_symmetric_copies_of_the_training_split(tmp_path):
         np.testing.assert_allclose(s.features(mean), mean, atol=1e-12 * np.abs(mean).max())
     assert not np.allclose(get("turn").features(np.asarray(plain.params.features.mean)),
                            np.asarray(plain.params.features.mean))
+    # the default, "auto": every symmetry that holds for the dataset's gait and robot
+    auto = train(TrainConfig(**base), data)
+    assert auto.symmetries_used == tuple(SYMMETRIES)
+    same = jax.tree_util.tree_all(jax.tree.map(
+        lambda a, b: np.array_equal(np.asarray(a), np.asarray(b)), auto.params.net,
+        sym.params.net))
+    assert same
+    assert train(TrainConfig(**base), _recorded(16, robot="go2")).symmetries_used == \
+        ("mirror_y",)
+    unrecorded = _recorded(16)
+    unrecorded.manifest = {}
+    assert train(TrainConfig(**base), unrecorded).symmetries_used == ()
 
 
 def test_symmetries_that_do_not_hold_fail_at_start():
@@ -212,6 +225,9 @@ def test_symmetries_that_do_not_hold_fail_at_start():
 
     with pytest.raises(ValueError, match="unknown symmetry 'spin'"):
         Config(valuenet=TrainConfig(symmetries=["spin"])).validate()
+    with pytest.raises(ValueError, match="'auto' stands alone"):
+        Config(valuenet=TrainConfig(symmetries=["auto", "turn"])).validate()
+    Config(ocp=dataclasses.replace(OCP, robot="go2")).validate()  # auto: what holds
     go2 = Config(ocp=dataclasses.replace(OCP, robot="go2"),
                  valuenet=TrainConfig(symmetries=["mirror_y", "turn"]))
     with pytest.raises(ValueError, match="symmetry 'turn' does not hold for robot 'go2'"):

@@ -15,6 +15,10 @@ commands: [[0.3, 0.0], [0.6, 0.0], [-0.3, 0.0], [-0.6, 0.0], [0.0, 0.3], [0.0, -
            [0.0, 0.6]]
 data:
   shard_long: 256
+# The curve measures the data alone: no symmetric copies (docs/results.md, "Symmetries",
+# adds them on the same datasets)
+valuenet:
+  symmetries: []
 hydra:
   sweeper:
     params:

@@ -10,5 +10,8 @@ defaults:
   - override /sampling: paper_${gait}
 eval_seconds: 10.0
 eval_exact_seconds: 0.0
+# the committed nets were trained without symmetric copies (valuenet.symmetries)
+valuenet:
+  symmetries: []
 commands: [[0.3, 0.0], [0.6, 0.0], [-0.3, 0.0], [-0.6, 0.0], [0.0, 0.3], [0.0, -0.3],
            [0.0, 0.6]]

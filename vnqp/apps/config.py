@@ -244,9 +244,9 @@ class Config:
         try:
             self.valuenet.validate()
             if self.valuenet.symmetries:
-                from vnqp.data.symmetry import check
+                from vnqp.data.symmetry import resolve
 
-                check(self.valuenet.symmetries, self.gait, self.ocp.robot)
+                resolve(self.valuenet.symmetries, self.gait, self.ocp.robot)
         except ValueError as e:
             raise ValueError(f"valuenet: {e}") from e
         return self

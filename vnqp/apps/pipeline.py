@@ -131,7 +131,8 @@ def train_and_evaluate(cfg: Config, dataset) -> dict:
                       "val_rel_l1_g": last.get("val_rel_l1_g"),
                       "val_rel_l1_Vvv": last.get("val_rel_l1_vvv"),
                       "val_r2_g": last.get("val_r2_g"), "val_r2_Vvv": last.get("val_r2_vvv"),
-                      "wall_time_s": res.wall_time_s, "checkpoints": tc.ckpt_dir},
+                      "wall_time_s": res.wall_time_s, "checkpoints": tc.ckpt_dir,
+                      "symmetries": list(res.symmetries_used)},
          "qp_force": qp}
     with open(os.path.join(tc.log_dir, "summary.json"), "w") as f:
         json.dump(m, f, indent=2)

@@ -124,6 +124,25 @@ def robot_allows(robot, sym: Symmetry, tol: float = 1e-3) -> bool:
     return bool(ok)
 
 
+AUTO = "auto"
+
+
+def allowed(gait_config, robot_name: str) -> list[Symmetry]:
+    """Every symmetry that holds for the gait (a :class:`vnqp.gait.GaitConfig`) and the
+    robot, in :data:`SYMMETRIES`' order."""
+    from vnqp.robot import robot_constants
+
+    gait, robot = gait_config.gait(), robot_constants(robot_name)
+    return [s for s in SYMMETRIES.values() if gait_allows(gait, s) and robot_allows(robot, s)]
+
+
+def resolve(names, gait_config, robot_name: str) -> list[Symmetry]:
+    """``["auto"]``: :func:`allowed`; otherwise :func:`check`."""
+    if list(names) == [AUTO]:
+        return allowed(gait_config, robot_name)
+    return check(names, gait_config, robot_name)
+
+
 def check(names, gait_config, robot_name: str) -> list[Symmetry]:
     """The symmetries ``names`` after checking each against the gait (a
     :class:`vnqp.gait.GaitConfig`) and the robot; ValueError naming the first that does not
@@ -131,6 +150,9 @@ def check(names, gait_config, robot_name: str) -> list[Symmetry]:
     from vnqp.robot import robot_constants
 
     names = list(names)
+    if AUTO in names:
+        raise ValueError(f"symmetries: {AUTO!r} stands alone (every symmetry that holds), got "
+                         f"{names}")
     if len(set(names)) != len(names):
         raise ValueError(f"symmetries must not repeat, got {names}")
     syms = [get(n) for n in names]

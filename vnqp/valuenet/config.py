@@ -87,9 +87,11 @@ class TrainConfig:
     init_from: str | None = None
     # Symmetries of the robot and gait (vnqp.data.symmetry: "turn", "mirror_y",
     # "mirror_x") whose transformed copies of the training split are trained on as well
-    # (no extra solves; validation stays untransformed). Each must hold for the dataset's
-    # gait and robot. An epoch is then (1 + len(symmetries)) times as long.
-    symmetries: list[str] = field(default_factory=list)
+    # (no extra solves; validation stays as solved). Named ones must hold for the dataset's
+    # gait and robot; ["auto"]: every one that holds (none for a dataset that does not
+    # record its gait and robot); []: none (the paper's, and the committed nets'). An epoch
+    # is (1 + the number used) times as long. Measured: docs/results.md, "Symmetries".
+    symmetries: list[str] = field(default_factory=lambda: ["auto"])
 
     def validate(self) -> "TrainConfig":
         self.model.validate()
@@ -105,12 +107,16 @@ class TrainConfig:
                              f"{self.log_every}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        from vnqp.data.symmetry import get  # numpy only; raises naming an unknown one
+        from vnqp.data.symmetry import AUTO, get  # raises naming an unknown one
 
-        for name in self.symmetries:
-            get(name)
-        if len(set(self.symmetries)) != len(self.symmetries):
-            raise ValueError(f"symmetries must not repeat, got {list(self.symmetries)}")
+        names = list(self.symmetries)
+        if names != [AUTO]:
+            if AUTO in names:
+                raise ValueError(f"symmetries: {AUTO!r} stands alone, got {names}")
+            for name in names:
+                get(name)
+            if len(set(names)) != len(names):
+                raise ValueError(f"symmetries must not repeat, got {names}")
         return self
 
     def fingerprint(self) -> dict:

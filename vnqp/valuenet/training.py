@@ -110,7 +110,8 @@ class TrainResult:
 
     ``params``: trained :class:`ValueNetParams` (use with :func:`predict`); ``metrics``: one
     dict per epoch (all epochs, including those before a resume); ``train_index``,
-    ``val_index``: sample indices [N_train], [N_val] into the dataset; ``resumed_from``:
+    ``val_index``: sample indices [N_train], [N_val] into the dataset (the symmetric copies
+    trained on as well are not in it; ``symmetries_used`` names them); ``resumed_from``:
     epoch of the checkpoint training resumed from (0: fresh start).
     """
 
@@ -124,6 +125,7 @@ class TrainResult:
     val_index: np.ndarray
     dataset_hash: str
     wall_time_s: float
+    symmetries_used: tuple = ()  # names, vnqp.data.symmetry
 
     @property
     def normalizer(self) -> Normalizer:
@@ -288,6 +290,7 @@ def _config_from_dict(d: dict) -> TrainConfig:
     d = dict(d)
     # Checkpoints written before ValueNetConfig.targets existed learned g.
     d["model"] = ValueNetConfig(**{"targets": "g", **d["model"]})
+    d.setdefault("symmetries", [])  # and before TrainConfig.symmetries, without them
     return TrainConfig(**d)
 
 
@@ -506,17 +509,25 @@ def dataset_problem(dataset) -> dict | None:
 
 
 def _with_symmetric_copies(cfg: TrainConfig, dataset, data: DatasetArrays, train_idx):
-    """``data`` with the symmetric copies of its training rows appended (raw targets) and
-    the rows to train on (train_idx, then the copies): ValueError unless every symmetry
-    holds for the dataset's recorded gait and robot."""
-    from vnqp.data.symmetry import augment, check
+    """(data, rows, names): ``data`` with the symmetric copies of its training rows appended
+    (raw targets), the rows to train on (train_idx, then the copies) and the symmetries
+    used. Named symmetries must hold for the dataset's recorded gait and robot (ValueError
+    otherwise); ``["auto"]`` takes those that do, none where the dataset records neither
+    or its features are not φ's."""
+    from vnqp.data.features import NUM_FEATURES
+    from vnqp.data.symmetry import AUTO, augment, resolve
 
+    auto = list(cfg.symmetries) == [AUTO]
     problem = dataset_problem(dataset)
-    if problem is None:
+    if problem is None or data.features.shape[1] != NUM_FEATURES:
+        if auto:
+            return data, train_idx, []
         raise ValueError("valuenet.symmetries needs a dataset that records its gait and robot "
-                         "(a manifest's config.problem)")
+                         f"(a manifest's config.problem) and has φ's {NUM_FEATURES} features")
     gait, ocp_config = configs_from_record(problem)
-    syms = check(cfg.symmetries, gait, ocp_config.robot)
+    syms = resolve(cfg.symmetries, gait, ocp_config.robot)
+    if not syms:
+        return data, train_idx, []
     n = len(data.features)
     g, V = data.targets[:, :N_G], data.targets[:, N_G:].reshape(-1, N_G, N_G)
     f2, g2, V2 = augment(data.features[train_idx], g[train_idx], V[train_idx], syms)
@@ -526,7 +537,8 @@ def _with_symmetric_copies(cfg: TrainConfig, dataset, data: DatasetArrays, train
                          targets=np.concatenate([data.targets, copies]),
                          traj_id=np.concatenate([data.traj_id,
                                                  np.tile(data.traj_id[train_idx], len(syms))]))
-    return data, np.concatenate([train_idx, n + np.arange(len(syms) * k)])
+    return (data, np.concatenate([train_idx, n + np.arange(len(syms) * k)]),
+            [sym.name for sym in syms])
 
 
 def _full_targets_of(dataset, symmetries=(), train_idx=None) -> np.ndarray:
@@ -579,11 +591,14 @@ def train(cfg: TrainConfig, dataset, *,
                          f"({cfg.batch_size})")
     # Rows trained on: the training split and its symmetric copies (after the dataset's
     # rows, so train_idx/val_idx keep indexing the dataset).
-    rows = train_idx
+    rows, used = train_idx, []
     if cfg.symmetries:
-        data, rows = _with_symmetric_copies(cfg, dataset, data, train_idx)
+        data, rows, used = _with_symmetric_copies(cfg, dataset, data, train_idx)
+        if used and cfg.log_every and jax.process_index() == 0:
+            print(f"[valuenet] training split: {len(train_idx)} samples and their copies "
+                  f"under {', '.join(used)} ({len(rows)} rows)", flush=True)
     if cfg.model.targets == "full":
-        data = data._replace(targets=_full_targets_of(dataset, cfg.symmetries, train_idx))
+        data = data._replace(targets=_full_targets_of(dataset, used, train_idx))
     else:
         data = data._replace(targets=encode_targets(
             cfg.model, data.features, data.targets[:, :N_G],
@@ -676,7 +691,7 @@ def train(cfg: TrainConfig, dataset, *,
                 "epoch": epoch, "step": epoch * steps_per_epoch,
                 "steps_per_epoch": steps_per_epoch,
                 "targets": t_norm.to_json(), "features": f_norm.to_json(),
-                "n_train": len(rows), "n_val": len(val_idx),
+                "n_train": len(rows), "n_val": len(val_idx), "symmetries_used": used,
                 "val_traj": [int(t) for t in np.unique(data.traj_id[val_idx])],
                 "metrics": [dict(m) for m in history],  # a copy: the save may be async
                 # The dataset's gait/OCP settings (vnqp-eval checks the gait against them).
@@ -738,4 +753,5 @@ def train(cfg: TrainConfig, dataset, *,
     return TrainResult(params=params, opt_state=opt_state, metrics=history,
                        epoch=max(start_epoch, cfg.epochs), steps_per_epoch=steps_per_epoch,
                        resumed_from=start_epoch, train_index=train_idx, val_index=val_idx,
-                       dataset_hash=data_hash, wall_time_s=time.perf_counter() - t_start)
+                       dataset_hash=data_hash, wall_time_s=time.perf_counter() - t_start,
+                       symmetries_used=tuple(used))
