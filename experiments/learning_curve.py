@@ -6,7 +6,8 @@
 Reads every main-job ``metrics.json`` under the given directories that has its own net's
 MJX result (``closed_loop_mjx.own``), and writes per (gait, sampling scheme, dataset size):
 MJX falls and velocity RMSE over the run's commands, and what the dataset cost to make
-(long and short solves, samples, datagen seconds, device). Out: ``learning_curve.json``,
+(long and short solves, samples, datagen seconds, device); a run trained with symmetric
+copies (``valuenet.symmetries``) is its scheme with ``+sym``. Out: ``learning_curve.json``,
 ``learning_curve.md`` (a table) and ``learning_curve.png`` (falls and RMSE against the
 number of long trajectories, one line per gait and scheme).
 """
@@ -52,8 +53,12 @@ def point(path: str) -> dict | None:
         return None
     cfg, ds = m["config"], m["dataset"]
     (gait, r), = own.items()
+    # the symmetries trained with (runs before the field: none; before metrics named the
+    # ones used: as configured)
+    syms = m["valuenet"].get("symmetries", cfg.get("valuenet", {}).get("symmetries", []))
     rmse = np.array([np.nan if v is None else v for v in r["velocity_rmse"]], float)
-    return {"run": os.path.dirname(path), "gait": gait, "scheme": scheme(cfg["data"]),
+    return {"run": os.path.dirname(path), "gait": gait,
+            "scheme": scheme(cfg["data"]) + ("+sym" if syms else ""), "symmetries": syms,
             "num_long": cfg["data"]["num_long"], "knot_stride": cfg["data"].get("knot_stride", 1),
             "seed": cfg["data"]["seed"],
             "samples": ds["samples"], "short_solves": ds.get("attempted"),
