@@ -3,6 +3,7 @@ the on-disk format and the resumable, sharded generation driver.
 
     config.py    DataConfig (JAX-free) and the dataset's hash
     features.py  φ (its layout as named slices, PHI) and the value targets
+    symmetry.py  the half turn and mirrors that map a sample onto another (training copies)
     solves.py    sampling and the batched BoxDDP solves (long problems, shards of short ones)
     store.py     Dataset, the directory format (shards, manifests, checksums), load/save
     generate.py  generate(data, gait, ocp, out_dir): one driver for any number of processes
