@@ -53,9 +53,10 @@ def point(path: str) -> dict | None:
         return None
     cfg, ds = m["config"], m["dataset"]
     (gait, r), = own.items()
-    # the symmetries trained with (runs before the field: none; before metrics named the
-    # ones used: as configured)
-    syms = m["valuenet"].get("symmetries", cfg.get("valuenet", {}).get("symmetries", []))
+    # the symmetries trained with (runs before the field: none; runs before metrics named
+    # the ones used: those configured by name, "auto" was not the default yet)
+    syms = m["valuenet"].get("symmetries", [s for s in cfg.get("valuenet", {}).get(
+        "symmetries", []) if s != "auto"])
     rmse = np.array([np.nan if v is None else v for v in r["velocity_rmse"]], float)
     return {"run": os.path.dirname(path), "gait": gait,
             "scheme": scheme(cfg["data"]) + ("+sym" if syms else ""), "symmetries": syms,

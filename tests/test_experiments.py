@@ -357,6 +357,12 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
     # b resumed a dataset made earlier (10 s of wall time here, 25 s of solves recorded):
     # its cost is the recorded one; a's is its wall time.
     assert (pts[0]["datagen_s"], pts[1]["datagen_s"]) == (25.0, 10.0)
+    # a run trained with symmetric copies is its own line of the curve
+    m = json.loads((tmp_path / "b" / "metrics.json").read_text())
+    m["valuenet"]["symmetries"] = ["turn", "mirror_y"]
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "metrics.json").write_text(json.dumps(m))
+    assert [q["scheme"] for q in lc.collect([str(tmp_path / "c")])] == ["off_optimum_sparse+sym"]
     lc.main([str(tmp_path), "--out", str(tmp_path / "out")])
     assert (tmp_path / "out" / "learning_curve.png").stat().st_size > 10_000
     table = (tmp_path / "out" / "learning_curve.md").read_text()
