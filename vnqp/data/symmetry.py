@@ -143,18 +143,31 @@ def resolve(names, gait_config, robot_name: str) -> list[Symmetry]:
     return check(names, gait_config, robot_name)
 
 
+def check_names(names) -> list[str]:
+    """``names`` if they are ``["auto"]``, or known symmetries without repeats; ValueError
+    naming the first bad one otherwise."""
+    names = list(names)
+    if names == [AUTO]:
+        return names
+    if AUTO in names:
+        raise ValueError(f"symmetries: {AUTO!r} stands alone (every symmetry that holds), got "
+                         f"{names}")
+    for name in names:
+        get(name)
+    if len(set(names)) != len(names):
+        raise ValueError(f"symmetries must not repeat, got {names}")
+    return names
+
+
 def check(names, gait_config, robot_name: str) -> list[Symmetry]:
     """The symmetries ``names`` after checking each against the gait (a
     :class:`vnqp.gait.GaitConfig`) and the robot; ValueError naming the first that does not
     hold, or a repeated one."""
     from vnqp.robot import robot_constants
 
-    names = list(names)
-    if AUTO in names:
-        raise ValueError(f"symmetries: {AUTO!r} stands alone (every symmetry that holds), got "
-                         f"{names}")
-    if len(set(names)) != len(names):
-        raise ValueError(f"symmetries must not repeat, got {names}")
+    names = check_names(names)
+    if names == [AUTO]:
+        raise ValueError(f"symmetries: {AUTO!r} is resolved by resolve(), not check()")
     syms = [get(n) for n in names]
     gait, robot = gait_config.gait(), robot_constants(robot_name)
     for s in syms:

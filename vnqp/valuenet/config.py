@@ -107,16 +107,9 @@ class TrainConfig:
                              f"{self.log_every}")
         if not 0 <= self.val_fraction < 1:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        from vnqp.data.symmetry import AUTO, get  # raises naming an unknown one
+        from vnqp.data.symmetry import check_names  # raises naming a bad one
 
-        names = list(self.symmetries)
-        if names != [AUTO]:
-            if AUTO in names:
-                raise ValueError(f"symmetries: {AUTO!r} stands alone, got {names}")
-            for name in names:
-                get(name)
-            if len(set(names)) != len(names):
-                raise ValueError(f"symmetries must not repeat, got {names}")
+        check_names(self.symmetries)
         return self
 
     def fingerprint(self) -> dict:
