@@ -240,3 +240,38 @@ def test_symmetries_that_do_not_hold_fail_at_start():
     unrecorded.manifest = {}
     with pytest.raises(ValueError, match="records its gait and robot"):
         train(cfg, unrecorded)
+
+
+def test_full_targets_of_the_copies_reduce_to_the_transformed_targets():
+    """targets=full: the copies' 156 targets, reduced at the transformed φ by the
+    controller's reduce_full, give the transformed (g, V^vv) of the original's."""
+    from types import SimpleNamespace
+
+    from vnqp.valuenet.model import reduce_full
+    from vnqp.valuenet.training import _full_targets_of
+
+    rng = np.random.default_rng(4)
+    n = 6
+    Vxx = rng.normal(size=(n, 12, 12))
+    x0 = np.stack([_x0(k) for k in range(n)])
+    ds = SimpleNamespace(
+        x0=x0, manifest={}, extra={"Vx1": rng.normal(size=(n, 12)),
+                                   "Vxx1": Vxx + np.swapaxes(Vxx, 1, 2),
+                                   "x1": x0 + 0.004 * np.concatenate(
+                                       [x0[:, 6:], np.zeros((n, 6))], axis=1)})
+    rows = np.array([0, 2, 5])
+    names = list(SYMMETRIES)
+    y = _full_targets_of(ds, names, rows)
+    assert y.shape == (n + len(names) * len(rows), 156)
+    tts = rng.uniform(0, 0.2, (n, 4))
+    with jax.enable_x64(True):
+        phi = np.stack([np.asarray(features(jnp.asarray(x0[i]), rng.normal(size=(4, 3)),
+                                            np.ones(4), np.array([0.3, 0.1]), tts[i]))
+                        for i in range(n)])[rows]
+        g0, V0 = (np.asarray(a) for a in reduce_full(phi, jnp.asarray(y[rows])))
+        for k, s in enumerate(SYMMETRIES.values()):
+            copy = y[n + k * len(rows): n + (k + 1) * len(rows)]
+            g, V = (np.asarray(a) for a in reduce_full(s.features(phi), jnp.asarray(copy)))
+            g_ref, V_ref = s.targets(g0, V0)
+            np.testing.assert_allclose(g, g_ref, rtol=1e-12, atol=1e-12, err_msg=s.name)
+            np.testing.assert_allclose(V, V_ref, rtol=1e-12, atol=1e-12, err_msg=s.name)

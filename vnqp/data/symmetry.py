@@ -70,8 +70,18 @@ class Symmetry(NamedTuple):
 
     def targets(self, g, Vvv):
         """(g [..., 6], V^vv [..., 6, 6]) → the transformed value's."""
-        s = self.state_signs[6:].astype(np.asarray(g).dtype)
-        return g * s, Vvv * (s[:, None] * s[None, :])
+        return _gradient_and_hessian(g, Vvv, self.state_signs[6:])
+
+    def expansion(self, Vx, Vxx):
+        """The value's expansion in the whole state (V^x [..., 12], V^xx [..., 12, 12]) →
+        the transformed value's."""
+        return _gradient_and_hessian(Vx, Vxx, self.state_signs)
+
+
+def _gradient_and_hessian(grad, hess, signs):
+    """A gradient and Hessian under x → Qx, Q = diag(signs): (Q grad, Q hess Q)."""
+    s = signs.astype(np.asarray(grad).dtype)
+    return grad * s, hess * (s[:, None] * s[None, :])
 
 
 SYMMETRIES = {

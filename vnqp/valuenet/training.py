@@ -559,11 +559,9 @@ def _full_targets_of(dataset, symmetries=(), train_idx=None) -> np.ndarray:
     if symmetries:
         from vnqp.data.symmetry import get
 
-        rows = [np.asarray(a)[train_idx] for a in parts[0]]
-        for sym in map(get, symmetries):  # V^x, x transform with the state's signs
-            q = sym.state_signs
-            parts.append((rows[0] * q, rows[1] * (q[:, None] * q[None, :]), rows[2] * q,
-                          rows[3] * q))
+        Vx, Vxx, x1, x0 = (np.asarray(a)[train_idx] for a in parts[0])
+        for sym in map(get, symmetries):
+            parts.append((*sym.expansion(Vx, Vxx), sym.state(x1), sym.state(x0)))
     y = np.concatenate([full_targets(*p) for p in parts])
     if not np.isfinite(y).all():
         raise ValueError("dataset expansion (Vx1, Vxx1, x1) contains non-finite values")
