@@ -36,9 +36,11 @@ def _datagen_seconds(m: dict) -> float | None:
     """The dataset's generation cost [s]: the run's datagen wall time, or, where the run
     resumed a dataset that an earlier run had (partly) made, the seconds its manifest
     records for solving the long problems and every shard once (``solve_seconds``), if
-    larger."""
+    larger; None where neither is known."""
     wall = m.get("timings", {}).get("datagen_s")
     solve = m.get("dataset", {}).get("solve_seconds")
+    if solve is None and wall is not None and wall < 1.0:
+        return None  # loaded whole from an earlier run whose manifest predates solve_seconds
     return wall if solve is None else max(solve, wall or 0.0)
 
 

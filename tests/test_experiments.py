@@ -357,6 +357,12 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
     # b resumed a dataset made earlier (10 s of wall time here, 25 s of solves recorded):
     # its cost is the recorded one; a's is its wall time.
     assert (pts[0]["datagen_s"], pts[1]["datagen_s"]) == (25.0, 10.0)
+    # a dataset loaded whole (0.3 s) with no recorded solve time: cost unknown, not 0.3 s
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    m["timings"]["datagen_s"] = 0.3
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "metrics.json").write_text(json.dumps(m))
+    assert lc.collect([str(tmp_path / "d")])[0]["datagen_s"] is None
     # a run trained with symmetric copies is its own line of the curve
     m = json.loads((tmp_path / "b" / "metrics.json").read_text())
     m["valuenet"]["symmetries"] = ["turn", "mirror_y"]
