@@ -22,13 +22,15 @@ import numpy as np
 
 def scheme(data: dict) -> str:
     """The sampling scheme of a data config (conf/sampling/): on or off the long optimum,
-    from every knot or sparse (a knot stride); ``_disc``: commands uniform over the disc."""
+    from every knot or sparse (a knot stride; ``_staggered``: its starts staggered over the
+    trajectories); ``_disc``: commands uniform over the disc."""
     off = any(data.get(k, 0.0) for k in ("perturb_pos", "perturb_angle", "perturb_vel",
                                          "perturb_omega"))
     stride = data.get("knot_stride", 1)
     name = "off_optimum" if off else "on_optimum"
     if stride != 1:
         name += "_sparse" if stride == 5 else f"_stride{stride}"
+        name += "_staggered" if data.get("knot_stagger", False) else ""
     return name + ("_disc" if data.get("command_sampling", "speed") == "disc" else "")
 
 

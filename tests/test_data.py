@@ -151,6 +151,29 @@ def test_knot_stride_keeps_every_kth_sample(tiny):
     np.testing.assert_allclose(sub.Vvv, tiny.Vvv[idx], rtol=1e-9, atol=1e-9)
 
 
+def test_knot_stagger_starts_trajectory_j_at_j_mod_k(tiny):
+    """knot_stagger: trajectory j's short problems start at j mod k, j mod k + k, ...
+    (floor(knots / k) of them), so the dataset covers every phase that the stride skips;
+    each sample is the stride-1 dataset's at the same (trajectory, knot)."""
+    cfg = dataclasses.replace(TINY, knot_stride=3, knot_stagger=True, cold_start_probe=0)
+    sub = generate(cfg, GAIT, OCP, log=_quiet)
+    knots = OCP.knots(TINY.sample_cycles, GAIT)
+    assert sub.manifest["counts"]["attempted"] == TINY.num_long * (knots // 3)
+    from vnqp.data import config_hash
+
+    assert sub.manifest["config_hash"] != config_hash(
+        dataclasses.replace(cfg, knot_stagger=False), GAIT, OCP)
+    want = {(j, j % 3 + 3 * i) for j in range(TINY.num_long) for i in range(knots // 3)}
+    got = set(zip(sub.traj_id.tolist(), sub.knot.tolist(), strict=True))
+    assert got <= want and len(got) >= len(want) - sub.manifest["counts"]["failed"]
+    assert {t % 3 for _, t in got} == {0, 1, 2}
+    ref = {(int(j), int(t)): i for i, (j, t) in enumerate(zip(tiny.traj_id, tiny.knot,
+                                                              strict=True))}
+    idx = [ref[(int(j), int(t))] for j, t in zip(sub.traj_id, sub.knot, strict=True)]
+    np.testing.assert_allclose(sub.g, tiny.g[idx], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(sub.Vvv, tiny.Vvv[idx], rtol=1e-9, atol=1e-9)
+
+
 @pytest.mark.parametrize("name", ["paper_h200/dataset_manifest_trot.json",
                                   "paper_h200/dataset_manifest_bound.json",
                                   "bound_h200/dataset_manifest_opt.json"])

@@ -369,6 +369,8 @@ def test_learning_curve_table_from_main_job_runs(tmp_path):
     (tmp_path / "c").mkdir()
     (tmp_path / "c" / "metrics.json").write_text(json.dumps(m))
     assert [q["scheme"] for q in lc.collect([str(tmp_path / "c")])] == ["off_optimum_sparse+sym"]
+    assert lc.scheme({**m["config"]["data"], "knot_stagger": True}) == \
+        "off_optimum_sparse_staggered"
     lc.main([str(tmp_path), "--out", str(tmp_path / "out")])
     assert (tmp_path / "out" / "learning_curve.png").stat().st_size > 10_000
     table = (tmp_path / "out" / "learning_curve.md").read_text()

@@ -32,6 +32,11 @@ class DataConfig:
     # Every knot_stride-th of those knots starts one (1: all, the paper's). A larger stride
     # spends the same solves on more long trajectories: more commands and initial states.
     knot_stride: int = 5
+    # Staggered: long trajectory j starts its every-knot_stride-th knots at knot
+    # j mod knot_stride, so that the short problems start at every phase of the gait cycle
+    # across the dataset, not at the same few in every trajectory (floor(knots / stride)
+    # per trajectory). No effect at knot_stride 1.
+    knot_stagger: bool = False
     v_max: float = 0.6  # [m/s] largest commanded speed
     # Commands: "speed" (|v_cmd| uniform in [0, v_max], uniform direction: the paper's) or
     # "disc" (uniform over the disc |v_cmd| <= v_max: more of them near full speed).
@@ -108,7 +113,8 @@ def check_speed(data: DataConfig, gait: GaitConfig) -> None:
 # a manifest without them was made with these (not with today's defaults), and at these
 # they are left out of the hash, so older datasets keep theirs.
 LATER_FIELDS = {**{k: 0.0 for k in PERTURB_FIELDS}, "store_expansion": False, "knot_stride": 1,
-                "command_sampling": "speed", "compaction_iterations_long": 60}
+                "command_sampling": "speed", "compaction_iterations_long": 60,
+                "knot_stagger": False}
 
 
 def data_from_record(record: dict) -> DataConfig:

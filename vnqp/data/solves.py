@@ -4,8 +4,9 @@
    commands (uniform direction, |v_cmd| uniform in [0, v_max] or uniform over that disc);
    plan the gait's schedule and Raibert footholds and solve the long problems
    (``long_cycles``) as vmapped batches.
-2. From every ``knot_stride``-th knot ``t`` of a long solution's first ``sample_cycles``,
-   solve the short problem (``short_cycles``) from ``x_long[t]`` over the same footholds,
+2. From every ``knot_stride``-th knot ``t`` of a long solution's first ``sample_cycles``
+   (``knot_stagger``: from knot ``j mod knot_stride`` on for long trajectory j), solve the
+   short problem (``short_cycles``) from ``x_long[t]`` over the same footholds,
    warm-started from the long controls ``u_long[t:]``.
 3. Keep per converged short solve the features φ(x0), the targets (g, Vvv) at knot 1, and
    what re-poses its QP (x0, foot_pos, contact at knot 0, v_cmd), plus traj_id, knot,
@@ -361,6 +362,16 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
     return long
 
 
+def short_starts(data: DataConfig, knots: int) -> tuple[np.ndarray, int]:
+    """The knots of a long solution that start short problems, and how many per trajectory,
+    among its first ``knots``: every ``knot_stride``-th from 0; staggered
+    (``knot_stagger``), trajectory j adds ``j mod knot_stride`` to them, and each takes
+    ``knots // knot_stride`` so that every start stays among the first ``knots``."""
+    s = data.knot_stride
+    n = knots // s if data.knot_stagger and s > 1 else -(-knots // s)
+    return np.arange(n) * s, n
+
+
 def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, lo: int,
                 hi: int, warm: bool = True, limit: int | None = None, log=None):
     """Short solves from long trajectories [lo, hi): (samples dict, counts dict).
@@ -371,12 +382,13 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
     first pass (rate, ETA) where the shard takes more than one.
     """
     st = _Statics(data, gait, ocp)
-    starts = np.arange(0, st.ocp.knots(data.sample_cycles, st.gait), data.knot_stride)
-    K = starts.size
+    starts, K = short_starts(data, st.ocp.knots(data.sample_cycles, st.gait))
     Ts = st.ocp.knots(data.short_cycles, st.gait)
     ok_long = np.asarray(long["converged"][lo:hi])
     js = np.repeat(np.arange(lo, hi)[ok_long], K)
     ts = np.tile(starts, int(ok_long.sum()))
+    if data.knot_stagger:
+        ts = ts + js % data.knot_stride
     if limit is not None:
         js, ts = js[:limit], ts[:limit]
     batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
