@@ -88,10 +88,24 @@ def test_unknown_key_and_wrong_type_fail_at_compose():
     ("ocp.fz_max=0", "ocp.fz_max"),
     ("reference_gaits=[pace]", "reference_gaits: no committed solo12 ValueNet for 'pace'"),
     ("ocp.robot=spot", "ocp.robot: unknown robot 'spot'"),
+    ("commands=[[0.3,fast]]", r"commands\[0\] must be \[vx, vy\] \(numbers\), got \[0.3, 'fast'\]"),
+    ("eval.commands=[[0.3,0.0,1.0]]", r"eval.commands\[0\] must be \[vx, vy\]"),
+    ("eval.commands=[[nan,0.0]]", r"eval.commands\[0\]=\[nan, 0.0\] must be finite"),
+    ("eval.command_schedule=[[0,0.3]]", r"eval.command_schedule\[0\] must be \[t, vx, vy\]"),
 ])
 def test_bad_values_fail_naming_the_field(override, field):
     with pytest.raises(ValueError, match=field):
         to_config(_compose([override]))
+
+
+def test_integer_command_entries_are_read_as_floats():
+    """``[[0.3,0]]`` from the command line (an int inside a nested list, which OmegaConf's
+    typed merge would reject) gives the same config as ``[[0.3,0.0]]``."""
+    a = to_config(_compose(["commands=[[0.3,0]]", "eval.commands=[[0,-0.3],[0.6,0]]",
+                            "eval.command_schedule=[[0,0.3,0],[1,0,0]]"]))
+    b = to_config(_compose(["commands=[[0.3,0.0]]", "eval.commands=[[0.0,-0.3],[0.6,0.0]]",
+                            "eval.command_schedule=[[0.0,0.3,0.0],[1.0,0.0,0.0]]"]))
+    assert a == b and all(type(v) is float for row in a.eval.commands for v in row)
 
 
 TINY_JOB = ["sampling=on_optimum", "ocp.horizon_cycles=0.5",

@@ -11,8 +11,10 @@ YAML group files under ``conf/`` hold presets and comments (a test composes the 
 config and compares it with ``Config()``).
 """
 
+import math
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 from vnqp.data.config import DataConfig
 from vnqp.gait.config import GaitConfig
@@ -23,6 +25,27 @@ from vnqp.valuenet.config import TrainConfig
 
 __all__ = ["Config", "ControllerConfig", "EvalConfig", "GaitConfig", "OCPConfig", "PushConfig",
            "PushGridConfig"]
+
+# Rows of numbers ([vx, vy], [t, vx, vy]) are typed list[list[Any]], not list[list[float]]:
+# OmegaConf's merge rejects an int inside a nested float list (`commands=[[0.3,0]]`).
+# validate() checks them and turns them into floats (_number_rows).
+Rows = list[list[Any]]
+
+
+def _number_rows(name: str, rows, form: str) -> list[list[float]]:
+    """``rows`` as lists of floats, each of ``form``'s length (e.g. "[vx, vy]"); ValueError
+    naming ``name[i]`` for a row of another length or with a non-number or non-finite
+    entry."""
+    width = form.count(",") + 1
+    out = []
+    for i, r in enumerate(rows):
+        if (not isinstance(r, (list, tuple)) or len(r) != width
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)):
+            raise ValueError(f"{name}[{i}] must be {form} (numbers), got {r!r}")
+        if not all(math.isfinite(v) for v in r):
+            raise ValueError(f"{name}[{i}]={list(r)} must be finite")
+        out.append([float(v) for v in r])
+    return out
 
 
 @dataclass
@@ -94,8 +117,8 @@ class EvalConfig:
     num_robots: int = 0
     seconds: float = 2.0
     controller: ControllerConfig = field(default_factory=ControllerConfig)
-    commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0]])
-    command_schedule: list[list[float]] = field(default_factory=list)
+    commands: Rows = field(default_factory=lambda: [[0.3, 0.0]])
+    command_schedule: Rows = field(default_factory=list)
     pushes: list[PushConfig] = field(default_factory=list)
     obstacle_height: float = 0.0
     obstacle_distance: float = 0.3
@@ -151,14 +174,13 @@ class EvalConfig:
                 raise ValueError(f"eval.{name} must be >= 1, got {getattr(self, name)}")
         if not self.commands and not self.command_schedule:
             raise ValueError("eval.commands is empty (and no eval.command_schedule)")
+        self.commands = _number_rows("eval.commands", self.commands, "[vx, vy]")
+        self.command_schedule = _number_rows("eval.command_schedule", self.command_schedule,
+                                             "[t, vx, vy]")
         for i, c in enumerate(self.commands):
-            if len(c) != 2:
-                raise ValueError(f"eval.commands[{i}] must be [vx, vy], got {c}")
             if (c[0] ** 2 + c[1] ** 2) ** 0.5 > max_speed + 1e-9:
                 raise ValueError(f"eval.commands[{i}]={c}: |v_cmd| must be <= {max_speed} m/s")
         for i, row in enumerate(self.command_schedule):
-            if len(row) != 3:
-                raise ValueError(f"eval.command_schedule[{i}] must be [t, vx, vy], got {row}")
             if (row[1] ** 2 + row[2] ** 2) ** 0.5 > max_speed + 1e-9:
                 raise ValueError(f"eval.command_schedule[{i}]={row}: |v_cmd| must be <= "
                                  f"{max_speed} m/s")
@@ -217,7 +239,7 @@ class Config:
     reference_gaits: list[str] = field(default_factory=lambda: ["trot", "bound"])
     seed: int = 0
     # Commanded velocities [m/s] of the demo solves, one [vx, vy] each.
-    commands: list[list[float]] = field(default_factory=lambda: [[0.3, 0.0], [0.6, 0.0],
+    commands: Rows = field(default_factory=lambda: [[0.3, 0.0], [0.6, 0.0],
                                                                   [-0.3, 0.0], [0.0, 0.3]])
     x64: bool = False
     out_dir: str = "."
@@ -226,9 +248,8 @@ class Config:
         """Raise ValueError naming the first bad field."""
         self.gait.validate()
         self.ocp.validate()
+        self.commands = _number_rows("commands", self.commands, "[vx, vy]")
         for i, c in enumerate(self.commands):
-            if len(c) != 2:
-                raise ValueError(f"commands[{i}] must be [vx, vy], got {c}")
             if (c[0] ** 2 + c[1] ** 2) ** 0.5 > self.gait.max_speed() + 1e-9:
                 raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= "
                                  f"{self.gait.max_speed()} m/s")
