@@ -240,7 +240,7 @@ class Config:
     seed: int = 0
     # Commanded velocities [m/s] of the demo solves, one [vx, vy] each.
     commands: Rows = field(default_factory=lambda: [[0.3, 0.0], [0.6, 0.0],
-                                                                  [-0.3, 0.0], [0.0, 0.3]])
+                                                     [-0.3, 0.0], [0.0, 0.3]])
     x64: bool = False
     out_dir: str = "."
 
