@@ -362,14 +362,16 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
     return long
 
 
-def short_starts(data: DataConfig, knots: int) -> tuple[np.ndarray, int]:
-    """The knots of a long solution that start short problems, and how many per trajectory,
-    among its first ``knots``: every ``knot_stride``-th from 0; staggered
-    (``knot_stagger``), trajectory j adds ``j mod knot_stride`` to them, and each takes
-    ``knots // knot_stride`` so that every start stays among the first ``knots``."""
+def short_starts(data: DataConfig, knots: int, traj: np.ndarray):
+    """The short problems of long trajectories ``traj``: (trajectory ids, start knots, how
+    many per trajectory), among each one's first ``knots``. Every ``knot_stride``-th knot
+    from 0; staggered (``knot_stagger``), trajectory j adds ``j mod knot_stride`` and each
+    takes ``knots // knot_stride``, so that every start stays among the first ``knots``."""
     s = data.knot_stride
     n = knots // s if data.knot_stagger and s > 1 else -(-knots // s)
-    return np.arange(n) * s, n
+    js = np.repeat(traj, n)
+    ts = np.tile(np.arange(n) * s, traj.size)
+    return js, (ts + js % s if data.knot_stagger else ts), n
 
 
 def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, lo: int,
@@ -382,13 +384,10 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
     first pass (rate, ETA) where the shard takes more than one.
     """
     st = _Statics(data, gait, ocp)
-    starts, K = short_starts(data, st.ocp.knots(data.sample_cycles, st.gait))
     Ts = st.ocp.knots(data.short_cycles, st.gait)
     ok_long = np.asarray(long["converged"][lo:hi])
-    js = np.repeat(np.arange(lo, hi)[ok_long], K)
-    ts = np.tile(starts, int(ok_long.sum()))
-    if data.knot_stagger:
-        ts = ts + js % data.knot_stride
+    js, ts, K = short_starts(data, st.ocp.knots(data.sample_cycles, st.gait),
+                             np.arange(lo, hi)[ok_long])
     if limit is not None:
         js, ts = js[:limit], ts[:limit]
     batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
