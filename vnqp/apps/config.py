@@ -28,23 +28,26 @@ __all__ = ["Config", "ControllerConfig", "EvalConfig", "GaitConfig", "OCPConfig"
 
 # Rows of numbers ([vx, vy], [t, vx, vy]) are typed list[list[Any]], not list[list[float]]:
 # OmegaConf's merge rejects an int inside a nested float list (`commands=[[0.3,0]]`).
-# validate() checks them and turns them into floats (_number_rows).
+# validate() checks them and turns them into floats (_command_rows).
 Rows = list[list[Any]]
 
 
-def _number_rows(name: str, rows, form: str) -> list[list[float]]:
-    """``rows`` as lists of floats, each of ``form``'s length (e.g. "[vx, vy]"); ValueError
-    naming ``name[i]`` for a row of another length or with a non-number or non-finite
-    entry."""
+def _command_rows(name: str, rows, form: str, max_speed: float) -> list[list[float]]:
+    """``rows`` as lists of floats, each of ``form``'s length and ending in a command
+    (e.g. "[vx, vy]", "[t, vx, vy]"); ValueError naming ``name[i]`` for a row of another
+    length, with a non-number or non-finite entry, or with |v_cmd| > ``max_speed``."""
     width = form.count(",") + 1
     out = []
     for i, r in enumerate(rows):
         if (not isinstance(r, (list, tuple)) or len(r) != width
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in r)):
             raise ValueError(f"{name}[{i}] must be {form} (numbers), got {r!r}")
-        if not all(math.isfinite(v) for v in r):
-            raise ValueError(f"{name}[{i}]={list(r)} must be finite")
-        out.append([float(v) for v in r])
+        row = [float(v) for v in r]
+        if not all(math.isfinite(v) for v in row):
+            raise ValueError(f"{name}[{i}]={row} must be finite")
+        if math.hypot(row[-2], row[-1]) > max_speed + 1e-9:
+            raise ValueError(f"{name}[{i}]={row}: |v_cmd| must be <= {max_speed} m/s")
+        out.append(row)
     return out
 
 
@@ -174,16 +177,10 @@ class EvalConfig:
                 raise ValueError(f"eval.{name} must be >= 1, got {getattr(self, name)}")
         if not self.commands and not self.command_schedule:
             raise ValueError("eval.commands is empty (and no eval.command_schedule)")
-        self.commands = _number_rows("eval.commands", self.commands, "[vx, vy]")
-        self.command_schedule = _number_rows("eval.command_schedule", self.command_schedule,
-                                             "[t, vx, vy]")
-        for i, c in enumerate(self.commands):
-            if (c[0] ** 2 + c[1] ** 2) ** 0.5 > max_speed + 1e-9:
-                raise ValueError(f"eval.commands[{i}]={c}: |v_cmd| must be <= {max_speed} m/s")
+        self.commands = _command_rows("eval.commands", self.commands, "[vx, vy]", max_speed)
+        self.command_schedule = _command_rows("eval.command_schedule", self.command_schedule,
+                                              "[t, vx, vy]", max_speed)
         for i, row in enumerate(self.command_schedule):
-            if (row[1] ** 2 + row[2] ** 2) ** 0.5 > max_speed + 1e-9:
-                raise ValueError(f"eval.command_schedule[{i}]={row}: |v_cmd| must be <= "
-                                 f"{max_speed} m/s")
             prev = self.command_schedule[i - 1][0] if i else None
             if (i == 0 and row[0] != 0) or (i and not row[0] > prev):
                 raise ValueError(f"eval.command_schedule[{i}]: times must start at 0 and "
@@ -248,11 +245,8 @@ class Config:
         """Raise ValueError naming the first bad field."""
         self.gait.validate()
         self.ocp.validate()
-        self.commands = _number_rows("commands", self.commands, "[vx, vy]")
-        for i, c in enumerate(self.commands):
-            if (c[0] ** 2 + c[1] ** 2) ** 0.5 > self.gait.max_speed() + 1e-9:
-                raise ValueError(f"commands[{i}]={c}: |v_cmd| must be <= "
-                                 f"{self.gait.max_speed()} m/s")
+        self.commands = _command_rows("commands", self.commands, "[vx, vy]",
+                                      self.gait.max_speed())
         self.data.validate()
         for g in self.reference_gaits:
             if g not in committed_valuenets(self.ocp.robot):

@@ -368,7 +368,7 @@ def short_starts(data: DataConfig, knots: int, traj: np.ndarray):
     from 0; staggered (``knot_stagger``), trajectory j adds ``j mod knot_stride`` and each
     takes ``knots // knot_stride``, so that every start stays among the first ``knots``."""
     s = data.knot_stride
-    n = knots // s if data.knot_stagger and s > 1 else -(-knots // s)
+    n = knots // s if data.knot_stagger else -(-knots // s)
     js = np.repeat(traj, n)
     ts = np.tile(np.arange(n) * s, traj.size)
     return js, (ts + js % s if data.knot_stagger else ts), n
