@@ -359,7 +359,8 @@ def test_solver_object_matches_the_certified_reference_and_warm_starts():
 
 
 def test_solver_object_bad_input():
-    """A wrong shape (also one numpy would broadcast) names the argument; NaN input gives
+    """A wrong shape (also one numpy would broadcast) names the argument; lists and float64
+    arrays give the float32 arrays' answer; NaN input gives
     zero forces and NONFINITE_INPUT; solvers it does not run and float64 without x64 are
     refused (at construction, and at a solve after x64 was turned off)."""
     from vnqp.qp.single import ForceQPSolver
@@ -371,6 +372,16 @@ def test_solver_object_bad_input():
         s.solve(*args[:4], np.zeros((3, 3)), args[5])
     with pytest.raises(ValueError, match="g must have shape"):  # would broadcast silently
         s.solve(np.zeros(1), *args[1:])
+    with pytest.raises(ValueError, match="active0 must have shape"):
+        s.solve(*args, active0=np.zeros(20, bool))
+    # array-likes (lists, float64 arrays) take the checked path: the same buffer, same answer
+    cold = ForceQPSolver(warm_start=False)
+    ref = cold.solve(*args)
+    for like in ([a.tolist() for a in args], [np.asarray(a, np.float64) for a in args]):
+        res = cold.solve(*like)
+        np.testing.assert_array_equal(res.forces, ref.forces)
+        assert (res.status, res.iterations) == (ref.status, ref.iterations)
+        np.testing.assert_array_equal(res.active, ref.active)
     bad = list(args)
     bad[1] = np.full((6, 6), np.nan, np.float32)
     res = s.solve(*bad)

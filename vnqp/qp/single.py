@@ -38,6 +38,7 @@ from vnqp.qp.linalg import as_one_loop
 _SHAPES = (("g", (6,)), ("H", (6, 6)), ("v", (6,)), ("com", (3,)), ("foot_pos", (4, 3)),
            ("contact", (4,)), ("active0", (24,)))
 _INPUTS = tuple((name, int(np.prod(shape))) for name, shape in _SHAPES)
+_PROBLEM_SHAPES = tuple(shape for _, shape in _SHAPES[:6])  # solve()'s six problem inputs
 _PARAMS = (("r", 12), ("mass", 1), ("inertia", 9), ("dt", 1), ("mu", 1), ("fz_max", 1),
            ("psd_floor", 1))
 
@@ -104,11 +105,13 @@ class ForceQPSolver:
                   "inertia": np.ravel(np.asarray(params.inertia, dtype))}
         for name, s in _PAR.items():
             self._buf[s] = values.get(name, getattr(params, name))
+        self._inputs = self._buf[:_IN["active0"].start]  # views of the buffer
+        self._active0 = self._buf[_IN["active0"]]
         self.reset()
 
     def reset(self) -> None:
         """Forget the warm start: the next solve starts cold."""
-        self._buf[_IN["active0"]] = 0.0
+        self._active0[:] = 0.0
 
     def solve(self, g, H, v, com, foot_pos, contact, active0=None) -> ForceQPResult:
         """One solve; arguments as :func:`vnqp.qp.solve_force_qp`'s (numpy or anything
@@ -119,23 +122,32 @@ class ForceQPSolver:
           arrays of this solve's own; ``status`` and ``iterations`` Python ints,
           ``violation`` and ``objective`` floats).
         """
-        _check_shapes(g, H, v, com, foot_pos, contact, active0)
         if self._x64 and not jax.config.jax_enable_x64:  # JAX would compute in float32
             raise ValueError("a float64 ForceQPSolver solves with jax_enable_x64 on only")
-        b = self._buf
-        b[_IN["g"]] = g
-        b[_IN["H"]] = np.ravel(H)
-        b[_IN["v"]] = v
-        b[_IN["com"]] = com
-        b[_IN["foot_pos"]] = np.ravel(foot_pos)
-        b[_IN["contact"]] = contact
+        # One copy into the buffer (bool contact as 0/1). numpy arrays of the right shapes
+        # take the short path: every Python/numpy step between two calls also slows the
+        # next call's dispatch (docs/results.md, "The solver object's Python").
+        try:
+            exact = (g.shape, H.shape, v.shape, com.shape, foot_pos.shape,
+                     contact.shape) == _PROBLEM_SHAPES
+        except AttributeError:  # lists, scalars: checked and converted below
+            exact = False
+        if exact:
+            np.concatenate((g, H.reshape(-1), v, com, foot_pos.reshape(-1), contact),
+                           out=self._inputs, casting="unsafe")
+        else:
+            _check_shapes(g, H, v, com, foot_pos, contact, None)
+            np.concatenate([np.ravel(np.asarray(x, self.dtype)) for x in
+                            (g, H, v, com, foot_pos, contact)], out=self._inputs)
         if active0 is not None:
-            b[_IN["active0"]] = active0
-        out = np.asarray(self._fn(b))
+            _check_shapes(None, None, None, None, None, None, active0)
+            self._active0[:] = active0
+        out = np.asarray(self._fn(self._buf))
         active = out[16:] > 0.5
-        b[_IN["active0"]] = active if self.warm_start else 0.0
-        return ForceQPResult(out[:12].copy(), int(out[12]), float(out[13]), int(out[14]),
-                             float(out[15]), active)
+        self._active0[:] = active if self.warm_start else 0.0
+        status, violation, iterations, objective = out[12:16].tolist()
+        return ForceQPResult(out[:12].copy(), int(status), violation, int(iterations),
+                             objective, active)
 
 
 def _check_shapes(*args):
