@@ -28,10 +28,27 @@ def environment() -> dict:
         "device_count": jax.device_count(),
         "host": platform.node(),
         "cpu_count": os.cpu_count(),
+        "cpu": cpu_description(),
         "python": platform.python_version(),
         "x64": bool(jax.config.jax_enable_x64),
         "versions": versions,
     }
+
+
+def cpu_description() -> str:
+    """The host CPU as /proc/cpuinfo names it (model, family/model numbers, widest vector
+    extension): CPU timings of the same code differ by host (docs/results.md)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            info = dict(line.split(":", 1) for line in f.read().split("\n\n")[0].splitlines()
+                        if ":" in line)
+    except OSError:
+        return platform.processor() or platform.machine()
+    info = {k.strip(): v.strip() for k, v in info.items()}
+    flags = info.get("flags", "").split()
+    vec = next((v for v in ("avx512f", "avx2", "avx", "sse4_2") if v in flags), "?")
+    return (f"{info.get('model name', '?')} (family {info.get('cpu family', '?')} model "
+            f"{info.get('model', '?')}, {vec})")
 
 
 def time_call(fn, *args, repeats: int = 3, min_time: float = 0.0):
