@@ -57,6 +57,9 @@ def main():
                     help="skip the second, async-dispatch process")
     ap.add_argument("--only", default=None,
                     help="with --latency-only: time this one callable alone (a process each)")
+    ap.add_argument("--batched-timeout", type=float, default=600,
+                    help="seconds for one solver's batched run (its own process)")
+    ap.add_argument("--batched-one", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default="experiments/results/bench_qp_cpu.json")
     a = ap.parse_args()
     jax.config.update("jax_enable_x64", a.x64)
@@ -70,6 +73,9 @@ def main():
     seqs = [T.control_sequence(a.steps, seed=1000 + k, dtype=dtype) for k in range(a.seqs)]
     seq = T.Instances(*(np.concatenate([getattr(q, f) for q in seqs]) for f in T.Instances._fields))
     params = ForceQPParams(solver="active_set")  # the other solvers by solver=
+    if a.batched_one is not None:  # one batched run, in a process of its own (batched())
+        print(json.dumps(batched_one(a.batched_one, a.batch[0], inst, params)))
+        return
     out = {**environment(), "dtype": np.dtype(dtype).name,
            "accuracy_instances": f"testing.random_instances({a.n}, seed=123): cond(H) ≤ 1e4, "
                                  "2–4 feet in contact",
@@ -482,28 +488,47 @@ def isolated_run(a):
 
 # ------------------------------------------------------------------------------- batched
 def batched(a, inst, params):
-    """Batched (vmap) solves per second at the ``--batch`` sizes on device 0."""
-    from vnqp.qp import solve_force_qp
-    from vnqp.qp import testing as T
-
+    """Batched (vmap) solves per second at the ``--batch`` sizes on device 0, each (solver,
+    size) in a process of its own with a time limit: on XLA:CPU (jaxlib 0.10.2) the vmapped
+    ``ipm_lapack`` hangs in some calls at batch 4096 (docs/results.md, "A hang of the batched
+    interior point on CPU"), recorded here as ``hung`` instead of stalling the benchmark."""
     res = {}
     for n in a.batch:
-        big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
-        bargs = [jnp.asarray(getattr(big, k)) for k in big._fields]
         small = n <= a.jaxopt_batch_max
         names = JAX_SOLVERS if small else ("active_set", "ipm", "ipm_lapack")
         for solver in ("active_set_nofallback",) + names:
-            s = solver.replace("_nofallback", "")
-            pb = params.replace(fallback=solver == s)
-            fb = jax.jit(jax.vmap(lambda *x, s=s, pb=pb: solve_force_qp(*x, pb, solver=s)))
-            jax.block_until_ready(fb(*bargs))
-            t = time.perf_counter()
-            reps = 1 if solver == "jaxopt" else 3
-            for _ in range(reps):
-                jax.block_until_ready(fb(*bargs))
-            dt = (time.perf_counter() - t) / reps
-            res[f"{solver}_{n}"] = {"seconds": dt, "solves_per_s": n / dt}
+            cmd = [sys.executable, os.path.abspath(__file__), "--batched-one", solver,
+                   "--batch", str(n), "--n", str(a.n)] + (["--x64"] if a.x64 else [])
+            try:
+                out = subprocess.run(cmd, capture_output=True, text=True,
+                                     timeout=a.batched_timeout)
+                line = [x for x in out.stdout.splitlines() if x.startswith("{")]
+                res[f"{solver}_{n}"] = (json.loads(line[-1]) if out.returncode == 0 and line
+                                        else {"failed": out.stderr[-500:]})
+            except subprocess.TimeoutExpired:
+                res[f"{solver}_{n}"] = {"hung": True, "timeout_s": a.batched_timeout}
+            print(f"batched {solver} {n}: {res[f'{solver}_{n}']}", file=sys.stderr, flush=True)
     return res
+
+
+def batched_one(solver, n, inst, params):
+    """One solver's batched throughput at batch n (first call compiles; mean of the next
+    three, one for jaxopt)."""
+    from vnqp.qp import solve_force_qp
+    from vnqp.qp import testing as T
+
+    big = T.Instances(*(np.resize(arr, (n, *arr.shape[1:])) for arr in inst))
+    bargs = [jnp.asarray(getattr(big, k)) for k in big._fields]
+    s = solver.replace("_nofallback", "")
+    pb = params.replace(fallback=solver == s)
+    fb = jax.jit(jax.vmap(lambda *x: solve_force_qp(*x, pb, solver=s)))
+    jax.block_until_ready(fb(*bargs))
+    t = time.perf_counter()
+    reps = 1 if solver == "jaxopt" else 3
+    for _ in range(reps):
+        jax.block_until_ready(fb(*bargs))
+    dt = (time.perf_counter() - t) / reps
+    return {"seconds": dt, "solves_per_s": n / dt}
 
 
 if __name__ == "__main__":
