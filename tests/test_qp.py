@@ -1,6 +1,8 @@
 """One-step force QP (vnqp.qp): accuracy against a KKT-certified float64 reference,
 degenerate inputs, implicit-diff gradients against finite differences, vmap and retracing."""
 
+import warnings
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -71,6 +73,20 @@ def test_jaxopt_backend_close(refs):
         forces = np.asarray(res.forces)
     assert np.abs(forces - x_ref[:n]).max() < 0.5  # raw ADMM: measured, not certified
     assert (forces.reshape(-1, 4, 3)[~sub.contact] == 0.0).all()
+
+
+def test_ipm_lapack_warns_on_cpu():
+    """The LAPACK interior point warns on CPU (its vmapped solve hangs in some calls at batch
+    4096 under jaxlib 0.10.2, docs/results.md); the default solver does not."""
+    if jax.default_backend() != "cpu":
+        pytest.skip("a CPU warning")
+    args = _args(T.random_instances(1, seed=0, dtype=np.float32), 0)
+    with pytest.warns(RuntimeWarning, match="ipm_lapack.*active_set"):
+        jax.eval_shape(lambda *a: solve_force_qp(*a, ForceQPParams(), solver="ipm_lapack"),
+                       *args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        jax.eval_shape(lambda *a: solve_force_qp(*a, ForceQPParams()), *args)
 
 
 def test_project_psd():

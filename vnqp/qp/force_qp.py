@@ -19,6 +19,7 @@ Warm start (default solver ``"active_set"``): pass the previous control step's
     res = solve_force_qp(g, H, v, com, feet, contact, params, active0=prev.active)
 """
 
+import warnings
 from functools import partial
 from typing import NamedTuple
 
@@ -76,7 +77,9 @@ class ForceQPParams:
         by ``solve_force_qp(..., active0=)``; a solve its certificate rejects is redone in
         the careful mode, see ``fallback``), ``"ipm"`` (interior point + active-set polish;
         on CPU fused into one XLA kernel, on other backends the same as ``"ipm_lapack"``),
-        ``"ipm_lapack"`` (the interior point on ``jnp.linalg`` calls) or ``"jaxopt"``;
+        ``"ipm_lapack"`` (the interior point on ``jnp.linalg`` calls; on CPU it warns: its
+        vmapped solve hangs in some calls at batch 4096 under jaxlib 0.10.2) or
+        ``"jaxopt"``;
       max_iter: iteration cap (None: 40 rows added + dropped for active_set, 30 for ipm,
         4000 for jaxopt);
       tol: stopping tolerance (None: per dtype, :func:`vnqp.qp.active_set.default_tol`,
@@ -410,6 +413,11 @@ def solve_force_qp(
         # The fused loop-based path is a CPU latency design; on GPU the batched LAPACK-style
         # (cuSOLVER) factorisations of the previous implementation are kept.
         solver = "ipm_lapack"
+    elif solver == "ipm_lapack" and jax.default_backend() == "cpu":
+        warnings.warn("solver='ipm_lapack' on CPU: under jaxlib 0.10.2 its vmapped solve "
+                      "hangs in some calls at batch 4096 (docs/results.md, 'A hang of the "
+                      "batched interior point on CPU'); 'active_set' (fallback=False for "
+                      "large batches) is faster there", RuntimeWarning, stacklevel=2)
     g, H, v = jnp.asarray(g), jnp.asarray(H), jnp.asarray(v)
     dtype = jnp.result_type(g, H, v, com, foot_pos, jnp.float32)
     g, H, v = g.astype(dtype), H.astype(dtype), v.astype(dtype)
