@@ -126,7 +126,7 @@ class ForceQPSolver:
             raise ValueError("a float64 ForceQPSolver solves with jax_enable_x64 on only")
         # One copy into the buffer (bool contact as 0/1). numpy arrays of the right shapes
         # take the short path: every Python/numpy step between two calls also slows the
-        # next call's dispatch (docs/results.md, "The solver object's Python").
+        # next call's dispatch (docs/results.md, "The same code on another host").
         try:
             exact = (g.shape, H.shape, v.shape, com.shape, foot_pos.shape,
                      contact.shape) == _PROBLEM_SHAPES
