@@ -99,7 +99,7 @@ def main():
         out["checks"] = checks(out)
     out["load_average_after_latency"] = os.getloadavg()
     if not a.latency_only:
-        out["batched"] = batched(a, inst, params)
+        out["batched"] = batched(a)
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     with open(a.out, "w") as fh:
         json.dump(out, fh, indent=1)
@@ -487,7 +487,7 @@ def isolated_run(a):
 
 
 # ------------------------------------------------------------------------------- batched
-def batched(a, inst, params):
+def batched(a):
     """Batched (vmap) solves per second at the ``--batch`` sizes on device 0, each (solver,
     size) in a process of its own with a time limit: on XLA:CPU (jaxlib 0.10.2) the vmapped
     ``ipm_lapack`` hangs in some calls at batch 4096 (docs/results.md, "A hang of the batched
