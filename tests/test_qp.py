@@ -77,16 +77,17 @@ def test_jaxopt_backend_close(refs):
 
 def test_ipm_lapack_warns_on_cpu():
     """The LAPACK interior point warns on CPU (its vmapped solve hangs in some calls at batch
-    4096 under jaxlib 0.10.2, docs/results.md); the default solver does not."""
-    if jax.default_backend() != "cpu":
-        pytest.skip("a CPU warning")
+    4096 under jaxlib 0.10.2, docs/results.md) and only there; the default solver never."""
     args = _args(T.random_instances(1, seed=0, dtype=np.float32), 0)
-    with pytest.warns(RuntimeWarning, match="ipm_lapack.*active_set"):
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         jax.eval_shape(lambda *a: solve_force_qp(*a, ForceQPParams(), solver="ipm_lapack"),
                        *args)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
         jax.eval_shape(lambda *a: solve_force_qp(*a, ForceQPParams()), *args)
+    ours = [w for w in caught if "ipm_lapack" in str(w.message)]
+    assert len(ours) == (jax.default_backend() == "cpu"), [str(w.message) for w in caught]
+    if ours:
+        assert ours[0].category is RuntimeWarning and "active_set" in str(ours[0].message)
 
 
 def test_project_psd():
