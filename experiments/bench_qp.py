@@ -62,6 +62,10 @@ def main():
     ap.add_argument("--batched-one", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default="experiments/results/bench_qp_cpu.json")
     a = ap.parse_args()
+    # The batched runs are child processes (batched()); a parent that preallocated 75 % of
+    # a GPU's memory left them out of memory (H100, 2026-12-24). Set before JAX's backend
+    # starts; the children inherit it.
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     jax.config.update("jax_enable_x64", a.x64)
     jax.config.update("jax_cpu_enable_async_dispatch", a.dispatch == "async")
     dtype = np.float64 if a.x64 else np.float32

@@ -19,6 +19,7 @@ Warm start (default solver ``"active_set"``): pass the previous control step's
     res = solve_force_qp(g, H, v, com, feet, contact, params, active0=prev.active)
 """
 
+import functools
 import warnings
 from functools import partial
 from typing import NamedTuple
@@ -326,10 +327,18 @@ def _as_core(static: _ASStatic, g, H, v, com, foot_pos, r, contact, phys, active
     return ForceQPResult(forces, status, violation, sol.iterations, objective, active), sol.Z
 
 
+@functools.cache
+def _as_kernel(static: _ASStatic):
+    """The fused kernel for these static settings, jitted once: every trace of a caller
+    (a rollout, a vmap, a JVP) then reuses its one trace and its batched form instead of
+    tracing the solver again (seconds each on a CPU); XLA inlines it, so the compiled code
+    is the same."""
+    return jax.jit(lambda *args: as_one_loop(partial(_as_core, static), *args))
+
+
 def _as_primal(static, g, H, v, com, foot_pos, r, contact, phys, active0, floor):
     """(result, Z) from one fused kernel."""
-    return as_one_loop(partial(_as_core, static), g, H, v, com, foot_pos, r, contact, phys,
-                       active0, floor)
+    return _as_kernel(static)(g, H, v, com, foot_pos, r, contact, phys, active0, floor)
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0,))

@@ -171,6 +171,9 @@ def rollout(plant, params: ControllerParams, source: ValueSource, scenario: Scen
     vstep = jax.vmap(robot_step, in_axes=(0, 0, 0, 0, 0, None))
     if config.checkpoint:
         vstep = jax.checkpoint(vstep)
+    # jitted, so that the step is traced once: eval_shape below and the scan body then share
+    # the one trace (the batched QP's while loops make a trace ~10 s on a CPU)
+    vstep = jax.jit(vstep)
     if aux0 is None:
         p, cs, acc, failed = jax.vmap(lambda s, sc: init_robot(s, sc, None))(
             scenario.start, scenario)
