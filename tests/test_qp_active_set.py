@@ -396,3 +396,28 @@ def test_solver_object_bad_input():
             s64 = ForceQPSolver(dtype=np.float64)
         with pytest.raises(ValueError, match="jax_enable_x64 on only"):  # not float32 silently
             s64.solve(*args)
+
+
+def test_the_kernel_is_traced_once_per_setting(monkeypatch):
+    """Callers that trace the solve again (a second jit, a vmap, a rollout traced twice)
+    reuse the kernel's one trace per static setting and its batched form; the JVP's kernel
+    (with the sensitivity) is a second setting. ``max_iter=37``: a setting no other test
+    has traced in this process."""
+    calls = []
+    inner = AS.solve_active_set
+
+    def counting(*a, **kw):
+        calls.append(kw["with_sensitivity"])
+        return inner(*a, **kw)
+
+    monkeypatch.setattr(AS, "solve_active_set", counting)
+    args = _args(T.random_instances(3, seed=8, dtype=np.float32))
+    p = _params(max_iter=37)
+    jax.jit(lambda *a: solve_force_qp(*a, p)).trace(*(a[0] for a in args))
+    jax.jit(lambda *a: solve_force_qp(*a, p)).trace(*(a[1] for a in args))
+    jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, p))).trace(*args)
+    jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, p).forces)).trace(*args)
+    assert calls == [False]
+    jax.jit(lambda g, *a: jax.jvp(lambda g: solve_force_qp(g, *a, p).forces, (g,),
+                                  (jnp.ones_like(g),))).trace(*(a[0] for a in args))
+    assert calls == [False, True]

@@ -112,3 +112,24 @@ def test_committed_valuenet_tracks_on_the_centroidal_model(gait_name):
     m = finalize(res.acc)
     assert not m["fell"].any(), m
     assert (m["velocity_rmse"] < 0.05).all(), m["velocity_rmse"]
+
+
+def test_a_rollout_traces_the_controller_step_once(monkeypatch):
+    """The rollout's step is jitted, so that ``eval_shape`` (for the log's record) and the
+    scan body share one trace of the controller (a trace costs seconds on a CPU)."""
+    calls = []
+    inner = ctl.step
+
+    def counting(*a, **kw):
+        calls.append(1)
+        return inner(*a, **kw)
+
+    monkeypatch.setattr(ctl, "step", counting)
+    gait = trot()
+    params = controller_params(ControllerConfig(), gait, OCPConfig(), ROBOT)
+    src = ValueSource(lambda x, phi, ctx: (jnp.zeros(6), jnp.eye(6), ctx.aux),
+                      lambda aux, dtype: jnp.zeros(()))
+    sc = make_scenario(PLANT, 2, jnp.array([0.2, 0.0]))
+    jax.jit(lambda s: rollout(PLANT, params, src, s, RolloutConfig(steps=10, log_every=5))
+            ).trace(sc)
+    assert len(calls) == 1

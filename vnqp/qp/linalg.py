@@ -165,6 +165,7 @@ def as_one_loop(fn, *args):
     each call (23 fewer constant buffers in the force QP). Not reverse-differentiable (use
     it inside a ``custom_vjp``); results equal ``fn(*args)``.
     """
+    fn = jax.jit(fn)  # one trace: eval_shape's and the loop body's (XLA inlines the call)
     out = jax.eval_shape(fn, *args)
     zeros = jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), out)
     leaf = next(x for x in jax.tree.leaves(args) if jnp.issubdtype(x.dtype, jnp.floating))
