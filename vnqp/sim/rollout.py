@@ -172,7 +172,7 @@ def rollout(plant, params: ControllerParams, source: ValueSource, scenario: Scen
     if config.checkpoint:
         vstep = jax.checkpoint(vstep)
     # jitted, so that the step is traced once: eval_shape below and the scan body then share
-    # the one trace (the batched QP's while loops make a trace ~10 s on a CPU)
+    # the one trace (a trace of the step takes seconds on a CPU; docs/testing.md)
     vstep = jax.jit(vstep)
     if aux0 is None:
         p, cs, acc, failed = jax.vmap(lambda s, sc: init_robot(s, sc, None))(
