@@ -19,9 +19,8 @@ Warm start (default solver ``"active_set"``): pass the previous control step's
     res = solve_force_qp(g, H, v, com, feet, contact, params, active0=prev.active)
 """
 
-import functools
 import warnings
-from functools import partial
+from functools import cache, partial
 from typing import NamedTuple
 
 import jax
@@ -231,14 +230,23 @@ def _fused_core(static, g, Hp, v, com, foot_pos, r, contact, phys, finite, proje
     return ForceQPResult(forces, status, violation, sol.iterations, objective, active), fac
 
 
+@cache
+def _kernel(core, static):
+    """``core`` (``_fused_core`` or ``_as_core``) with these static settings as one fused
+    kernel, jitted once: every trace of a caller (a rollout, a vmap, a derivative) then
+    reuses its one trace and its batched form instead of tracing the solver again (seconds
+    each on a CPU); XLA inlines the call, so the compiled code is the same."""
+    return jax.jit(lambda *args: as_one_loop(partial(core, static), *args))
+
+
 @partial(jax.custom_vjp, nondiff_argnums=(0,))
 def _fused_solve(static, g, Hp, v, com, foot_pos, r, contact, phys, finite, projected):
-    return as_one_loop(partial(_fused_core, static), g, Hp, v, com, foot_pos, r, contact, phys,
-                       finite, projected)[0]
+    return _kernel(_fused_core, static)(g, Hp, v, com, foot_pos, r, contact, phys, finite,
+                                        projected)[0]
 
 
 def _fused_fwd(static, *args):
-    res, fac = as_one_loop(partial(_fused_core, static), *args)
+    res, fac = _kernel(_fused_core, static)(*args)
     return res, (args, res.forces, fac)
 
 
@@ -327,18 +335,10 @@ def _as_core(static: _ASStatic, g, H, v, com, foot_pos, r, contact, phys, active
     return ForceQPResult(forces, status, violation, sol.iterations, objective, active), sol.Z
 
 
-@functools.cache
-def _as_kernel(static: _ASStatic):
-    """The fused kernel for these static settings, jitted once: every trace of a caller
-    (a rollout, a vmap, a JVP) then reuses its one trace and its batched form instead of
-    tracing the solver again (seconds each on a CPU); XLA inlines it, so the compiled code
-    is the same."""
-    return jax.jit(lambda *args: as_one_loop(partial(_as_core, static), *args))
-
-
 def _as_primal(static, g, H, v, com, foot_pos, r, contact, phys, active0, floor):
     """(result, Z) from one fused kernel."""
-    return _as_kernel(static)(g, H, v, com, foot_pos, r, contact, phys, active0, floor)
+    return _kernel(_as_core, static)(g, H, v, com, foot_pos, r, contact, phys, active0,
+                                     floor)
 
 
 @partial(jax.custom_jvp, nondiff_argnums=(0,))
