@@ -4,7 +4,7 @@
 #   opt   on the long optimum (the paper);
 #   half  off it, data.perturb_* = half the init_* ranges (the committed bound net).
 # Each is trained (256 epochs), closed on the centroidal model (4 s) and then on MJX (10 s,
-# 7 commands). The gait's preset applies (conf/gait/<gait>.yaml: bound has its own OCP
+# 7 commands). The gait's preset applies (vnqp/conf/gait/<gait>.yaml: bound has its own OCP
 # weights). Run from the repo root on the GPU machine after installing the carried wheels:
 #   bash experiments/gpu_variants.sh "$OUT" [gait, default bound] [variants, default "opt half"]
 # Brings back per variant a tarball: logs, metrics.json, checkpoints, plots, MJX evaluation

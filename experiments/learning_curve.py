@@ -21,7 +21,7 @@ import numpy as np
 
 
 def scheme(data: dict) -> str:
-    """The sampling scheme of a data config (conf/sampling/): on or off the long optimum,
+    """The sampling scheme of a data config (vnqp/conf/sampling/): on or off the long optimum,
     from every knot or sparse (a knot stride; ``_staggered``: its starts staggered over the
     trajectories); ``_disc``: commands uniform over the disc."""
     off = any(data.get(k, 0.0) for k in ("perturb_pos", "perturb_angle", "perturb_vel",

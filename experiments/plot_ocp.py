@@ -3,7 +3,7 @@ solution (CoM velocity vs command, CoM height, vertical force per foot).
 
     python experiments/plot_ocp.py --gait bound --out plots/
 
-The gait's preset comes from the Hydra configs (``conf/gait/<gait>.yaml``: its cycle and,
+The gait's preset comes from the Hydra configs (``vnqp/conf/gait/<gait>.yaml``: its cycle and,
 for bound, its own OCP weights), as ``vnqp gait=<gait>`` would compose it; further
 arguments are Hydra overrides (``ocp.q=[...]``).
 """

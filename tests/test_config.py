@@ -48,7 +48,7 @@ def test_defaults_match_design():
 
 
 def test_bound_preset_sets_its_own_ocp_weights():
-    """gait=bound brings bound's OCP weights (conf/gait/bound.yaml); the other gaits keep
+    """gait=bound brings bound's OCP weights (vnqp/conf/gait/bound.yaml); the other gaits keep
     the default ones, and ocp.q on the command line still wins over the preset."""
     default = to_config(_compose([])).ocp.q
     b = to_config(_compose(["gait=bound"]))
@@ -234,7 +234,7 @@ def _schema_default(path: str):
 @pytest.mark.parametrize("path", sorted(str(p.relative_to(CONF_DIR)) for g in STAGE_GROUPS
                                         for p in (Path(CONF_DIR) / g).glob("*.yaml")))
 def test_stage_group_files_restate_no_defaults(path):
-    """A stage's group file (conf/<group>/*.yaml) sets only what its preset changes: a value
+    """A stage's group file (vnqp/conf/<group>/*.yaml) sets only what its preset changes: a value
     equal to the schema's default would be a second copy that can drift (a gait preset's
     ``name`` is its identity and may equal the default)."""
     import yaml

@@ -6,7 +6,7 @@ module that imports Hydra/OmegaConf.
 ``<run dir>/dataset``; rerun with the same overrides to resume. ``vnqp-train
 train_data=DIR``: ValueNet training from a dataset on disk. The config schema is
 :class:`vnqp.apps.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
-type fails at start; its defaults are the schema's (the YAML files under ``conf/`` hold
+type fails at start; its defaults are the schema's (the YAML files under ``vnqp/conf/`` hold
 presets). Every job first calls :func:`vnqp.distributed.initialize_from_env`
 (``jax.distributed`` across hosts when the environment says so; README "Scaling").
 """
@@ -15,6 +15,7 @@ import hashlib
 import logging
 import os
 import sys
+from importlib import resources
 
 import hydra
 from hydra.core.config_store import ConfigStore
@@ -27,7 +28,8 @@ from vnqp.gait.config import GaitConfig
 from vnqp.ocp.config import OCPConfig
 from vnqp.valuenet.config import TrainConfig
 
-CONF_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "conf")
+# The Hydra configs ship inside the package (vnqp/conf/), so every install finds them.
+CONF_DIR = str(resources.files("vnqp") / "conf")
 
 def run_name(overrides: str) -> str:
     """A directory name from the override string: itself when short, else a readable

@@ -7,7 +7,7 @@ Each stage owns its config: :class:`vnqp.gait.GaitConfig`, :class:`vnqp.ocp.OCPC
 structured-config schema, so a wrong key or type fails at start naming the key, and turn
 the composed config back into these dataclasses before calling library code.
 :meth:`Config.validate` checks values. The schema's defaults are the only defaults: the
-YAML group files under ``conf/`` hold presets and comments (a test composes the default
+YAML group files under ``vnqp/conf/`` hold presets and comments (a test composes the default
 config and compares it with ``Config()``).
 """
 

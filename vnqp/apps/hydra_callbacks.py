@@ -1,4 +1,4 @@
-"""Hydra callbacks (configured in conf/config.yaml under ``hydra.callbacks``).
+"""Hydra callbacks (configured in vnqp/conf/config.yaml under ``hydra.callbacks``).
 
 :class:`SweepSummary` writes the sweep table (:func:`vnqp.apps.sweep.summarize`) into the sweep
 directory when a multirun ends. Besides :mod:`vnqp.apps.cli`, the only module importing Hydra.

@@ -17,7 +17,7 @@ across runs (those shared by all are listed above the table), then the metrics m
 mean over the list; booleans: ``true/total``).
 
 Rows are ordered by Hydra's job number (``.hydra/hydra.yaml``), then by path. Run
-directories derive from the overrides (conf/config.yaml), so a sweep directory also holds
+directories derive from the overrides (vnqp/conf/config.yaml), so a sweep directory also holds
 earlier sweeps' runs: the table covers every run found there. Regenerate it after a killed
 sweep with ``python -m vnqp.apps.sweep SWEEP_DIR``. No Hydra here: the multirun callback
 (:mod:`vnqp.apps.hydra_callbacks`) calls :func:`summarize`.

@@ -13,7 +13,7 @@ class GaitConfig:
 
     Attributes:
       name: ``trot`` | ``bound`` | ``pace`` | ``pronk``.
-      cycle: cycle duration [s] (the bound preset, ``conf/gait/bound.yaml``, sets 0.2).
+      cycle: cycle duration [s] (the bound preset, ``vnqp/conf/gait/bound.yaml``, sets 0.2).
       stance_fraction: fraction of the cycle each leg is in stance, in (0, 1].
     """
 

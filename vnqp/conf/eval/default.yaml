@@ -1,5 +1,5 @@
 # vnqp-eval's scenario (vnqp.apps.config.EvalConfig; its defaults are the only ones, and
-# `vnqp-eval --cfg job` prints them). Experiment presets (conf/experiment/) set eval.* (and
+# `vnqp-eval --cfg job` prints them). Experiment presets (vnqp/conf/experiment/) set eval.* (and
 # gait); sweeps vary runtime arrays (commands, push forces, noise) where possible. Keys:
 #   checkpoint        ValueNet checkpoint dir (<run dir>/checkpoints), needed for
 #                     source=valuenet; auto: the committed one of the gait

@@ -5,7 +5,7 @@
 #   vnqp -m experiment=learning_curve gait=trot data.num_long=16,64   # a part of it
 #   python experiments/learning_curve.py multirun/cli     # table + plot of falls and RMSE
 #                                                          # against the generation cost
-# Sampling schemes: conf/sampling/ (on the long optimum or off it; from every knot or from
+# Sampling schemes: vnqp/conf/sampling/ (on the long optimum or off it; from every knot or from
 # every 5th).
 eval_seconds: 0.0
 eval_exact_seconds: 0.0

@@ -4,12 +4,12 @@ defaults:
   - config_schema
   - _self_
   - ocp: default
-  # a robot preset sets its OCP's robot, force bounds and CoM height (conf/robot/)
+  # a robot preset sets its OCP's robot, force bounds and CoM height (vnqp/conf/robot/)
   - robot: solo12
   # after ocp: a gait preset may set its own OCP weights (gait/bound.yaml)
   - gait: trot
   - data: default
-  # after gait: a sampling scheme (conf/sampling/) overrides the gait preset's data.*
+  # after gait: a sampling scheme (vnqp/conf/sampling/) overrides the gait preset's data.*
   - sampling: null
   - valuenet: default
   - eval: default

@@ -6,7 +6,7 @@
 # a single receding-horizon solve is latency-bound, faster on a CPU than on a GPU.
 defaults:
   - override /data: paper
-  # the committed net's sampling scheme: conf/sampling/paper_trot.yaml, paper_bound.yaml
+  # the committed net's sampling scheme: vnqp/conf/sampling/paper_trot.yaml, paper_bound.yaml
   - override /sampling: paper_${gait}
 eval_seconds: 10.0
 eval_exact_seconds: 0.0
