@@ -67,15 +67,21 @@ def run(ctrl, model: mujoco.MjModel, seconds: float, v_cmd, settle: float = 0.5,
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--gait", choices=("trot", "bound"), default="trot")
-    ap.add_argument("--seconds", type=float, default=5.0)
-    ap.add_argument("--vx", type=float, default=0.3)
-    ap.add_argument("--vy", type=float, default=0.0)
-    ap.add_argument("--settle", type=float, default=0.5)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--gait", choices=("trot", "bound"), default="trot",
+                    help="the committed net's gait")
+    ap.add_argument("--seconds", type=float, default=5.0, help="simulated time [s]")
+    ap.add_argument("--vx", type=float, default=0.3,
+                    help="commanded forward velocity [m/s]; |(vx, vy)| up to the net's "
+                    "ctrl.max_speed (0.6; the controller warns above it)")
+    ap.add_argument("--vy", type=float, default=0.0, help="commanded lateral velocity [m/s]")
+    ap.add_argument("--settle", type=float, default=0.5,
+                    help="seconds before the velocity RMSE counts")
     ap.add_argument("--robot", default="solo12", help="vnqp.robot.ROBOTS name")
     ap.add_argument("--mjcf", default=None, help="an MJCF of the robot with its joint names")
-    ap.add_argument("--checkpoint", default=None, help="ValueNet dir (default: committed)")
+    ap.add_argument("--checkpoint", default=None,
+                    help="ValueNet checkpoint dir (None: the committed one)")
     args = ap.parse_args(argv)
 
     from vnqp import Controller

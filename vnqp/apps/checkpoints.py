@@ -8,7 +8,7 @@ differs).
 
 import os
 
-from vnqp.apps.config import Config
+from vnqp.apps.config import NEEDS_CHECKPOINT, Config
 from vnqp.data.features import NUM_FEATURES
 from vnqp.ocp import problem_record
 from vnqp.valuenet.committed import committed_checkpoint, committed_valuenets
@@ -48,8 +48,7 @@ def load_valuenet(cfg: Config):
 
     ev = cfg.eval
     if not ev.checkpoint:
-        raise EvalSetupError("eval.checkpoint is required with eval.source=valuenet "
-                             "(a ValueNet checkpoint directory, e.g. <run dir>/checkpoints)")
+        raise EvalSetupError(NEEDS_CHECKPOINT)
     if not os.path.isdir(ev.checkpoint):
         raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r}: no such directory")
     try:

@@ -79,6 +79,9 @@ class PushGridConfig:
 
 
 EVAL_SOURCES = ("valuenet", "boxddp")
+NEEDS_CHECKPOINT = ("eval.checkpoint is required with eval.source=valuenet: "
+                    "eval.checkpoint=auto runs the gait's committed ValueNet, or give a "
+                    "checkpoint directory (<run dir>/checkpoints)")
 EVAL_SIMS = ("centroidal", "mjx")
 
 
@@ -163,8 +166,7 @@ class EvalConfig:
         if self.checkpoint and self.checkpoint != "auto" and not os.path.isdir(self.checkpoint):
             raise ValueError(f"eval.checkpoint={self.checkpoint!r}: no such directory")
         if require_checkpoint and not self.checkpoint:
-            raise ValueError(f"eval.checkpoint is required with eval.source={self.source} "
-                             "(a ValueNet checkpoint directory, e.g. <run dir>/checkpoints)")
+            raise ValueError(NEEDS_CHECKPOINT)
         if self.num_robots < 0:
             raise ValueError(f"eval.num_robots must be >= 0, got {self.num_robots}")
         self.controller.validate("eval.controller.")

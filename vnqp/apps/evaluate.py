@@ -32,7 +32,7 @@ from vnqp.sim.rollout import RolloutConfig, rollout
 from vnqp.sim.scenario import obstacles, robot_commands, scenario_from_config
 from vnqp.sim.sources import ddp_source, held, valuenet_source
 
-__all__ = ["EvalResult", "EvalSetupError", "controller_config", "evaluate", "make_plant",
+__all__ = ["EvalResult", "EvalSetupError", "checked", "controller_config", "evaluate", "make_plant",
            "make_source", "run", "summary"]
 
 
@@ -176,10 +176,11 @@ def _time_repeats(call, ev: EvalConfig) -> dict:
 
 
 
-def run(cfg: Config) -> dict:
-    """``vnqp-eval``: evaluate, write ``metrics.json`` and plots into ``cfg.out_dir``."""
-    from vnqp.benchmarking import environment
-
+def checked(cfg: Config) -> Config:
+    """``cfg`` validated for a ``vnqp-eval`` run, with ``eval.checkpoint=auto`` resolved
+    (:func:`resolve_checkpoint`); ValueError (:class:`EvalSetupError`) naming the field:
+    a bad value, no checkpoint for the ValueNet source, an obstacle on the centroidal
+    model."""
     cfg.validate()
     cfg = dataclasses.replace(cfg, eval=dataclasses.replace(cfg.eval,
                                                             checkpoint=resolve_checkpoint(cfg)))
@@ -188,6 +189,15 @@ def run(cfg: Config) -> dict:
     if ev.sim == "centroidal" and ev.obstacle_height > 0:
         raise EvalSetupError("eval.obstacle_height > 0 needs eval.sim=mjx (the centroidal "
                              "model has no terrain)")
+    return cfg
+
+
+def run(cfg: Config) -> dict:
+    """``vnqp-eval``: evaluate, write ``metrics.json`` and plots into ``cfg.out_dir``."""
+    from vnqp.benchmarking import environment
+
+    cfg = checked(cfg)
+    ev = cfg.eval
     os.makedirs(cfg.out_dir, exist_ok=True)
     timings = {}
     t0 = time.perf_counter()
@@ -289,13 +299,27 @@ def plot_eval(res: EvalResult, cfg: Config, out_dir: str) -> dict:
     return {"velocity_plot": "velocity.png", "forces_plot": "forces.png"}
 
 
+# What the columns of summary()'s table mean (vnqp.sim.metrics has the definitions).
+TABLE_LEGEND = (
+    "vel RMSE: CoM velocity vs command [m/s] after eval.settle; per cycle: the same of the "
+    "gait-cycle means (the oscillation within a cycle removed)",
+    "min Fz: smallest commanded vertical force of a stance foot [N]; QP fail: control steps "
+    "whose force QP was not solved accurately",
+    "slip: summed horizontal distance the stance feet slid [m]; τ sat: fraction of joint "
+    "torques clipped at their limits (both 0 on the centroidal model, which has no legs)",
+)
+
+
 def summary(metrics: dict) -> str:
-    """A short table: one line per robot (first 16) and the aggregate."""
+    """A short table: the ValueNet run (path, epoch), one line per robot (first 16), the
+    columns' legend (:data:`TABLE_LEGEND`) and the aggregate."""
     a = metrics["aggregate"]
     fmt = lambda v, s=".3f": "-" if v is None else format(v, s)  # noqa: E731
+    ck = metrics.get("checkpoint")
     lines = [f"{metrics['gait']} / {metrics['source']} on {metrics['sim']}: {a['robots']} "
              f"robots, {metrics['seconds']} s at {metrics['control_hz']:g} Hz (value "
-             f"{metrics['value_hz']:g} Hz), seed {metrics['seed']}",
+             f"{metrics['value_hz']:g} Hz), seed {metrics['seed']}"
+             + (f"; ValueNet {ck['path']} (epoch {ck['epoch']})" if ck else ""),
              f"{'robot':>5} {'v_cmd':>14} {'vel RMSE':>9} {'per cycle':>9} {'fell':>5} "
              f"{'min Fz':>8} "
              f"{'QP fail':>7} {'slip':>7} {'τ sat':>6}"]
@@ -314,4 +338,5 @@ def summary(metrics: dict) -> str:
                  f"{fmt(a['velocity_rmse_mean'])} (standing robots "
                  f"{fmt(a['velocity_rmse_mean_standing'])}), min Fz {fmt(a['min_fz'], '.2f')} N,"
                  f" QP failures {a['qp_failures']} ({a['qp_failure_rate']:.2%} of steps)")
+    lines += [f"  {line}" for line in TABLE_LEGEND]
     return "\n".join(lines)

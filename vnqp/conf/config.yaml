@@ -18,9 +18,23 @@ defaults:
 # Top-level settings (seed, commands, x64, train_data, eval_seconds, ...) and every group's
 # defaults are vnqp.apps.config.Config's; the group files hold presets and comments only.
 
+# The apps' primary configs (vnqp.yaml, vnqp-datagen.yaml, vnqp-train.yaml, vnqp-eval.yaml)
+# are this config under the app's job name, with the app's --help text.
 hydra:
   job:
     chdir: false
+  help:
+    app_name: ${hydra.job.name}
+    template: |-
+      ${hydra.help.header}
+
+      == Config groups: select a preset with group=option ==
+      $APP_CONFIG_GROUPS
+
+      == The config: override any field with key=value (these are the defaults) ==
+      $CONFIG
+      Every field is described in vnqp/conf/ (the comments of <group>/*.yaml) and in the
+      dataclasses of vnqp.apps.config; docs/usage.md. Multirun: -m key=a,b.
   # Run directories derive from the overrides, so rerunning the same command resumes.
   run:
     dir: outputs/${hydra.job.name}/${vnqp_run_name:${hydra.job.override_dirname}}

@@ -26,6 +26,8 @@ differ; they are matched by the robot's joint names (:func:`plant_layout`).
 
 from __future__ import annotations
 
+import math
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -187,6 +189,10 @@ def _arr(a):
     return np.asarray(a, np.float64) if isinstance(a, (list, tuple)) else a
 
 
+class CommandWarning(UserWarning):
+    """A command outside the range the controller's ValueNet was trained for."""
+
+
 class State(NamedTuple):
     """The public controller's state (one robot; batched: ``ctrl`` with a leading axis,
     ``step`` shared). ctrl: :class:`vnqp.sim.controller.ControllerState`; step: [] int32
@@ -251,17 +257,25 @@ class Controller:
         select: the same numbers, both branches computed).
       problem: the checkpoint's recorded gait / OCP settings (None if built by hand).
       robot: the robot's name (:data:`vnqp.robot.ROBOTS`).
+      max_speed: the largest command speed [m/s] the net was trained for (the gait's,
+        :data:`vnqp.gait.gaits.MAX_SPEED`, unless given; inf for a hand-built controller
+        of no recorded gait); ``init`` / ``step`` warn above it (:class:`CommandWarning`).
     """
 
     def __init__(self, params: ControllerParams, source: ValueSource,
                  plant: mujoco.MjModel | None = None, *, problem: dict | None = None,
-                 robot: str = DEFAULT_ROBOT):
+                 robot: str = DEFAULT_ROBOT, max_speed: float | None = None):
+        from vnqp.gait.gaits import MAX_SPEED
         from vnqp.sim.mjx_plant import load_mjx_model
 
         self.params = params
         self.source = source
         self.problem = problem
         self.robot = robot
+        gait = (problem or {}).get("gait_name")
+        self.max_speed = float(max_speed if max_speed is not None
+                               else MAX_SPEED.get(gait, float("inf")))
+        self._last_command = (None, None)  # (the last immutable command, as passed on)
         self.layout = plant_layout(plant, robot)
         self.model = load_mjx_model(robot=robot)  # kinematics, inertia, bias forces
         self.dtype = self.model.mx.body_mass.dtype
@@ -321,19 +335,44 @@ class Controller:
 
     def init(self, qpos, qvel, v_cmd, key=None) -> State:
         """Jitted :meth:`init_fn` (one robot)."""
-        return self.init_jit(_arr(qpos), _arr(qvel), _arr(v_cmd), key)
+        return self.init_jit(_arr(qpos), _arr(qvel), self._command(v_cmd), key)
 
     def step(self, state: State, qpos, qvel, v_cmd) -> tuple[State, jax.Array, Info]:
         """Jitted :meth:`step_fn` (one robot): one compiled call per control step."""
-        return self.step_jit(state, _arr(qpos), _arr(qvel), _arr(v_cmd))
+        return self.step_jit(state, _arr(qpos), _arr(qvel), self._command(v_cmd))
 
     def init_batch(self, qpos, qvel, v_cmd, key=None) -> State:
         """Jitted batched init: qpos [B, nq], qvel [B, nv], v_cmd [B, 2]."""
-        return self.init_batch_jit(_arr(qpos), _arr(qvel), _arr(v_cmd), key)
+        return self.init_batch_jit(_arr(qpos), _arr(qvel), self._command(v_cmd), key)
 
     def step_batch(self, state: State, qpos, qvel, v_cmd) -> tuple[State, jax.Array, Info]:
         """Jitted batched step (:meth:`step_fn` vmapped, the step counter shared)."""
-        return self.step_batch_jit(state, _arr(qpos), _arr(qvel), _arr(v_cmd))
+        return self.step_batch_jit(state, _arr(qpos), _arr(qvel), self._command(v_cmd))
+
+    def _command(self, v_cmd):
+        """``v_cmd`` [..., 2] as the jitted functions take it; a :class:`CommandWarning`
+        (Python's default filter shows it once per calling line) when a speed exceeds
+        :attr:`max_speed`, the largest command the net was trained and evaluated for. A
+        traced command (a caller's own jit) is not checked; an immutable one (a tuple, a
+        JAX array) passed again as the same object is not checked again."""
+        last, arr = self._last_command
+        if v_cmd is last:
+            return arr
+        arr = _arr(v_cmd)
+        if isinstance(arr, jax.core.Tracer):
+            return arr
+        v = np.asarray(arr)
+        speed = (math.hypot(float(v[0]), float(v[1])) if v.shape == (2,)
+                 else float(np.max(np.hypot(v[..., 0], v[..., 1]))))
+        if not speed <= self.max_speed + 1e-9:
+            warnings.warn(
+                f"v_cmd {v.tolist()}: speed {speed:.3g} m/s is above ctrl.max_speed="
+                f"{self.max_speed:g} m/s, the largest command this ValueNet was trained "
+                "for; the controller extrapolates (vnqp-eval refuses such commands)",
+                CommandWarning, stacklevel=3)
+        if isinstance(v_cmd, tuple | jax.Array):
+            self._last_command = (v_cmd, arr)
+        return arr
 
     # --- pure functions ------------------------------------------------------------------
 
