@@ -1,7 +1,7 @@
 """How much data does the method need? The learning curve from main-job run directories.
 
     vnqp -m experiment=learning_curve [gait=trot data.num_long=16,64 ...]
-    python experiments/learning_curve.py multirun/cli [more dirs] --out docs/learning_curve
+    python experiments/learning_curve.py multirun/vnqp [more dirs] --out docs/learning_curve
 
 Reads every main-job ``metrics.json`` under the given directories that has its own net's
 MJX result (``closed_loop_mjx.own``), and writes per (gait, sampling scheme, dataset size):

@@ -8,7 +8,7 @@ train_data=DIR``: ValueNet training from a dataset on disk. The config schema is
 :class:`vnqp.apps.config.Config`, registered in Hydra's ConfigStore, so an unknown key or a wrong
 type fails at start; its defaults are the schema's (the YAML files under ``vnqp/conf/`` hold
 presets). Every job first calls :func:`vnqp.distributed.initialize_from_env`
-(``jax.distributed`` across hosts when the environment says so; README "Scaling").
+(``jax.distributed`` across hosts when the environment says so; docs/sweeps.md, "Scaling").
 """
 
 import hashlib
@@ -95,7 +95,7 @@ def compilation_cache() -> str | None:
 
 def _processes(job: str, split_ok: bool = False):
     """``jax.distributed.initialize`` when the environment says so (:mod:`vnqp.distributed`,
-    README "Scaling"); independent processes (no coordinator) only for ``split_ok`` jobs.
+    docs/sweeps.md, "Scaling"); independent processes (no coordinator) only for ``split_ok`` jobs.
     Also turns on the persistent compilation cache (:func:`compilation_cache`)."""
     from vnqp.distributed import initialize_from_env
 

@@ -3,7 +3,7 @@
 # size); each run's own ValueNet closes the loop on Solo12 in MJX (7 commands, 10 s):
 #   vnqp -m experiment=learning_curve                      # the whole grid (GPU)
 #   vnqp -m experiment=learning_curve gait=trot data.num_long=16,64   # a part of it
-#   python experiments/learning_curve.py multirun/cli     # table + plot of falls and RMSE
+#   python experiments/learning_curve.py multirun/vnqp     # table + plot of falls and RMSE
 #                                                          # against the generation cost
 # Sampling schemes: vnqp/conf/sampling/ (on the long optimum or off it; from every knot or from
 # every 5th).

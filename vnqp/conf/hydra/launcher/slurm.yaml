@@ -3,7 +3,7 @@
 # Keys are hydra-submitit-launcher's SlurmQueueConf (a typo fails at start); override any
 # on the command line. Set tasks_per_node/nodes > 1 for one run over several processes:
 # every task runs the job and vnqp calls jax.distributed.initialize from SLURM's variables
-# (README "Scaling"); the run directory must then be on a shared filesystem.
+# (docs/sweeps.md, "Scaling"); the run directory must then be on a shared filesystem.
 defaults:
   - submitit_slurm
 
