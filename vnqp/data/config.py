@@ -57,6 +57,11 @@ class DataConfig:
     # targets of valuenet.model.targets=full (the learning ablation of (g, V^vv) vs them).
     store_expansion: bool = False
     x64: bool = True  # float64 solves (the targets are differences of large numbers)
+    # How a long solve starts: "plan" (the first rollout follows the LQR step linearised along
+    # the planned CoM motion, vnqp.ocp.state_guess: a few iterations) or "gravity" (gravity
+    # compensation open loop, the rollout drifts far off: ~100 iterations of short steps on
+    # trot; the datasets made before this setting).
+    long_start: str = "plan"
     max_iterations_long: int = 200
     max_iterations_short: int = 100
     tolerance: float | None = None  # None: the dtype's default (1e-9 in float64)
@@ -96,6 +101,9 @@ class DataConfig:
         if self.command_sampling not in ("speed", "disc"):
             raise ValueError(f"data.command_sampling must be 'speed' or 'disc', got "
                              f"{self.command_sampling!r}")
+        if self.long_start not in ("plan", "gravity"):
+            raise ValueError(f"data.long_start must be 'plan' or 'gravity', got "
+                             f"{self.long_start!r}")
         if self.hessian not in ("full", "gauss_newton"):
             raise ValueError(f"data.hessian must be 'full' or 'gauss_newton', got {self.hessian!r}")
         return self
@@ -114,7 +122,7 @@ def check_speed(data: DataConfig, gait: GaitConfig) -> None:
 # they are left out of the hash, so older datasets keep theirs.
 LATER_FIELDS = {**{k: 0.0 for k in PERTURB_FIELDS}, "store_expansion": False, "knot_stride": 1,
                 "command_sampling": "speed", "compaction_iterations_long": 60,
-                "knot_stagger": False}
+                "knot_stagger": False, "long_start": "gravity"}
 
 
 def data_from_record(record: dict) -> DataConfig:

@@ -41,6 +41,7 @@ from vnqp.ocp import (
     problem_from_config,
     problem_record,
     solve,
+    state_guess,
 )
 from vnqp.robot import robot_constants
 
@@ -184,7 +185,10 @@ def _long_problem(st: _Statics, x0, v_cmd):
 
 
 @functools.cache
-def _long_fn(st: _Statics, max_iterations: int):
+def _long_fn(st: _Statics, max_iterations: int, from_plan: bool):
+    """Per long problem: ((x0, v_cmd, us_init, given), _) -> solution dict. ``from_plan``:
+    the first rollout follows the planned motion (``data.long_start``), else ``us_init``
+    (gravity compensation, or where a first pass stopped: ``given``) open loop."""
     d = st.data
 
     def one(args, _):
@@ -192,7 +196,9 @@ def _long_fn(st: _Statics, max_iterations: int):
         plan, problem = _long_problem(st, x0, v_cmd)
         us0 = jnp.where(given, us_init,
                         gravity_compensation(problem.contact, problem.mass).astype(x0.dtype))
-        sol = solve(problem, x0, us0, max_iterations=max_iterations, tolerance=d.tolerance)
+        guess = state_guess(plan, x0, st.ocp.com_height) if from_plan else None
+        sol = solve(problem, x0, us0, max_iterations=max_iterations, tolerance=d.tolerance,
+                    xs_guess=guess)
         return {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
                 "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
                 "contact": plan.contact, "time_to_switch": plan.time_to_switch}
@@ -338,7 +344,7 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
     batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
     first = _first_pass(data.max_iterations_long, data.compaction_iterations_long)
     batch = min(batch, bucket(data.num_long, batch))
-    fn = _long_fn(st, first)
+    fn = _long_fn(st, first, data.long_start == "plan")
     parts = []
     t0 = time.perf_counter()
     for a in range(0, hi - lo, batch):  # batch shapes as for all N: one compilation
@@ -349,7 +355,7 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
         out = device_map(fn, inp, pad_to=batch)
         redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
         if redo.size and first < data.max_iterations_long:
-            rest = _long_fn(st, data.max_iterations_long - first)
+            rest = _long_fn(st, data.max_iterations_long - first, False)
             inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.ones(redo.size, bool))
             out = _merge(out, _map_chunked(rest, inp2, (), bucket(redo.size, batch)), redo)
         parts.append(out)

@@ -9,6 +9,7 @@ from vnqp.ocp.centroidal import (
     problem_from_plan,
     reference_state,
     solve,
+    state_guess,
     trajectory_cost,
 )
 from vnqp.ocp.config import (
@@ -49,5 +50,6 @@ __all__ = [
     "problem_record",
     "reference_state",
     "solve",
+    "state_guess",
     "trajectory_cost",
 ]

@@ -180,13 +180,16 @@ def _check(ocp: CentroidalOCP, x0, us_init):
 
 def solve(ocp: CentroidalOCP, x0, us_init=None, max_iterations: int = 100,
           tolerance: float | None = None, hessian: str = "gauss_newton",
-          options: BoxDDPOptions | None = None, feedback=None) -> BoxDDPSolution:
+          options: BoxDDPOptions | None = None, feedback=None,
+          xs_guess=None) -> BoxDDPSolution:
     """Solve one centroidal OCP with BoxDDP from ``x0`` [12].
 
     ``us_init`` [T, 12] warm start (None: gravity compensation on the stance feet);
     ``feedback``: None or ``(xs_ref [T+1, 12], K [T, 12, 12])``, the first rollout then
     tracks ``xs_ref`` with gains ``K`` (a nearby solution's ``xs`` and ``K``, for ``x0``
-    off it; :func:`vnqp.ocp.ddp.boxddp`).
+    off it; :func:`vnqp.ocp.ddp.boxddp`). ``xs_guess`` [T+1, 12]: a state trajectory near
+    the solution (e.g. :func:`state_guess` of the foothold plan), the first rollout then
+    follows the LQR step linearised along it (:func:`vnqp.ocp.ddp.boxddp`).
     ``tolerance``: stop when the expected improvement of a step is below it (None: 1e-4 in
     float32, 1e-9 in float64). ``hessian``: the value expansion at the solution,
     "gauss_newton" (Crocoddyl's ``Vxx``) or "full" (adds ``V^x f^ux``; the Hessian of the
@@ -211,16 +214,34 @@ def solve(ocp: CentroidalOCP, x0, us_init=None, max_iterations: int = 100,
             raise ValueError(f"feedback must be (xs_ref [{T + 1}, {NX}], K [{T}, {NU}, {NX}]), "
                              f"got shapes {list(np.shape(xs_ref))}, {list(np.shape(K_ref))}")
         feedback = (jnp.asarray(xs_ref, dt), jnp.asarray(K_ref, dt))
-    return _solve(ocp, jnp.asarray(x0), jnp.asarray(us_init, dt), opts, stop, feedback)
+    if xs_guess is not None:
+        T = ocp.foot_pos.shape[-3]
+        if np.shape(xs_guess) != (T + 1, NX):
+            raise ValueError(f"xs_guess must have shape [{T + 1}, {NX}], got "
+                             f"{list(np.shape(xs_guess))}")
+        xs_guess = jnp.asarray(xs_guess, dt)
+    return _solve(ocp, jnp.asarray(x0), jnp.asarray(us_init, dt), opts, stop, feedback,
+                  xs_guess)
 
 
 @functools.partial(jax.jit, static_argnames="options")
 def _solve(ocp: CentroidalOCP, x0, us_init, options: BoxDDPOptions, stop,
-           feedback=None) -> BoxDDPSolution:
+           feedback=None, xs_guess=None) -> BoxDDPSolution:
     options = options._replace(max_iterations=stop[0], tolerance=stop[1])
     params = _Params(ocp, jnp.linalg.inv(ocp.inertia))
     return boxddp(_dynamics, _cost, _terminal_cost, x0, us_init, params, ocp.u_lb, ocp.u_ub,
-                  options, feedback)
+                  options, feedback, xs_guess)
+
+
+def state_guess(plan: FootPlan, x0, com_height):
+    """A state trajectory [T+1, 12] for ``xs_guess``: ``x0`` at knot 0, then the plan's
+    CoM (``plan.com_plan`` in x/y, ``com_height``) and velocity (``plan.vel_plan``), level
+    and not rotating: the motion the footholds were planned for."""
+    x0 = jnp.asarray(x0)
+    n = plan.com_plan.shape[0]
+    xs = jnp.zeros((n, NX), x0.dtype).at[:, 2].set(com_height)
+    xs = xs.at[:, 0:2].set(plan.com_plan[:, 0:2]).at[:, 6:8].set(plan.vel_plan[:, 0:2])
+    return xs.at[0].set(x0)
 
 
 def trajectory_cost(ocp: CentroidalOCP, xs, us):

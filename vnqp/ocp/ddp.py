@@ -333,6 +333,24 @@ def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params, x0=None):
 # --- the solver ---------------------------------------------------------------------------
 
 
+def _start_from_guess(dynamics, cost, terminal_cost, x0, xs_guess, us, u_lb, u_ub, params,
+                      options: BoxDDPOptions, open_loop):
+    """The first rollout of :func:`boxddp` from a state guess: one LQR step along
+    ``(xs_guess, us)`` applied with its feedback from ``x0``; the open-loop rollout
+    ``open_loop = (xs, us, cost)`` where that fails or costs more."""
+    quad = quadratize(dynamics, cost, terminal_cost, xs_guess, us, params)
+    bp = backward_pass(dynamics, quad, xs_guess, us, u_lb, u_ub, jnp.zeros_like(us),
+                       jnp.asarray(0.0, us.dtype), params, second_order=False,
+                       box_qp_iterations=options.box_qp_iterations,
+                       box_qp_unroll=options.box_qp_unroll)
+    xs_g, us_g = forward_pass(dynamics, xs_guess, us, bp.k, bp.K, u_lb, u_ub, 1.0, params,
+                              x0=x0)
+    cost_g = trajectory_cost(cost, terminal_cost, xs_g, us_g, params)
+    better = bp.ok & jnp.isfinite(cost_g) & ~(cost_g > open_loop[2])
+    return jax.tree.map(lambda a, b: jnp.where(better, a, b), (xs_g, us_g, cost_g), open_loop)
+
+
+
 class _LoopState(NamedTuple):
     xs: jax.Array
     us: jax.Array
@@ -346,7 +364,7 @@ class _LoopState(NamedTuple):
 
 def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_init, params,
            u_lb, u_ub, options: BoxDDPOptions | None = None,
-           feedback=None) -> BoxDDPSolution:
+           feedback=None, xs_guess=None) -> BoxDDPSolution:
     """Solve the box-constrained optimal control problem of the module docstring.
 
     Args:
@@ -357,6 +375,13 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
         ``xs_ref`` with ``u = clip(us_init + K (x − xs_ref))`` instead of playing
         ``us_init`` open loop (the warm start from a nearby solution, e.g. its ``xs`` and
         ``K``, for a start state ``x0`` off it; ``K = 0`` is the open-loop start).
+      xs_guess: None, or a state trajectory [T+1, nx] near the expected solution that need
+        not satisfy the dynamics (e.g. the planned motion). The problem is linearised along
+        ``(xs_guess, us_init)``, and the first rollout applies that LQR step with its
+        feedback from ``x0``: ``u = clip(us_init + k + K (x − xs_guess))``, kept where it
+        costs less than the open-loop rollout of ``us_init``. Far from the optimum an
+        open-loop start of a long horizon drifts off and the iterations take small steps;
+        this start needs a few full steps instead. Ignored when ``feedback`` is given.
     Returns:
       A :class:`BoxDDPSolution`. Never raises on numerical trouble: a NaN input or a failed
       solve is reported through ``converged``/``status``.
@@ -371,13 +396,18 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     tol = options.tolerance if options.tolerance is not None else default_tolerance(dtype)
     bad_bounds = jnp.any(u_lb > u_ub)
     us0 = jnp.clip(us_init, u_lb, u_ub)
-    if feedback is None:
-        xs0 = rollout(dynamics, x0, us0, params)
-    else:
+    if feedback is not None:
         xs_ref, K_ref = feedback
         xs0, us0 = forward_pass(dynamics, xs_ref, us0, jnp.zeros_like(us0), K_ref, u_lb, u_ub,
                                 0.0, params, x0=x0)
-    cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
+        cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
+    else:
+        xs0 = rollout(dynamics, x0, us0, params)
+        cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
+        if xs_guess is not None:
+            xs0, us0, cost0 = _start_from_guess(dynamics, cost, terminal_cost, x0, xs_guess,
+                                                us0, u_lb, u_ub, params, options,
+                                                (xs0, us0, cost0))
     finite0 = jnp.all(jnp.isfinite(xs0)) & jnp.isfinite(cost0)
     status0 = jnp.where(bad_bounds, Status.INVALID_BOUNDS,
                         jnp.where(finite0, -1, Status.NONFINITE))
