@@ -154,6 +154,39 @@ def test_main_job_runs_tiny(tmp_path):
     assert json.loads((tmp_path / "metrics.json").read_text())["valuenet"]["resumed_from"] == 3
 
 
+def test_datagen_then_train_by_the_command_datagen_prints(tmp_path):
+    """The README's hand-off, through the console scripts from a scratch directory:
+    vnqp-datagen writes ``outputs/vnqp-datagen/<overrides>/dataset`` and prints the
+    vnqp-train command for it, which trains there (the main job's tiny sizes, right after
+    it in this file, so the compiled programs come from the persistent cache)."""
+    import shlex
+
+    from vnqp.apps.cli import run_name
+
+    bin_dir = os.path.dirname(sys.executable)
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    data = [o for o in TINY_JOB if o.split("=")[0].split(".")[0] in ("sampling", "ocp", "data")]
+    gen = subprocess.run([os.path.join(bin_dir, "vnqp-datagen"), *data], cwd=tmp_path,
+                         capture_output=True, text=True, env=env, timeout=900)
+    assert gen.returncode == 0, gen.stderr[-3000:]
+    name = run_name(",".join(sorted(data)))
+    dataset = tmp_path / "outputs" / "vnqp-datagen" / name / "dataset"
+    assert f"200 samples in {dataset}" in gen.stdout
+    cmd = shlex.split(gen.stdout.split("train a ValueNet on them: ")[1].splitlines()[0])
+    assert cmd == ["vnqp-train", f"train_data='outputs/vnqp-datagen/{name}/dataset'"]
+    assert (tmp_path / "outputs" / "vnqp-datagen" / name / "vnqp-datagen.log").exists()
+
+    train = subprocess.run([os.path.join(bin_dir, cmd[0]), *cmd[1:], *TINY_JOB],
+                           cwd=tmp_path, capture_output=True, text=True, env=env, timeout=900)
+    assert train.returncode == 0, train.stderr[-3000:]
+    assert "valuenet: 3 epochs" in train.stdout and "QP forces, predicted vs true" in train.stdout
+    runs = list((tmp_path / "outputs" / "vnqp-train").iterdir())
+    assert len(runs) == 1 and (runs[0] / "checkpoints").is_dir()
+    summary = json.loads((runs[0] / "valuenet" / "summary.json").read_text())
+    assert summary["dataset"]["samples"] == 200 and summary["valuenet"]["epochs"] == 3
+    assert sorted(os.listdir(tmp_path / "outputs")) == ["vnqp-datagen", "vnqp-train"]
+
+
 def test_run_directory_names_fit_the_filesystem():
     from vnqp.apps.cli import run_name
 

@@ -12,6 +12,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ import pytest
 
 from vnqp.qp import QPStatus
 from vnqp.robot import JOINT_NAMES, MJCF_PATH, load_model, solo12_constants
-from vnqp.sim.public import Controller, plant_layout
+from vnqp.sim.public import CommandWarning, Controller, plant_layout
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 V_CMD = (0.3, 0.0)
@@ -155,6 +156,30 @@ def test_step_compiles_once(ctrl, c_loop):
     q = ctrl.standing_qpos
     ctrl.step(ctrl.init(q, np.zeros(18), V_CMD), list(q), np.zeros(18), V_CMD)
     assert ctrl.step_jit._cache_size() == 1
+
+
+def test_a_command_above_the_nets_range_warns(ctrl, c_loop):
+    """``ctrl.max_speed`` is the committed net's training range (0.6 m/s, vnqp-eval's limit
+    too); a faster command warns, naming both; commands within it do not (after the C loop,
+    so that the init is compiled already)."""
+    assert ctrl.max_speed == 0.6
+    q, v = ctrl.standing_qpos, np.zeros(18)
+    with pytest.warns(CommandWarning, match=r"speed 0\.9 m/s is above ctrl.max_speed=0\.6"):
+        ctrl.init(q, v, (0.9, 0.0))
+    with pytest.warns(CommandWarning, match=r"speed 0\.61"):
+        ctrl.step(ctrl.init(q, v, V_CMD), q, v, np.array([0.0, -0.61]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        ctrl.init(q, v, (0.6, 0.0))
+        ctrl.init(q, v, np.array([0.0, -0.6]))
+
+
+def test_the_c_loop_example_shows_its_defaults(capsys):
+    with pytest.raises(SystemExit):
+        _example().main(["--help"])
+    out = capsys.readouterr().out
+    for default in ("(default: trot)", "(default: 5.0)", "(default: 0.3)", "(default: solo12)"):
+        assert default in out
 
 
 # --- 2. the name map: legs, actuators reordered, gear 2 -----------------------------------

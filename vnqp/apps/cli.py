@@ -56,14 +56,16 @@ log = logging.getLogger("vnqp")
 ConfigStore.instance().store(name="config_schema", node=Config)
 
 
-def to_config(cfg: DictConfig) -> Config:
-    """The composed Hydra config as a validated :class:`Config` (out_dir = run dir)."""
+def to_config(cfg: DictConfig, in_job: bool = True) -> Config:
+    """The composed Hydra config as a validated :class:`Config`; ``out_dir`` is the run
+    directory when called in a Hydra job (``in_job``), else the schema's default."""
     obj = OmegaConf.to_object(cfg)
     assert isinstance(obj, Config)
-    try:
-        obj.out_dir = HydraConfig.get().runtime.output_dir
-    except ValueError:  # composed outside a Hydra run (tests)
-        pass
+    if in_job and HydraConfig.initialized():
+        out = OmegaConf.select(HydraConfig.get(), "runtime.output_dir", default=None,
+                               throw_on_missing=False)
+        if out is not None:  # None: composed outside a job (tests, --cfg)
+            obj.out_dir = out
     return obj.validate()
 
 
@@ -74,7 +76,8 @@ def compose_config(overrides=()) -> Config:
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        return to_config(compose(config_name="config", overrides=list(overrides)))
+        return to_config(compose(config_name="config", overrides=list(overrides)),
+                         in_job=False)
 
 
 def compilation_cache() -> str | None:
@@ -139,7 +142,7 @@ def _datagen(cfg: DictConfig) -> None:
     ds = generate(c.data, c.gait, c.ocp, out_dir=out, process_index=info.index,
                   process_count=info.count)
     _report(f"{len(ds)} samples in {os.path.abspath(out)}\n"
-            f"train a ValueNet on them: vnqp-train train_data={_shown(out)}")
+            f"train a ValueNet on them: vnqp-train \"train_data='{_shown(out)}'\"")
 
 
 def datagen() -> None:
@@ -219,7 +222,7 @@ def check(app: str, overrides=(), run: bool = True) -> Config:
     from hydra import compose, initialize_config_dir
 
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        c = to_config(compose(config_name=app, overrides=list(overrides)))
+        c = to_config(compose(config_name=app, overrides=list(overrides)), in_job=False)
     if run and CHECKS[app] is not None:
         CHECKS[app](c)
     return c

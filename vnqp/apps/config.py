@@ -16,7 +16,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Any
 
-from vnqp.data.config import DataConfig
+from vnqp.data.config import DataConfig, check_speed
 from vnqp.gait.config import GaitConfig
 from vnqp.ocp.config import OCPConfig
 from vnqp.sim.controller import ControllerConfig
@@ -250,6 +250,7 @@ class Config:
         self.commands = _command_rows("commands", self.commands, "[vx, vy]",
                                       self.gait.max_speed())
         self.data.validate()
+        check_speed(self.data, self.gait)
         for g in self.reference_gaits:
             if g not in committed_valuenets(self.ocp.robot):
                 raise ValueError(f"reference_gaits: no committed {self.ocp.robot} ValueNet for "

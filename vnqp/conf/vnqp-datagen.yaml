@@ -15,7 +15,7 @@ hydra:
       command that trains on it.
 
         vnqp-datagen data.num_long=256
-        vnqp-train train_data=outputs/vnqp-datagen/data.num_long=256/dataset
+        vnqp-train "train_data='outputs/vnqp-datagen/data.num_long=256/dataset'"
 
       Main fields: data.num_long (long trajectories, one command each), data.v_max (largest
       command, m/s), data.knot_stride / data.knot_stagger (which knots start short problems),

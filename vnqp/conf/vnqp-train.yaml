@@ -14,7 +14,7 @@ hydra:
       QP forces of the learned and the true value; checkpoints/ and valuenet/ (learning
       curves) in outputs/vnqp-train/<overrides>/. Rerunning the same command resumes.
 
-        vnqp-train train_data=outputs/vnqp-datagen/data.num_long=256/dataset valuenet.epochs=64
+        vnqp-train "train_data='outputs/vnqp-datagen/data.num_long=256/dataset'" valuenet.epochs=64
 
       Main fields: train_data (the dataset directory, required), valuenet.epochs,
       valuenet.model.width / depth, valuenet.batch_size, valuenet.learning_rate,
