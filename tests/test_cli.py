@@ -205,3 +205,30 @@ def test_the_check_runs_and_says_what_happened(tmp_path):
     assert "warp" not in res.stdout + res.stderr
     assert (run / "velocity.png").stat().st_size > 10_000
     assert os.listdir(tmp_path) == ["outputs"]
+
+
+def _tiny(argv: list[str]) -> list[str]:
+    """``argv`` with tiny sizes appended (a later override wins)."""
+    from test_config import TINY_JOB
+
+    return [*argv, *(TINY_JOB if argv[0] == "vnqp" else ["eval.seconds=0.2", "eval.settle=0.1"])]
+
+
+RUNS = [c for c in _quick_start() if c[0] in ("vnqp", "vnqp-eval") and "--cfg" not in c
+        and "--help" not in c and c != _check_command()]
+
+
+@pytest.mark.slow  # all together ~10 min on 2 CPU cores (main jobs, MJX, sweeps)
+@pytest.mark.parametrize("argv", RUNS, ids=" ".join)
+def test_every_quick_start_command_runs_at_tiny_sizes(tmp_path, argv):
+    """The Quick start's other runs for real, at tiny sizes: each job of the command writes
+    its metrics.json into its app's run (or sweep) directory. (The check: above; datagen
+    and train: tests/test_config.py.)"""
+    cmd = _tiny(argv)
+    res = subprocess.run([str(BIN / cmd[0]), *cmd[1:]], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=1800, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    assert res.returncode == 0, res.stderr[-3000:]
+    top = "multirun" if "-m" in argv else "outputs"
+    jobs = cli.sweep_jobs(argv[0], [a for a in cmd[1:] if a != "-m"]) if "-m" in argv else [0]
+    found = list((tmp_path / top / argv[0]).glob("*/metrics.json"))  # one per run dir
+    assert len(found) == len(jobs), (res.stdout[-3000:], found)

@@ -196,6 +196,8 @@ def test_run_directory_names_fit_the_filesystem():
     name = run_name(long)
     assert len(name) <= 120 and name.startswith(long[:100])
     assert run_name(long) == name and run_name(long + "x") != name  # stable and distinct
+    # no glob characters: orbax finishes no checkpoint under them
+    assert run_name("commands=[[0.3,0.0]],x=a*b?") == "commands=((0.3,0.0)),x=a%b%"
 
 
 def test_apps_turn_on_the_persistent_compilation_cache(tmp_path, monkeypatch):

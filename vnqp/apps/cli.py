@@ -30,14 +30,22 @@ from vnqp.apps.config import Config
 # The Hydra configs ship inside the package (vnqp/conf/), so every install finds them.
 CONF_DIR = str(resources.files("vnqp") / "conf")
 
+# Characters of an override string a directory name must not keep: a path separator would
+# make a run a tree, and orbax finishes no checkpoint under a path holding glob characters
+# (``commands=[[0.3,0.0]]``: its arrays' metadata is never written, the restore fails).
+_NAME_CHARS = str.maketrans({os.sep: "%", "[": "(", "]": ")", "*": "%", "?": "%"})
+
+
 def run_name(overrides: str) -> str:
     """A directory name from the override string: itself when short, else a readable
     prefix and a hash (file names are limited to 255 bytes); "default" when empty. Path
     separators in values (``eval.checkpoint=runs/a/checkpoints``) become ``%`` so that a
-    run is one directory, not a tree (the hash is of the original string)."""
+    run is one directory, not a tree; list brackets become parentheses and ``*``, ``?``
+    become ``%`` (orbax cannot checkpoint under glob characters); the hash is of the
+    original string."""
     if not overrides:
         return "default"
-    name = overrides.replace(os.sep, "%")
+    name = overrides.translate(_NAME_CHARS)
     if len(name) <= 120:
         return name
     digest = hashlib.sha1(overrides.encode()).hexdigest()[:12]
