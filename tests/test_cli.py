@@ -26,7 +26,10 @@ APPS = {"vnqp": cli.main, "vnqp-datagen": cli.datagen, "vnqp-train": cli.train,
 
 def _app(monkeypatch, argv) -> int:
     """Run ``argv`` (``[app, args...]``) in-process as the console script would; the exit
-    status."""
+    status. Only for what stops before Hydra runs a job or prints ``--help`` (both set up
+    logging on pytest's captured streams, which breaks every later test of the process),
+    or runs with ``hydra/job_logging=none hydra/hydra_logging=none``."""
+    assert "--help" not in argv, argv
     monkeypatch.setattr(sys, "argv", list(argv))
     try:
         APPS[argv[0]]()
@@ -169,6 +172,11 @@ def test_every_quick_start_command_is_accepted_by_its_app(cwd, monkeypatch, caps
     commands = _quick_start()
     assert {c[0] for c in commands} == set(APPS) and len(commands) >= 10
     for argv in commands:
+        if "--help" in argv:  # sets up Hydra's logging: in a process of its own
+            res = subprocess.run([str(BIN / argv[0]), *argv[1:]], cwd=cwd,
+                                 capture_output=True, text=True, timeout=120)
+            assert res.returncode == 0 and res.stdout.startswith(f"{argv[0]}: "), argv
+            continue
         assert _app(monkeypatch, [*argv, "--cfg", "job"]) == 0, argv
         out = capsys.readouterr().out
         assert ("# job 1:" in out) == ("-m" in argv), argv
