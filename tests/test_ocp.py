@@ -439,3 +439,93 @@ def test_bound_weights_let_it_pitch_instead_of_surging(x64):
     assert out["default"][0] > 0.15 and out["default"][1] > 0.6
     assert out["bound"][0] < 0.05 and out["bound"][1] < 0.6
     assert 0.05 < out["bound"][2] < 0.2  # it pitches, within 0.2 rad
+
+
+# --- the fast paths: closed-form derivatives, the box QP, the planned start ---------------
+
+
+def test_closed_form_derivatives_equal_automatic_differentiation(x64):
+    """The centroidal model's hand-written derivatives (what the solver uses) against
+    jax.jacfwd / jax.hessian of the same dynamics and cost, off the optimum."""
+    from vnqp.ocp import centroidal, ddp
+
+    x0 = _x0(jnp.float64, 11)
+    ocp = make_problem(trot(), x0, jnp.array([0.3, -0.2]), OCP, horizon=60, phase=0.3)
+    p = centroidal._Params(ocp, jnp.linalg.inv(ocp.inertia))
+    us = jnp.asarray(np.random.default_rng(1).uniform(0, 8, (60, 12)))
+    xs = ddp.rollout(centroidal._dynamics, x0, us, p)
+    auto = ddp.quadratize(centroidal._dynamics, centroidal._cost, centroidal._terminal_cost,
+                          xs, us, p)
+    mine = centroidal.DERIVATIVES.quadratize(xs, us, p)
+    for name in auto._fields:
+        a, b = np.asarray(getattr(auto, name)), np.asarray(getattr(mine, name))
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(a).max()),
+                                   err_msg=name)
+    vx = jnp.asarray(np.random.default_rng(2).normal(size=12) * 100)
+    t = 7
+    (hxx, hxu), (_, huu) = jax.hessian(
+        lambda x, u: vx @ centroidal._dynamics(x, u, t, p), argnums=(0, 1))(xs[t], us[t])
+    cxx, cux, cuu = centroidal.DERIVATIVES.contract(vx, xs[t], us[t], t, p)
+    np.testing.assert_allclose(cxx, hxx, atol=1e-12)
+    np.testing.assert_allclose(cux, np.asarray(hxu).T, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cuu, huu, atol=1e-12)
+    assert np.abs(np.asarray(hxu)).max() > 1.0  # the bilinear term is there to be checked
+
+
+@pytest.mark.parametrize("unroll", [False, True])
+def test_box_qp_matches_proxqp(x64, unroll):
+    """box_qp against ProxQP on random box QPs with bounds active, pinned (lb = ub) and free
+    entries, cold and warm-started; the returned factor is the free block's Cholesky."""
+    proxsuite = pytest.importorskip("proxsuite")
+    from vnqp.ocp import box_qp
+
+    rng = np.random.default_rng(4)
+    n = 12
+    for trial in range(20):
+        M = rng.normal(size=(n, n))
+        H = M @ M.T + 0.1 * np.eye(n)
+        q = rng.normal(size=n) * 10
+        lo, hi = -rng.uniform(0.1, 1.0, n), rng.uniform(0.1, 1.0, n)
+        pinned = rng.uniform(size=n) < 0.25
+        lo[pinned] = hi[pinned] = 0.0
+        ref = proxsuite.proxqp.dense.solve(H, q, None, None, np.eye(n), lo, hi,
+                                           eps_abs=1e-12)
+        x_ref = np.clip(ref.x, lo, hi)
+        for x0 in (np.zeros(n), x_ref + 1e-3 * rng.normal(size=n)):
+            iters = 20 if not unroll else 12  # unrolled: a fixed count, enough here
+            r = box_qp(jnp.asarray(H), jnp.asarray(q), jnp.asarray(lo), jnp.asarray(hi),
+                       jnp.asarray(x0), iterations=iters, unroll=unroll)
+            assert bool(r.ok)
+            np.testing.assert_allclose(r.x, x_ref, atol=1e-7, err_msg=f"trial {trial}")
+            free = np.asarray(r.free)
+            assert not free[pinned].any()
+            L = np.asarray(r.chol)
+            np.testing.assert_allclose((L @ L.T)[np.ix_(free, free)], H[np.ix_(free, free)],
+                                       rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("gait_name", ["trot", "bound"])
+def test_planned_start_reaches_the_same_optimum_in_few_iterations(x64, gait_name):
+    """A long problem (4 cycles) from the planned motion (xs_guess) against the open-loop
+    gravity-compensation start: the same optimum (cost to 1e-9, value gradient at knot 1 to
+    1e-6), in a fraction of the iterations."""
+    from vnqp.gait import plan_footholds
+    from vnqp.ocp import problem_from_config, state_guess
+
+    gait = {"trot": trot(), "bound": bound()}[gait_name]
+    x0 = _x0(jnp.float64, 21)
+    v = jnp.array([0.4, -0.2])
+    T = OCP.knots(4.0, gait)
+    plan = plan_footholds(gait, 0.0, x0[0:3], x0[6:9], v,
+                          jnp.asarray(ROBOT.nominal_feet), T, OCP.dt)
+    ocp = problem_from_config(plan, v, OCP, robot=ROBOT, dtype=jnp.float64)
+    cold = solve(ocp, x0, max_iterations=200)
+    warm = solve(ocp, x0, max_iterations=200, xs_guess=state_guess(plan, x0, OCP.com_height))
+    assert bool(cold.converged) and bool(warm.converged)
+    np.testing.assert_allclose(warm.cost, cold.cost, rtol=1e-9)
+    np.testing.assert_allclose(warm.Vx[1], cold.Vx[1], rtol=1e-6,
+                               atol=1e-6 * np.abs(cold.Vx[1]).max())
+    assert 2 * int(warm.iterations) < int(cold.iterations), (
+        int(warm.iterations), int(cold.iterations))
+    with pytest.raises(ValueError, match="xs_guess must have shape"):
+        solve(ocp, x0, xs_guess=state_guess(plan, x0, OCP.com_height)[1:])

@@ -68,6 +68,52 @@ def _terminal_cost(x, p: _Params):
     return 0.5 * jnp.sum(p.ocp.q_final * dx * dx)
 
 
+def _skew(a):
+    """[a]ₓ [..., 3, 3] with [a]ₓ b = a × b, a [..., 3]."""
+    z = jnp.zeros_like(a[..., 0])
+    return jnp.stack([jnp.stack([z, -a[..., 2], a[..., 1]], -1),
+                      jnp.stack([a[..., 2], z, -a[..., 0]], -1),
+                      jnp.stack([-a[..., 1], a[..., 0], z], -1)], -2)
+
+
+def _quadratize(xs, us, p: _Params) -> _ddp.Quadratization:
+    """The model's and cost's derivatives along (xs [T+1, 12], us [T, 12]) in closed form
+    (what :func:`vnqp.ocp.ddp.quadratize` computes by automatic differentiation):
+    ``∂c'/∂ċ = ∂α'/∂ω = dt I``, ``∂ω'/∂c = dt I⁻¹ [Σ F_i]ₓ``, ``∂ċ'/∂F_i = dt/m I``,
+    ``∂ω'/∂F_i = dt I⁻¹ [r_i − c]ₓ``; the cost is diagonal."""
+    o = p.ocp
+    T, dtype = us.shape[0], us.dtype
+    dt = o.dt
+    eye3 = jnp.eye(3, dtype=dtype)
+    forces = us.reshape(T, 4, 3)
+    fx = jnp.broadcast_to(jnp.eye(NX, dtype=dtype), (T, NX, NX))
+    fx = fx.at[:, 0:3, 6:9].set(dt * eye3).at[:, 3:6, 9:12].set(dt * eye3)
+    fx = fx.at[:, 9:12, 0:3].set(dt * p.inertia_inv @ _skew(jnp.sum(forces, axis=1)))
+    arms = p.inertia_inv @ _skew(o.foot_pos - xs[:-1, None, 0:3])  # [T, 4, 3, 3]
+    fu = jnp.zeros((T, NX, NU), dtype)
+    fu = fu.at[:, 6:9, :].set(jnp.broadcast_to(jnp.tile(dt / o.mass * eye3, (1, 4)),
+                                               (T, 3, NU)))
+    fu = fu.at[:, 9:12, :].set(dt * jnp.concatenate(list(jnp.moveaxis(arms, 1, 0)), axis=-1))
+    dx = xs - o.x_ref
+    w = jnp.concatenate([jnp.broadcast_to(o.q, (T, NX)), o.q_final[None]])
+    return _ddp.Quadratization(
+        fx=fx, fu=fu, lx=w * dx, lu=o.r * us,
+        lxx=w[:, :, None] * jnp.eye(NX, dtype=dtype), luu=jnp.broadcast_to(jnp.diag(o.r),
+                                                                          (T, NU, NU)),
+        lux=jnp.zeros((T, NU, NX), dtype))
+
+
+def _contract(vx_next, x, u, t, p: _Params):
+    """Hessians of ``vx_next · f(x, u)``: only ω' is not affine, ``μ · Σ (r_i − c) × F_i``
+    with ``μ = dt I⁻ᵀ vx_next[ω]``, whose only second derivative is ``∂²/∂c ∂F_i = [μ]ₓ``."""
+    mu = p.ocp.dt * p.inertia_inv.T @ vx_next[9:12]
+    hux = jnp.zeros((NU, NX), x.dtype).at[:, 0:3].set(jnp.tile(_skew(mu).T, (4, 1)))
+    return jnp.zeros((NX, NX), x.dtype), hux, jnp.zeros((NU, NU), x.dtype)
+
+
+DERIVATIVES = _ddp.Derivatives(quadratize=_quadratize, contract=_contract)
+
+
 def force_bounds(contact, fz_max, f_xy_max):
     """Box bounds from contact flags: stance ``|F_x|, |F_y| ≤ f_xy_max``, ``0 ≤ F_z ≤ fz_max``;
     swing ``F = 0``. contact [..., 4] -> (u_lb, u_ub) [..., 12]."""
@@ -230,7 +276,7 @@ def _solve(ocp: CentroidalOCP, x0, us_init, options: BoxDDPOptions, stop,
     options = options._replace(max_iterations=stop[0], tolerance=stop[1])
     params = _Params(ocp, jnp.linalg.inv(ocp.inertia))
     return boxddp(_dynamics, _cost, _terminal_cost, x0, us_init, params, ocp.u_lb, ocp.u_ub,
-                  options, feedback, xs_guess)
+                  options, feedback, xs_guess, DERIVATIVES)
 
 
 def state_guess(plan: FootPlan, x0, com_height):

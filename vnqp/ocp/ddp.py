@@ -116,17 +116,23 @@ def default_tolerance(dtype) -> float:
 # --- box QP -------------------------------------------------------------------------------
 
 
-def _masked_solve(H, b, free):
-    """Solve H_ff y_f = b_f (y = 0 on clamped rows) with a Cholesky of the masked matrix.
+def _cho_solve(L, B):
+    return jax.scipy.linalg.cho_solve((L, True), B)
 
-    Returns (y, finite): ``finite`` is False when H_ff is not positive definite.
+
+def _masked_solve(H, b, free):
+    """Solve H_ff y_f = b_f (y = 0 on clamped rows) with a Cholesky factor of the masked
+    matrix (H on the free block, identity on the clamped rows and columns).
+
+    Returns (y, ok, L): ``ok`` is False when H_ff is not positive definite (L is then the
+    identity).
     """
     both = free[:, None] & free[None, :]
     Hm = jnp.where(both, H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0).astype(H.dtype))
     L = jnp.linalg.cholesky(Hm)
     ok = jnp.all(jnp.isfinite(L))
     L = jnp.where(ok, L, jnp.eye(H.shape[0], dtype=H.dtype))
-    y = jax.scipy.linalg.cho_solve((L, True), jnp.where(free, b, 0.0))
+    y = _cho_solve(L, jnp.where(free, b, 0.0))
     return jnp.where(free, y, 0.0), ok, L
 
 
@@ -141,57 +147,81 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False) -
     """``min ½ xᵀHx + qᵀx`` s.t. ``lower ≤ x ≤ upper`` by projected Newton (Tassa 2014).
 
     H [n, n] (positive definite on the free subspace), q, lower, upper, x0 [n].
-    Each iteration fixes the clamped set (at a bound with the gradient pointing out),
-    takes the Newton step on the free set and an Armijo projected line search.
-    ``unroll``: a fixed number of unrolled iterations (no data-dependent loop: on a GPU a
-    ``while_loop`` inside the time scan costs a device-host round trip per iteration)
-    instead of a ``while_loop`` that stops at convergence.
+    Each iteration factors ``H`` on the free set (not at a bound with the gradient pointing
+    out), steps to the minimiser on that face and, where that leaves the box, takes a
+    projected Armijo search along the step instead. It has converged when the face
+    minimiser is inside the box and the free set there is the one it was computed on; the
+    factor of that set is returned with it. From a warm start ``x0`` on the right face this
+    is one factorisation.
+
+    ``unroll``: exactly ``iterations`` iterations, unrolled (no data-dependent loop: on a
+    GPU a ``while_loop`` inside the time scan costs a device-host round trip per trip), and
+    one more factorisation at the end. Otherwise a ``while_loop`` runs until convergence
+    (under ``vmap``: until every member's); a final factorisation runs only where an
+    iteration stopped without converging (also a loop, empty when none did).
     """
     dtype = H.dtype
     alphas = 0.5 ** jnp.arange(10, dtype=dtype)
+    pinned = upper <= lower
 
-    def objective(x):
-        return 0.5 * x @ H @ x + q @ x
-
-    def clamped_set(x, grad):
-        return ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)) | (upper <= lower)
+    def free_set(x, blocked):
+        grad = q + H @ x
+        out = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
+        return ~(out | pinned | blocked)
 
     def body(state):
-        x, _, it, done, ok = state
+        x, free, _, _, it, done, ok = state
         grad = q + H @ x
-        free = ~clamped_set(x, grad)
-        step, ok_i, _ = _masked_solve(H, -grad, free)
-        # Projected Armijo search over a fixed set of step lengths.
+        step, ok_i, L = _masked_solve(H, -grad, free)
+        full = x + step  # the minimiser on the face of ``free``
+        inside = jnp.all((full >= lower) & (full <= upper))
+        # Projected Armijo search over a fixed set of step lengths (α = 1 first).
         cands = jnp.clip(x[None] + alphas[:, None] * step[None], lower, upper)
-        f0 = objective(x)
-        f = jax.vmap(objective)(cands)
+        f = 0.5 * jnp.sum(cands * (cands @ H), axis=-1) + cands @ q
+        f0 = 0.5 * x @ (H @ x) + q @ x
         armijo = f0 - f >= 0.1 * jnp.sum(grad * (x[None] - cands), axis=-1)
-        i = jnp.argmax(armijo)
         found = jnp.any(armijo)
-        x_new = jnp.where(found & ~done, cands[i], x)
-        small = jnp.max(jnp.abs(x_new - x)) <= 1e3 * jnp.finfo(dtype).eps * (
-            1.0 + jnp.max(jnp.abs(x)))
-        ok = ok & (ok_i | done)
-        done = done | ~found | small | ~ok_i
-        return x_new, free, it + 1, done, ok
-
-    def cond(state):
-        _, _, it, done, _ = state
-        return (it < iterations) & ~done
+        # Where no projected step decreases enough (the projection bent the Newton step
+        # uphill), step along it to the first bound it meets instead: a descent on the face;
+        # a free entry that blocks at once is held at its bound in the next iteration.
+        room = jnp.where(step > 0, upper - x, jnp.where(step < 0, lower - x, jnp.inf))
+        ratio = jnp.where(free & (step != 0), room / jnp.where(step != 0, step, 1.0), jnp.inf)
+        a_max = jnp.clip(jnp.min(ratio), 0.0, 1.0)
+        blocked = free & (ratio <= a_max)
+        x_block = jnp.clip(x + a_max * step, lower, upper)
+        x_new = jnp.where(inside, full, jnp.where(found, cands[jnp.argmax(armijo)], x_block))
+        x_new = jnp.where(done, x, x_new)
+        free_new = free_set(x_new, ~inside & ~found & blocked)
+        same = jnp.all(free_new == free)
+        converged = inside & same
+        stuck = ~inside & ~found & ~jnp.any(blocked)
+        stop = done | converged | stuck | ~ok_i
+        keep = done  # a finished member keeps its state
+        return (x_new, jnp.where(keep, free, free_new), jnp.where(keep, state[2], L),
+                jnp.where(keep, state[3], converged & ok_i), it + 1, stop,
+                jnp.where(keep, ok, ok & ok_i))
 
     x0 = jnp.clip(x0, lower, upper)
-    init = (x0, jnp.ones_like(x0, dtype=bool), jnp.array(0), jnp.array(False), jnp.array(True))
+    eye = jnp.eye(H.shape[0], dtype=dtype)
+    init = (x0, free_set(x0, jnp.zeros_like(pinned)), eye, jnp.array(False), jnp.array(0),
+            jnp.array(False), jnp.array(True))
     if unroll:
         state = init
         for _ in range(iterations):
             state = body(state)
-        x, _, _, _, ok = state
-    else:
-        x, _, _, _, ok = jax.lax.while_loop(cond, body, init)
-    grad = q + H @ x
-    free = ~clamped_set(x, grad)
-    _, ok_f, chol = _masked_solve(H, grad, free)
-    return BoxQPResult(x=x, free=free, chol=chol, ok=ok & ok_f)
+        x, free, _, _, _, _, ok = state
+        _, ok_f, chol = _masked_solve(H, q, free)
+        return BoxQPResult(x=x, free=free, chol=chol, ok=ok & ok_f)
+    state = jax.lax.while_loop(lambda s: (s[4] < iterations) & ~s[5], body, init)
+    x, free, chol, valid, _, _, ok = state
+
+    def refactor(s):
+        free, _, _, ok = s
+        _, ok_f, chol = _masked_solve(H, q, free)
+        return free, chol, jnp.array(True), ok & ok_f
+
+    free, chol, _, ok = jax.lax.while_loop(lambda s: ~s[2], refactor, (free, chol, valid, ok))
+    return BoxQPResult(x=x, free=free, chol=chol, ok=ok)
 
 
 # --- derivatives --------------------------------------------------------------------------
@@ -205,6 +235,20 @@ class Quadratization(NamedTuple):
     lxx: jax.Array  # [T+1, nx, nx]
     luu: jax.Array  # [T, nu, nu]
     lux: jax.Array  # [T, nu, nx]
+
+
+class Derivatives(NamedTuple):
+    """A problem's own derivatives in place of automatic differentiation (either optional).
+
+    quadratize: ``(xs [T+1], us [T], params) -> Quadratization`` along a trajectory.
+    contract: ``(vx_next [nx], x, u, t, params) -> (hxx [nx, nx], hux [nu, nx],
+    huu [nu, nu])``, the Hessians of ``vx_next · dynamics(x, u, t)`` (the full value
+    Hessian's terms). Each must equal what :func:`quadratize` and automatic differentiation
+    give; they exist for speed (hand-written sparse formulas instead of Jacobians).
+    """
+
+    quadratize: Callable | None = None
+    contract: Callable | None = None
 
 
 def quadratize(dynamics, cost, terminal_cost, xs, us, params) -> Quadratization:
@@ -260,39 +304,43 @@ class BackwardPass(NamedTuple):
 
 def backward_pass(dynamics, quad: Quadratization, xs, us, u_lb, u_ub, k_warm, mu, params,
                   *, second_order: bool, box_qp_iterations: int,
-                  box_qp_unroll: bool = False) -> BackwardPass:
-    """Riccati recursion with the box-QP control step; see the module docstring."""
+                  box_qp_unroll: bool = False, contract=None) -> BackwardPass:
+    """Riccati recursion with the box-QP control step; see the module docstring.
+    ``contract``: :attr:`Derivatives.contract` (None: automatic differentiation)."""
     nu = us.shape[-1]
     eye_u = jnp.eye(nu, dtype=us.dtype)
     T = us.shape[0]
 
-    def contract(vx_next, x, u, t):
+    def auto_contract(vx_next, x, u, t, params):
         """(V^x'·f^xx, V^x'·f^ux, V^x'·f^uu) at (x, u): Hessians of V^x'·f."""
         hxx, hxu, huu = _hessian_blocks(lambda x_, u_: vx_next @ dynamics(x_, u_, t, params),
                                         x, u)
         return hxx, hxu.T, huu
 
+    contract_fn = contract or auto_contract
+
     def step(carry, inp):
         Vx, Vxx, ok = carry
         fx, fu, lx, lu, lxx, luu, lux, x, u, lb, ub, kw, t = inp
-        Qx = lx + fx.T @ Vx
-        Qu = lu + fu.T @ Vx
-        Qxx = lxx + fx.T @ Vxx @ fx
-        Qux = lux + fu.T @ Vxx @ fx
-        Quu = luu + fu.T @ Vxx @ fu
+        fxT_V, fuT_V = fx.T @ Vxx, fu.T @ Vxx
+        Qx, Qu = lx + fx.T @ Vx, lu + fu.T @ Vx
+        Qxx, Qux, Quu = lxx + fxT_V @ fx, lux + fuT_V @ fx, luu + fuT_V @ fu
         if second_order:
-            hxx, hux, huu = contract(Vx, x, u, t)
+            hxx, hux, huu = contract_fn(Vx, x, u, t, params)
             Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
         Quu = 0.5 * (Quu + Quu.T)
         qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, box_qp_iterations, box_qp_unroll)
         k = qp.x
-        K = -jax.scipy.linalg.cho_solve((qp.chol, True), jnp.where(qp.free[:, None], Qux, 0.0))
+        K = -_cho_solve(qp.chol, jnp.where(qp.free[:, None], Qux, 0.0))
         K = jnp.where(qp.free[:, None], K, 0.0)
-        Vx_new = Qx + K.T @ Quu @ k + K.T @ Qu + Qux.T @ k
-        Vxx_new = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
+        # V = Q + Kᵀ Quu K + Kᵀ Qux + Quxᵀ K (and its gradient), with M = Quu K + Qux.
+        KT, QuxT = K.T, Qux.T
+        M = Quu @ K + Qux
+        Vx_new = Qx + KT @ (Quu @ k + Qu) + QuxT @ k
+        Vxx_new = Qxx + KT @ M + QuxT @ K
         Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
         ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
-        dv = jnp.stack([k @ Qu, 0.5 * k @ Quu @ k])
+        dv = jnp.stack([k @ Qu, 0.5 * k @ (Quu @ k)])
         return (Vx_new, Vxx_new, ok), (k, K, qp.free, Vx_new, Vxx_new, dv)
 
     inputs = (quad.fx, quad.fu, quad.lx[:-1], quad.lu, quad.lxx[:-1], quad.luu, quad.lux,
@@ -333,12 +381,12 @@ def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params, x0=None):
 # --- the solver ---------------------------------------------------------------------------
 
 
-def _start_from_guess(dynamics, cost, terminal_cost, x0, xs_guess, us, u_lb, u_ub, params,
-                      options: BoxDDPOptions, open_loop):
+def _start_from_guess(dynamics, cost, terminal_cost, derivatives: Derivatives, x0, xs_guess,
+                      us, u_lb, u_ub, params, options: BoxDDPOptions, open_loop):
     """The first rollout of :func:`boxddp` from a state guess: one LQR step along
     ``(xs_guess, us)`` applied with its feedback from ``x0``; the open-loop rollout
     ``open_loop = (xs, us, cost)`` where that fails or costs more."""
-    quad = quadratize(dynamics, cost, terminal_cost, xs_guess, us, params)
+    quad = derivatives.quadratize(xs_guess, us, params)
     bp = backward_pass(dynamics, quad, xs_guess, us, u_lb, u_ub, jnp.zeros_like(us),
                        jnp.asarray(0.0, us.dtype), params, second_order=False,
                        box_qp_iterations=options.box_qp_iterations,
@@ -364,7 +412,8 @@ class _LoopState(NamedTuple):
 
 def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_init, params,
            u_lb, u_ub, options: BoxDDPOptions | None = None,
-           feedback=None, xs_guess=None) -> BoxDDPSolution:
+           feedback=None, xs_guess=None,
+           derivatives: Derivatives | None = None) -> BoxDDPSolution:
     """Solve the box-constrained optimal control problem of the module docstring.
 
     Args:
@@ -382,11 +431,16 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
         costs less than the open-loop rollout of ``us_init``. Far from the optimum an
         open-loop start of a long horizon drifts off and the iterations take small steps;
         this start needs a few full steps instead. Ignored when ``feedback`` is given.
+      derivatives: the problem's own :class:`Derivatives` (None: automatic differentiation).
     Returns:
       A :class:`BoxDDPSolution`. Never raises on numerical trouble: a NaN input or a failed
       solve is reported through ``converged``/``status``.
     """
     options = (options or BoxDDPOptions()).resolved()
+    derivatives = derivatives or Derivatives()
+    if derivatives.quadratize is None:
+        derivatives = derivatives._replace(quadratize=lambda xs, us, p: quadratize(
+            dynamics, cost, terminal_cost, xs, us, p))
     if options.line_search not in ("parallel", "sequential"):
         raise ValueError(f"line_search must be 'parallel' or 'sequential', got "
                          f"{options.line_search!r}")
@@ -405,16 +459,16 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
         xs0 = rollout(dynamics, x0, us0, params)
         cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
         if xs_guess is not None:
-            xs0, us0, cost0 = _start_from_guess(dynamics, cost, terminal_cost, x0, xs_guess,
-                                                us0, u_lb, u_ub, params, options,
-                                                (xs0, us0, cost0))
+            xs0, us0, cost0 = _start_from_guess(dynamics, cost, terminal_cost, derivatives,
+                                                x0, xs_guess, us0, u_lb, u_ub, params,
+                                                options, (xs0, us0, cost0))
     finite0 = jnp.all(jnp.isfinite(xs0)) & jnp.isfinite(cost0)
     status0 = jnp.where(bad_bounds, Status.INVALID_BOUNDS,
                         jnp.where(finite0, -1, Status.NONFINITE))
     alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
 
     def iterate(s: _LoopState) -> _LoopState:
-        quad = quadratize(dynamics, cost, terminal_cost, s.xs, s.us, params)
+        quad = derivatives.quadratize(s.xs, s.us, params)
         bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, s.k, s.mu, params,
                            second_order=False, box_qp_iterations=options.box_qp_iterations,
                            box_qp_unroll=options.box_qp_unroll)
@@ -469,12 +523,12 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     s = jax.lax.while_loop(lambda s: s.status < 0, iterate, init)
 
     # The value expansion at the solution: one more backward pass, μ = 0.
-    quad = quadratize(dynamics, cost, terminal_cost, s.xs, s.us, params)
+    quad = derivatives.quadratize(s.xs, s.us, params)
     bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, jnp.zeros_like(s.us),
                        jnp.asarray(0.0, dtype), params,
                        second_order=options.hessian == "full",
                        box_qp_iterations=options.box_qp_iterations,
-                       box_qp_unroll=options.box_qp_unroll)
+                       box_qp_unroll=options.box_qp_unroll, contract=derivatives.contract)
     finite = (bp.ok & jnp.all(jnp.isfinite(s.xs)) & jnp.all(jnp.isfinite(s.us))
               & jnp.isfinite(s.cost))
     status = jnp.where((s.status == Status.CONVERGED) & ~finite, Status.NONFINITE, s.status)
