@@ -1,31 +1,58 @@
-"""Benchmark: batched BoxDDP on the centroidal model (trot).
+"""Benchmark: batched BoxDDP on the centroidal model against the hardware and Crocoddyl.
 
-Measures problems/s and knot-iterations/s (T × iterations summed over the batch, per second)
-for horizons 100 and 250 and growing batch sizes, cold-started (gravity compensation) and
-warm-started (from the solution of a nearby problem, as the dataset's short solves are),
-beside a baseline measured in the same run: the same jitted solver called on the problems
-one at a time. Projects the paper-scale workload (313000 warm-started short solves of
-T = 250) from the largest batch's warm rate.
+For each batch size (trot problems of horizon T from random states, commands and phases),
+a cold solve (gravity compensation) and a warm one (a nearby start from the cold solution's
+controls, as the dataset's short solves are), in float64 unless ``--float32``, with the
+Gauss-Newton and/or the full value Hessian. Reported per run:
 
-    python experiments/bench_ocp.py --batch 1 16 256 1024 --out experiments/results/x.json
+- useful knot-iterations/s: T × Σ iterations / wall time (one knot of one BoxDDP iteration
+  of one problem); the run count T × n × max iterations beside it, and their ratio (the
+  tail: a vmapped batch runs until its slowest member is done);
+- the fraction of the device's float64 and float32 peak, by :func:`flops_per_knot_iteration`
+  (a count of the algorithm as built) against a large matrix product timed in the same run;
+- kernels per knot step: instructions in the compiled time-scan bodies (thunks on XLA:CPU,
+  kernels on a GPU), from the optimised HLO;
+- on CPU, Crocoddyl's native BoxDDP (``--crocoddyl``, the ``bench`` extra) in the same
+  process on LQR models of the same size (each knot's linearisation at vnqp's solution,
+  same bounds): its cheapest model, so its per-knot cost is its solver's alone.
+
+    python experiments/bench_ocp.py --pin 1 --crocoddyl --out experiments/results/x.json
 """
 
 import argparse
+import os
+import re
+import sys
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
-from vnqp.benchmarking import environment, time_call, write_json
-from vnqp.gait import trot
-from vnqp.ocp import OCPConfig, gravity_compensation, make_problem, solve
 
-PAPER_SAMPLES = 313_000
+def flops_per_knot_iteration(nx: int = 12, nu: int = 12, qp_iterations: int = 1) -> int:
+    """Floating-point operations of one knot of one BoxDDP iteration, as built (dense
+    algebra, multiply-add = 2): backward pass (Q expansion 2 products with fx, fu each and
+    3 more, Vx/Qu matvecs; box QP per iteration a Cholesky of the free block, its solve,
+    the gradient and 10 candidate objectives; the gains' solve with nx right-hand sides;
+    the value update, 3 products), forward pass (one step length) and the closed-form
+    derivatives."""
+    mm = lambda a, b, c: 2 * a * b * c  # noqa: E731
+    q_expansion = mm(nx, nx, nx) * 2 + mm(nu, nx, nx) * 2 + mm(nu, nx, nu) + 4 * nx * (nx + nu)
+    qp = qp_iterations * (nu ** 3 // 3 + 2 * 2 * nu * nu + 2 * nu * nu + 10 * 2 * nu * nu)
+    gains = 2 * 2 * nu * nu * nx
+    value = mm(nu, nu, nx) + mm(nx, nu, nx) * 2 + 6 * nu * nx
+    forward = 2 * nu * nx + 150
+    derivatives = 300
+    return q_expansion + qp + gains + value + forward + derivatives
 
 
-def random_batch(n: int, horizon: int, seed: int):
+def random_batch(n: int, horizon: int, seed: int, dtype):
     """n trot problems: random initial states (DESIGN §2 ranges), commands and phases."""
+    import jax
+    import jax.numpy as jnp
+
+    from vnqp.gait import trot
+    from vnqp.ocp import OCPConfig, make_problem
+
     rng = np.random.default_rng(seed)
     lim = np.array([0.02, 0.02, 0.02, 0.1, 0.1, 0.1, 0.3, 0.3, 0.3, 0.5, 0.5, 0.5])
     x0 = rng.uniform(-1, 1, (n, 12)) * lim
@@ -33,83 +60,181 @@ def random_batch(n: int, horizon: int, seed: int):
     ang, speed = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, 0.6, n)
     v = np.stack([speed * np.cos(ang), speed * np.sin(ang)], -1)
     phase = rng.uniform(0, 1, n)
-    x0, v, phase = (jnp.asarray(a, jnp.float32) for a in (x0, v, phase))
+    x0, v, phase = (jnp.asarray(a, dtype) for a in (x0, v, phase))
     build = jax.jit(jax.vmap(lambda x, v_, p: make_problem(trot(), x, v_, OCPConfig(),
                                                            horizon=horizon, phase=p)))
     return build(x0, v, phase), x0
 
 
-def _take(tree, i):
-    """Problem i of a batched pytree."""
-    return jax.tree.map(lambda a: a[i], tree)
+def kernels_per_knot(hlo: str, horizon: int) -> list[int]:
+    """Instructions of each while-loop body with trip count ``horizon`` (the time scans)
+    that run as a kernel or thunk: everything but parameters, tuples, constants, bitcasts."""
+    bodies = re.findall(r'body=%?([\w.\-]+)[^\n]*"known_trip_count":\{"n":"' + str(horizon)
+                        + '"', hlo)
+    comps = {m.group(1): m.group(2) for m in re.finditer(
+        r"\n%?([\w.\-]+) [^\n]*\{\n(.*?)\n\}", hlo, re.S)}
+    skip = ("parameter(", "get-tuple-element(", "tuple(", "constant(", "bitcast(")
+    out = []
+    for b in dict.fromkeys(bodies):
+        lines = [ln for ln in comps.get(b, "").splitlines() if " = " in ln]
+        out.append(sum(1 for ln in lines if not any(s in ln for s in skip)))
+    return out
+
+
+def matmul_peak(dtype, size: int) -> float:
+    """Achieved FLOP/s of a size² matrix product on the default device (the peak the
+    fractions are taken against)."""
+    import jax
+    import jax.numpy as jnp
+
+    a = jnp.ones((size, size), dtype) / size
+    f = jax.jit(lambda x: x @ x)
+    jax.block_until_ready(f(a))
+    t0, reps = time.perf_counter(), 0
+    while time.perf_counter() - t0 < 1.0:
+        jax.block_until_ready(f(a))
+        reps += 1
+    return 2 * size ** 3 * reps / (time.perf_counter() - t0)
+
+
+def crocoddyl_rate(ocps, x0, sols, n: int, iterations: int = 50) -> dict:
+    """Crocoddyl's BoxDDP on LQR models built from vnqp's linearisation at its solution for
+    the first n problems: knot-iterations/s (``th_stop`` 1e-300: every iteration runs)."""
+    import crocoddyl
+    import jax
+    import jax.numpy as jnp
+
+    from vnqp.ocp import centroidal, gravity_compensation
+
+    T = sols.us.shape[1]
+    total_it, total_t, costs = 0, 0.0, []
+    for i in range(n):
+        o = jax.tree.map(lambda a, i=i: a[i], ocps)
+        p = centroidal._Params(o, jnp.linalg.inv(o.inertia))
+        xs, us = np.asarray(sols.xs[i], np.float64), np.asarray(sols.us[i], np.float64)
+        q = jax.tree.map(lambda a: np.asarray(a, np.float64),
+                         centroidal.DERIVATIVES.quadratize(sols.xs[i], sols.us[i], p))
+        models = []
+        for t in range(T):
+            A, B = q.fx[t], q.fu[t]
+            m = crocoddyl.ActionModelLQR(
+                A, B, q.lxx[t], q.luu[t], np.zeros((12, 12)), xs[t + 1] - A @ xs[t] - B @ us[t],
+                q.lx[t] - q.lxx[t] @ xs[t], q.lu[t] - q.luu[t] @ us[t])
+            m.u_lb, m.u_ub = np.asarray(o.u_lb[t], np.float64), np.asarray(o.u_ub[t], np.float64)
+            models.append(m)
+        term = crocoddyl.ActionModelLQR(
+            np.eye(12), np.zeros((12, 12)), q.lxx[T], np.eye(12), np.zeros((12, 12)),
+            np.zeros(12), q.lx[T] - q.lxx[T] @ xs[T], np.zeros(12))
+        problem = crocoddyl.ShootingProblem(np.asarray(x0[i], np.float64), models, term)
+        solver = crocoddyl.SolverBoxDDP(problem)
+        solver.th_stop = 1e-300
+        us0 = list(np.asarray(gravity_compensation(o.contact, o.mass), np.float64))
+        xs0 = problem.rollout(us0)
+        solver.solve(xs0, us0, 2, False)  # warm-up
+        t0 = time.perf_counter()
+        solver.solve(xs0, us0, iterations, False)
+        total_t += time.perf_counter() - t0
+        total_it += solver.iter
+        costs.append(solver.cost)
+    return {"solver": "crocoddyl.SolverBoxDDP on ActionModelLQR", "problems": n,
+            "iterations": total_it, "seconds": total_t,
+            "knot_iterations_per_s": T * total_it / total_t}
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--horizons", type=int, nargs="+", default=[100, 250])
-    ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64, 256])
-    ap.add_argument("--baseline", type=int, default=8, help="problems solved one at a time")
-    ap.add_argument("--max-iterations", type=int, default=100)
+    ap.add_argument("--horizon", type=int, default=250)
+    ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64])
+    ap.add_argument("--hessian", nargs="+", default=["gauss_newton", "full"])
+    ap.add_argument("--float32", action="store_true", help="float32 (default float64)")
+    ap.add_argument("--max-iterations", type=int, default=200)
+    ap.add_argument("--pin", type=int, default=None,
+                    help="run on this one CPU core (set before JAX starts)")
+    ap.add_argument("--crocoddyl", type=int, default=0, metavar="N",
+                    help="also time Crocoddyl's BoxDDP on N problems (CPU)")
+    ap.add_argument("--peak-size", type=int, default=None,
+                    help="matrix size of the peak measurement (default 1024 CPU, 8192 GPU)")
     ap.add_argument("--out", default="experiments/results/bench_ocp_cpu.json")
     args = ap.parse_args()
+    if args.pin is not None:
+        os.sched_setaffinity(0, {args.pin})
+    import jax
 
-    solve_batch = jax.jit(jax.vmap(
-        lambda o, x, u: solve(o, x, u, max_iterations=args.max_iterations)))
-    solve_one = jax.jit(lambda o, x, u: solve(o, x, u, max_iterations=args.max_iterations))
-    record = {"benchmark": "bench_ocp", **environment(), "max_iterations": args.max_iterations,
-              "gait": "trot", "dtype": "float32", "results": []}
-    for T in args.horizons:
-        # Baseline: the same solver, one problem per call.
-        ocps, x0 = random_batch(args.baseline, T, seed=T)
-        us0 = jax.vmap(gravity_compensation)(ocps.contact, ocps.mass)
-        jax.block_until_ready(solve_one(_take(ocps, 0), x0[0], us0[0]))
-        t0 = time.perf_counter()
-        iters = 0
-        for i in range(args.baseline):
-            s = jax.block_until_ready(solve_one(_take(ocps, i), x0[i], us0[i]))
-            iters += int(s.iterations)
-        dt = time.perf_counter() - t0
-        base = {"horizon": T, "mode": "one_at_a_time", "batch": 1, "problems": args.baseline,
-                "seconds": dt, "problems_per_s": args.baseline / dt,
-                "knot_iterations_per_s": T * iters / dt, "mean_iterations": iters / args.baseline}
-        record["results"].append(base)
-        print(base, flush=True)
+    jax.config.update("jax_enable_x64", not args.float32)
+    import jax.numpy as jnp
+
+    from vnqp.benchmarking import environment, write_json
+    from vnqp.ocp import gravity_compensation, solve
+
+    dtype = jnp.float32 if args.float32 else jnp.float64
+    T = args.horizon
+    cpu = jax.default_backend() == "cpu"
+    size = args.peak_size or (1024 if cpu else 8192)
+    peaks = {"float64": matmul_peak(jnp.float64, size) if not args.float32 else None,
+             "float32": matmul_peak(jnp.float32, size)}
+    flops = flops_per_knot_iteration()
+    record = {"benchmark": "bench_ocp", **environment(), "horizon": T,
+              "dtype": "float32" if args.float32 else "float64", "pinned_core": args.pin,
+              "flops_per_knot_iteration": flops, "peak_matmul_flops": peaks,
+              "peak_matmul_size": size, "results": []}
+    print({k: record[k] for k in ("device", "cpu", "flops_per_knot_iteration")},
+          {k: f"{v / 1e9:.1f} GFLOP/s" for k, v in peaks.items() if v}, flush=True)
+    for hessian in args.hessian:
+        solve_batch = jax.jit(jax.vmap(lambda o, x, u, h=hessian: solve(
+            o, x, u, max_iterations=args.max_iterations, hessian=h)))
         for n in args.batch:
-            ocps, x0 = random_batch(n, T, seed=1000 + n + T)
-            us0 = jax.vmap(gravity_compensation)(ocps.contact, ocps.mass)
-            try:
-                t_cold, cold = time_call(solve_batch, ocps, x0, us0, repeats=2)
-                # Warm start: re-solve nearby problems (x0 shifted by about one knot of
-                # motion) from the cold solutions' controls, like the dataset's short solves.
-                x0w = x0.at[:, :6].add(0.004 * x0[:, 6:])
-                t_warm, warm = time_call(solve_batch, ocps, x0w, cold.us, repeats=2)
-            except Exception as e:  # out of memory at this batch: record and stop growing
-                record["results"].append({"horizon": T, "batch": n, "error": repr(e)[:300]})
-                print(f"T={T} batch={n}: {e!r}"[:300], flush=True)
-                break
-            for mode, t, sol in (("cold", t_cold, cold), ("warm", t_warm, warm)):
+            ocps, x0 = random_batch(n, T, seed=1000 + n, dtype=dtype)
+            us0 = jax.vmap(gravity_compensation)(ocps.contact, ocps.mass).astype(dtype)
+            t0 = time.perf_counter()
+            compiled = solve_batch.lower(ocps, x0, us0).compile()
+            compile_s = time.perf_counter() - t0
+            kernels = kernels_per_knot(compiled.as_text(), T)
+            runs = {}
+            cold = jax.block_until_ready(compiled(ocps, x0, us0))
+            x0w = x0.at[:, :6].add(0.004 * x0[:, 6:])
+            for mode, args_ in (("cold", (ocps, x0, us0)), ("warm", (ocps, x0w, cold.us))):
+                jax.block_until_ready(compiled(*args_))
+                t0 = time.perf_counter()
+                sol = jax.block_until_ready(compiled(*args_))
+                runs[mode] = (time.perf_counter() - t0, sol)
+            for mode, (t, sol) in runs.items():
                 it = np.asarray(sol.iterations)
-                r = {"horizon": T, "mode": mode, "batch": n, "seconds": t,
-                     "problems_per_s": n / t, "knot_iterations_per_s": T * it.sum() / t,
-                     "mean_iterations": float(it.mean()), "max_iterations_in_batch": int(it.max()),
+                useful = T * it.sum() / t
+                r = {"hessian": hessian, "mode": mode, "batch": n, "seconds": t,
+                     "compile_seconds": compile_s, "problems_per_s": n / t,
+                     "mean_iterations": float(it.mean()), "max_iterations": int(it.max()),
+                     "useful_knot_iterations_per_s": useful,
+                     "run_knot_iterations_per_s": T * n * max(int(it.max()), 1) / t,
+                     "tail_efficiency": float(it.sum() / max(n * it.max(), 1)),
                      "converged_fraction": float(np.mean(sol.converged)),
-                     "knot_iteration_rate_vs_one_at_a_time":
-                         (T * it.sum() / t) / base["knot_iterations_per_s"]}
+                     "fraction_of_float64_peak": useful * flops / peaks["float64"]
+                     if peaks["float64"] else None,
+                     "fraction_of_float32_peak": useful * flops / peaks["float32"],
+                     "kernels_per_knot_step": kernels}
                 record["results"].append(r)
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()},
                       flush=True)
-            write_json(args.out, record)  # keep what is measured if a later size fails
-    warm250 = [r for r in record["results"]
-               if r.get("mode") == "warm" and r["horizon"] == 250]
-    if warm250:
-        best = max(warm250, key=lambda r: r["problems_per_s"])
-        record["paper_scale_projection"] = {
-            "short_solves": PAPER_SAMPLES, "batch": best["batch"],
-            "seconds": PAPER_SAMPLES / best["problems_per_s"],
-            "note": "313000 warm-started T=250 solves at the best measured warm batch rate"}
-        print("paper-scale projection:", record["paper_scale_projection"])
+            if args.crocoddyl and cpu and hessian == args.hessian[0] and n == args.batch[0]:
+                c = crocoddyl_rate(ocps, x0, cold, min(args.crocoddyl, n) if n > 1 else 1)
+                if n < args.crocoddyl:  # more problems than the batch: a batch of its own
+                    ocps_c, x0_c = random_batch(args.crocoddyl, T, seed=7, dtype=dtype)
+                    us_c = jax.vmap(gravity_compensation)(ocps_c.contact, ocps_c.mass)
+                    sol_c = jax.block_until_ready(solve_batch(ocps_c, x0_c, us_c.astype(dtype)))
+                    c = crocoddyl_rate(ocps_c, x0_c, sol_c, args.crocoddyl)
+                record["crocoddyl"] = c
+                print(c, flush=True)
+            write_json(args.out, record)
+    if "crocoddyl" in record:
+        best = max((r for r in record["results"] if r["hessian"] == "gauss_newton"),
+                   key=lambda r: r["useful_knot_iterations_per_s"], default=None)
+        if best:
+            record["best_gauss_newton_vs_crocoddyl"] = {
+                "batch": best["batch"], "mode": best["mode"],
+                "ratio": best["useful_knot_iterations_per_s"]
+                / record["crocoddyl"]["knot_iterations_per_s"]}
+            print(record["best_gauss_newton_vs_crocoddyl"])
     write_json(args.out, record)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
