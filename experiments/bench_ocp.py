@@ -104,7 +104,7 @@ def crocoddyl_rate(ocps, x0, sols, n: int, iterations: int = 50) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from vnqp.ocp import centroidal, gravity_compensation
+    from vnqp.ocp import centroidal, ddp, gravity_compensation
 
     T = sols.us.shape[1]
     total_it, total_t, costs = 0, 0.0, []
@@ -113,7 +113,7 @@ def crocoddyl_rate(ocps, x0, sols, n: int, iterations: int = 50) -> dict:
         p = centroidal._Params(o, jnp.linalg.inv(o.inertia))
         xs, us = np.asarray(sols.xs[i], np.float64), np.asarray(sols.us[i], np.float64)
         q = jax.tree.map(lambda a: np.asarray(a, np.float64),
-                         centroidal.DERIVATIVES.quadratize(sols.xs[i], sols.us[i], p))
+                         ddp.quadratize(centroidal.DERIVATIVES, sols.xs[i], sols.us[i], p))
         models = []
         for t in range(T):
             A, B = q.fx[t], q.fu[t]

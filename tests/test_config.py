@@ -344,7 +344,10 @@ def test_the_knot_interval_scan_finds_literals(tmp_path):
 def test_paper_preset_rebuilds_the_committed_nets(gait, manifest):
     """`vnqp experiment=paper gait=<g>` asks for the committed net's dataset (the config hash
     recorded by the run that made it: bound's weights, off-optimum starts and seed come with
-    its preset) and its training settings (the checkpoint's fingerprint)."""
+    its preset) and its training settings (the checkpoint's fingerprint). The committed
+    datasets' long solves started from gravity compensation, with longer first passes before
+    straggler compaction; today's start from the plan (data.long_start) with shorter ones:
+    the same optima within the solve tolerance (docs/results.md), the settings apart."""
     import dataclasses
 
     from vnqp.data import config_hash
@@ -354,7 +357,10 @@ def test_paper_preset_rebuilds_the_committed_nets(gait, manifest):
     cfg = compose_config(["experiment=paper", f"gait={gait}"])
     root = Path(__file__).parent.parent / "experiments" / "results"
     recorded = json.loads((root / manifest).read_text())
-    assert config_hash(cfg.data, cfg.gait, cfg.ocp) == recorded["config_hash"]
+    assert cfg.data.long_start == "plan"
+    old_start = dataclasses.replace(cfg.data, long_start="gravity", compaction_iterations=15,
+                                    compaction_iterations_long=60)
+    assert config_hash(old_start, cfg.gait, cfg.ocp) == recorded["config_hash"]
     ck = load_checkpoint(committed_checkpoint(gait))
     assert ck.problem == problem_record(cfg.gait, cfg.ocp)
     assert dataclasses.replace(ck.config, ckpt_dir=None, log_dir=None) == cfg.valuenet

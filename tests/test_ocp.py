@@ -414,7 +414,7 @@ def test_gpu_loop_structure_matches_cpu_loops(x64):
 
 
 def test_bound_weights_let_it_pitch_instead_of_surging(x64):
-    """Why conf/gait/bound.yaml has its own weights: on the optimum of an 8-cycle bound
+    """Why vnqp/conf/gait/bound.yaml has its own weights: on the optimum of an 8-cycle bound
     at 0.6 m/s, the default weights hold the pitch still by swinging vx (RMSE > 0.15 m/s
     against the command in the middle cycles, |fx|/fz beyond the 0.6 friction cone) while
     bound's weights let the base pitch and track within 0.05 m/s."""
@@ -454,9 +454,9 @@ def test_closed_form_derivatives_equal_automatic_differentiation(x64):
     p = centroidal._Params(ocp, jnp.linalg.inv(ocp.inertia))
     us = jnp.asarray(np.random.default_rng(1).uniform(0, 8, (60, 12)))
     xs = ddp.rollout(centroidal._dynamics, x0, us, p)
-    auto = ddp.quadratize(centroidal._dynamics, centroidal._cost, centroidal._terminal_cost,
-                          xs, us, p)
-    mine = centroidal.DERIVATIVES.quadratize(xs, us, p)
+    auto = ddp.quadratize(ddp.auto_derivatives(centroidal._dynamics, centroidal._cost,
+                                               centroidal._terminal_cost), xs, us, p)
+    mine = ddp.quadratize(centroidal.DERIVATIVES, xs, us, p)
     for name in auto._fields:
         a, b = np.asarray(getattr(auto, name)), np.asarray(getattr(mine, name))
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(a).max()),

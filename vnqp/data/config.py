@@ -23,7 +23,7 @@ class DataConfig:
 
     # The defaults are the main job's CPU-sized dataset (96 long trajectories, every 5th knot,
     # off the optimum: the learning curve's best within 15 min on 2 cores, docs/results.md);
-    # the paper's sampling is conf/sampling/on_optimum.yaml (experiment=paper: 2048).
+    # the paper's sampling is vnqp/conf/sampling/on_optimum.yaml (experiment=paper: 2048).
     num_long: int = 96  # long trajectories (paper: 2048)
     seed: int = 0
     long_cycles: float = 4.0
@@ -72,10 +72,11 @@ class DataConfig:
     # Straggler compaction: short solves first get this many iterations, long ones
     # compaction_iterations_long; those still unconverged continue in a smaller batch.
     # 0: one pass. A batch runs as long as its slowest problem; warm-started short solves
-    # take 2-3 iterations, so a shorter first pass (4) is faster in large shards (docs/
-    # data.md, "Straggler compaction"); 15 keeps the committed datasets' hashes.
-    compaction_iterations: int = 15
-    compaction_iterations_long: int = 60
+    # take 2-3 iterations and long ones started from the plan 3-12, so short first passes
+    # are faster (docs/data.md, "Straggler compaction"). The committed datasets were made
+    # with 15 and 60 (and data.long_start=gravity).
+    compaction_iterations: int = 4
+    compaction_iterations_long: int = 15
 
     def validate(self) -> "DataConfig":
         for name in ("num_long", "shard_long", "max_iterations_long", "max_iterations_short",

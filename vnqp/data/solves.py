@@ -20,9 +20,11 @@ Every batch axis is split over all local devices (``jax.shard_map`` over a 1-D m
 """
 
 import dataclasses
+import enum
 import functools
 import time
 from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -151,47 +153,103 @@ def auto_batch(bytes_per_problem: float, fallback: int) -> int:
 
 
 def _bytes_per_problem(T: int, itemsize: int) -> float:
-    # Quadratization, gains, value expansion and scan buffers: ~12 [T, 12, 12] arrays.
-    return 12 * T * 144 * itemsize * 1.5
+    # Gains, the final value expansion, the line search's rollouts and scan buffers: about
+    # 6 [T, 12, 12] arrays (the derivatives are evaluated knot by knot, never stored).
+    return 6 * T * 144 * itemsize * 1.5
 
 
 # --- the solves ---------------------------------------------------------------------------
 
 
-class _Statics:
-    """Hashable static settings closed over by the jitted per-problem functions: the data
-    settings and the gait and OCP rebuilt from the problem record (a snapshot: the
-    caller's configs may change afterwards)."""
+@dataclasses.dataclass(frozen=True, eq=False)
+class Setup:
+    """The settings a jitted per-problem function closes over, frozen: the data settings
+    and the gait and OCP rebuilt from the dataset's problem record (so what is solved is
+    what the manifest records, and later changes to the caller's configs reach nothing).
 
-    def __init__(self, data: DataConfig, gait: GaitConfig, ocp: OCPConfig):
-        self.data = dataclasses.replace(data)
-        self.gait, self.ocp = configs_from_record(problem_record(gait, ocp))
-        self.key = (config_hash(data, gait, ocp), data.batch_long, data.batch_short)
+    Its identity, and so the compile key of the functions cached on it, is the dataset's
+    :func:`vnqp.data.config_hash` with the batch sizes (shapes); ``long_knots``,
+    ``short_knots``, ``sample_knots`` are the horizons in knots.
+    """
+
+    data: DataConfig
+    gait: GaitConfig
+    ocp: OCPConfig
+    key: tuple
+    long_knots: int
+    short_knots: int
+    sample_knots: int
+
+    @classmethod
+    def of(cls, data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> "Setup":
+        g, o = configs_from_record(problem_record(gait, ocp))
+        return cls(data=dataclasses.replace(data), gait=g, ocp=o,
+                   key=(config_hash(data, gait, ocp), data.batch_long, data.batch_short),
+                   long_knots=o.knots(data.long_cycles, g),
+                   short_knots=o.knots(data.short_cycles, g),
+                   sample_knots=o.knots(data.sample_cycles, g))
 
     def __hash__(self):
         return hash(self.key)
 
     def __eq__(self, other):
-        return isinstance(other, _Statics) and self.key == other.key
+        return isinstance(other, Setup) and self.key == other.key
 
 
-def _long_problem(st: _Statics, x0, v_cmd):
+class Start(enum.IntEnum):
+    """Where a short solve's controls start."""
+
+    WARM = 0  # the long solution's controls from the start knot (and its gains, if off it)
+    COLD = 1  # gravity compensation (the warm-start probe's baseline)
+    GIVEN = 2  # the controls passed in (a straggler continuing where its first pass stopped)
+
+
+class LongInput(NamedTuple):
+    """One long problem: start state [12], command [2], controls to continue from
+    ([T, 12], or a placeholder where ``given`` is False)."""
+
+    x0: jax.Array
+    v_cmd: jax.Array
+    us_init: jax.Array
+    given: jax.Array
+
+
+class ShortInput(NamedTuple):
+    """One short problem: long trajectory ``j``, start knot ``t``, controls to continue from
+    (``Start.GIVEN``; else a placeholder) and :class:`Start`."""
+
+    j: jax.Array
+    t: jax.Array
+    us_init: jax.Array
+    start: jax.Array
+
+
+class ShortResult(NamedTuple):
+    """One short solve: the sample (dict of its fields), whether it is kept (converged and
+    finite), the solver's status and its controls (to continue from)."""
+
+    sample: dict
+    ok: jax.Array
+    status: jax.Array
+    us: jax.Array
+
+
+def _long_problem(st: Setup, x0, v_cmd):
     """(plan, problem) of the long problem from x0 [12] under v_cmd [2]."""
-    T = st.ocp.knots(st.data.long_cycles, st.gait)
     shoulders = jnp.asarray(robot_constants(st.ocp.robot).nominal_feet, x0.dtype)
-    plan = plan_footholds(st.gait.gait(), 0.0, x0[0:3], x0[6:9], v_cmd, shoulders, T,
-                          st.ocp.dt)
+    plan = plan_footholds(st.gait.gait(), 0.0, x0[0:3], x0[6:9], v_cmd, shoulders,
+                          st.long_knots, st.ocp.dt)
     return plan, problem_from_config(plan, v_cmd, st.ocp, dtype=x0.dtype)
 
 
 @functools.cache
-def _long_fn(st: _Statics, max_iterations: int, from_plan: bool):
-    """Per long problem: ((x0, v_cmd, us_init, given), _) -> solution dict. ``from_plan``:
-    the first rollout follows the planned motion (``data.long_start``), else ``us_init``
-    (gravity compensation, or where a first pass stopped: ``given``) open loop."""
+def _long_fn(st: Setup, max_iterations: int, from_plan: bool):
+    """Per long problem: (:class:`LongInput`, _) -> solution dict. ``from_plan``: the first
+    rollout follows the planned motion (``data.long_start``), else ``us_init`` (gravity
+    compensation, or where a first pass stopped: ``given``) open loop."""
     d = st.data
 
-    def one(args, _):
+    def one(args: LongInput, _):
         x0, v_cmd, us_init, given = args
         plan, problem = _long_problem(st, x0, v_cmd)
         us0 = jnp.where(given, us_init,
@@ -222,7 +280,7 @@ def _perturbed(data: DataConfig) -> bool:
 
 
 @functools.cache
-def _gains_fn(st: _Statics):
+def _gains_fn(st: Setup):
     """Per long trajectory: ((x0, v_cmd, xs, us), _) -> K [T, 12, 12], the feedback gains
     of its solution (one stop test and the final backward pass of a solve started at it)."""
     d = st.data
@@ -255,7 +313,7 @@ def generation_problems(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, j: i
     problem from knot ``t``, built by the functions the batched solves use, without solving
     (inspection and tests: every setting of ``ocp`` reaches them). Under the dataset's
     dtype (``jax.enable_x64(data.x64)`` is the caller's)."""
-    st = _Statics(data, gait, ocp)
+    st = Setup.of(data, gait, ocp)
     dtype = jnp.float64 if data.x64 else jnp.float32
     x0, v_cmd = (jnp.asarray(a[j], dtype) for a in sample_long(data, st.ocp))
     plan, long_problem = _long_problem(st, x0, v_cmd)
@@ -263,31 +321,28 @@ def generation_problems(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, j: i
     long = {"xs": jnp.zeros((1, T + 1, 12), dtype), "us": jnp.zeros((1, T, 12), dtype),
             "foot_pos": plan.foot_pos[None], "contact": plan.contact[None],
             "time_to_switch": plan.time_to_switch[None], "v_cmd": v_cmd[None]}
-    short, _, _ = _short_problem(st.ocp, long, 0, t, st.ocp.knots(data.short_cycles, st.gait))
+    short, _, _ = _short_problem(st.ocp, long, 0, t, st.short_knots)
     return long_problem, short
 
 
 @functools.cache
-def _short_fn(st: _Statics, max_iterations: int):
-    """Per short problem: ((j, t, us_init, mode), long) -> (sample, ok, status, us).
-
-    mode 0: warm start from the long controls; 1: cold (gravity compensation); 2: ``us_init``
-    (a continuation of an earlier pass).
-    """
+def _short_fn(st: Setup, max_iterations: int):
+    """Per short problem: (:class:`ShortInput`, long solutions) -> :class:`ShortResult`."""
     d = st.data
-    Ts = st.ocp.knots(d.short_cycles, st.gait)
+    Ts = st.short_knots
 
-    def one(inp, long):
-        j, t, us_given, mode = inp
+    def one(inp: ShortInput, long) -> ShortResult:
+        j, t, us_given, start = inp
         problem, x0, us_warm = _short_problem(st.ocp, long, j, t, Ts)
         feedback = None
         if "K" in long:  # off the optimum: the warm start tracks the long solution
             xs_ref = jax.lax.dynamic_slice_in_dim(long["xs"][j], t, Ts + 1)
             K = jax.lax.dynamic_slice_in_dim(long["K"][j - long["K_lo"]], t, Ts)
-            feedback = (xs_ref, jnp.where(mode == 0, K, 0.0))
+            feedback = (xs_ref, jnp.where(start == Start.WARM, K, 0.0))
         x0 = x0 + perturbation(d, j, t, x0.dtype)
         cold = gravity_compensation(problem.contact, problem.mass).astype(x0.dtype)
-        us_init = jnp.where(mode == 0, us_warm, jnp.where(mode == 1, cold, us_given))
+        us_init = jnp.where(start == Start.WARM, us_warm,
+                            jnp.where(start == Start.COLD, cold, us_given))
         sol = solve(problem, x0, us_init, max_iterations=max_iterations,
                     tolerance=d.tolerance, hessian=d.hessian, feedback=feedback)
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
@@ -301,8 +356,8 @@ def _short_fn(st: _Statics, max_iterations: int):
             sample.update(Vx1=sol.Vx[1], Vxx1=sol.Vxx[1], x1=sol.xs[1])
         finite = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for k, v in sample.items()
                                     if k not in ("contact", "iterations")]))
-        return {"sample": sample, "ok": sol.converged & finite, "status": sol.status,
-                "us": sol.us}
+        return ShortResult(sample=sample, ok=sol.converged & finite, status=sol.status,
+                           us=sol.us)
 
     return one
 
@@ -338,10 +393,10 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
     """
     dtype = jnp.float64 if data.x64 else jnp.float32
     hi = data.num_long if hi is None else hi
-    st = _Statics(data, gait, ocp)
+    st = Setup.of(data, gait, ocp)
     x0, v_cmd = (a[lo:hi] for a in sample_long(data, st.ocp))
-    T = st.ocp.knots(data.long_cycles, st.gait)
-    batch = data.batch_long or auto_batch(_bytes_per_problem(T, 8 if data.x64 else 4), 64)
+    batch = data.batch_long or auto_batch(
+        _bytes_per_problem(st.long_knots, 8 if data.x64 else 4), 64)
     first = _first_pass(data.max_iterations_long, data.compaction_iterations_long)
     batch = min(batch, bucket(data.num_long, batch))
     fn = _long_fn(st, first, data.long_start == "plan")
@@ -350,13 +405,14 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
     for a in range(0, hi - lo, batch):  # batch shapes as for all N: one compilation
         b = min(a + batch, hi - lo)
         n = b - a
-        inp = (jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
-               jnp.zeros((n, 1, 12), dtype), jnp.zeros(n, bool))
+        inp = LongInput(jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
+                        jnp.zeros((n, 1, 12), dtype), jnp.zeros(n, bool))
         out = device_map(fn, inp, pad_to=batch)
         redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
         if redo.size and first < data.max_iterations_long:
             rest = _long_fn(st, data.max_iterations_long - first, False)
-            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.ones(redo.size, bool))
+            inp2 = LongInput(inp.x0[redo], inp.v_cmd[redo], out["us"][redo],
+                             np.ones(redo.size, bool))
             out = _merge(out, _map_chunked(rest, inp2, (), bucket(redo.size, batch)), redo)
         parts.append(out)
         rate = b / (time.perf_counter() - t0)
@@ -389,11 +445,10 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
     Stragglers are compacted as in :func:`solve_long`. ``log``: a line per batch of the
     first pass (rate, ETA) where the shard takes more than one.
     """
-    st = _Statics(data, gait, ocp)
-    Ts = st.ocp.knots(data.short_cycles, st.gait)
+    st = Setup.of(data, gait, ocp)
+    Ts = st.short_knots
     ok_long = np.asarray(long["converged"][lo:hi])
-    js, ts, K = short_starts(data, st.ocp.knots(data.sample_cycles, st.gait),
-                             np.arange(lo, hi)[ok_long])
+    js, ts, K = short_starts(data, st.sample_knots, np.arange(lo, hi)[ok_long])
     if limit is not None:
         js, ts = js[:limit], ts[:limit]
     batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
@@ -415,16 +470,17 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
     else:
         chunk = min(batch, bucket(js.size, batch))
         n = js.size
-        # First pass: us_init comes from the long solution (mode 0) or gravity (mode 1); the
-        # [n, 1, 12] placeholder broadcasts.
-        inp = (np.asarray(js), np.asarray(ts), np.zeros((n, 1, 12), dtype),
-               np.full(n, 0 if warm else 1))
+        # First pass from the long solution or gravity compensation (the [n, 1, 12]
+        # placeholder for given controls broadcasts).
+        inp = ShortInput(np.asarray(js), np.asarray(ts), np.zeros((n, 1, 12), dtype),
+                         np.full(n, Start.WARM if warm else Start.COLD))
         out = _map_chunked(_short_fn(st, first), inp, dev_long, chunk,
                            _progress_line(log, f"short problems of shard [{lo}, {hi})"))
         # Stragglers of the whole shard continue together, warm-started where they stopped.
-        redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
+        redo = np.flatnonzero(out.status == Status.MAX_ITERATIONS)
         if redo.size and first < data.max_iterations_short:
-            inp2 = (inp[0][redo], inp[1][redo], out["us"][redo], np.full(redo.size, 2))
+            inp2 = ShortInput(inp.j[redo], inp.t[redo], out.us[redo],
+                              np.full(redo.size, Start.GIVEN))
             more = _map_chunked(_short_fn(st, data.max_iterations_short - first), inp2,
                                 dev_long, bucket(redo.size, batch))
             out = _merge(out, more, redo)
@@ -433,8 +489,8 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
     if not results:
         return {}, {"attempted": attempted, "failed": attempted, "samples": 0,
                     "failed_long": int((~ok_long).sum())}
-    s = {k: np.concatenate([r["sample"][k] for r in results]) for k in results[0]["sample"]}
-    ok = np.concatenate([r["ok"] for r in results])
+    s = {k: np.concatenate([r.sample[k] for r in results]) for k in results[0].sample}
+    ok = np.concatenate([r.ok for r in results])
     s["traj_id"], s["knot"] = js.astype(np.int32), ts.astype(np.int32)
     s = {k: v[ok] for k, v in s.items()}
     s["contact"] = s["contact"].astype(bool)

@@ -76,31 +76,27 @@ def _skew(a):
                       jnp.stack([-a[..., 1], a[..., 0], z], -1)], -2)
 
 
-def _quadratize(xs, us, p: _Params) -> _ddp.Quadratization:
-    """The model's and cost's derivatives along (xs [T+1, 12], us [T, 12]) in closed form
-    (what :func:`vnqp.ocp.ddp.quadratize` computes by automatic differentiation):
-    ``∂c'/∂ċ = ∂α'/∂ω = dt I``, ``∂ω'/∂c = dt I⁻¹ [Σ F_i]ₓ``, ``∂ċ'/∂F_i = dt/m I``,
-    ``∂ω'/∂F_i = dt I⁻¹ [r_i − c]ₓ``; the cost is diagonal."""
+def _knot(x, u, t, p: _Params) -> _ddp.Quadratization:
+    """The model's and cost's derivatives at knot t in closed form (what automatic
+    differentiation gives, :func:`vnqp.ocp.ddp.auto_derivatives`): ``∂c'/∂ċ = ∂α'/∂ω =
+    dt I``, ``∂ω'/∂c = dt I⁻¹ [Σ F_i]ₓ``, ``∂ċ'/∂F_i = dt/m I``, ``∂ω'/∂F_i = dt I⁻¹
+    [r_i − c]ₓ``; the cost is diagonal."""
     o = p.ocp
-    T, dtype = us.shape[0], us.dtype
-    dt = o.dt
+    dtype, dt = u.dtype, o.dt
     eye3 = jnp.eye(3, dtype=dtype)
-    forces = us.reshape(T, 4, 3)
-    fx = jnp.broadcast_to(jnp.eye(NX, dtype=dtype), (T, NX, NX))
-    fx = fx.at[:, 0:3, 6:9].set(dt * eye3).at[:, 3:6, 9:12].set(dt * eye3)
-    fx = fx.at[:, 9:12, 0:3].set(dt * p.inertia_inv @ _skew(jnp.sum(forces, axis=1)))
-    arms = p.inertia_inv @ _skew(o.foot_pos - xs[:-1, None, 0:3])  # [T, 4, 3, 3]
-    fu = jnp.zeros((T, NX, NU), dtype)
-    fu = fu.at[:, 6:9, :].set(jnp.broadcast_to(jnp.tile(dt / o.mass * eye3, (1, 4)),
-                                               (T, 3, NU)))
-    fu = fu.at[:, 9:12, :].set(dt * jnp.concatenate(list(jnp.moveaxis(arms, 1, 0)), axis=-1))
-    dx = xs - o.x_ref
-    w = jnp.concatenate([jnp.broadcast_to(o.q, (T, NX)), o.q_final[None]])
+    forces = u.reshape(4, 3)
+    fx = jnp.eye(NX, dtype=dtype).at[0:3, 6:9].set(dt * eye3).at[3:6, 9:12].set(dt * eye3)
+    fx = fx.at[9:12, 0:3].set(dt * p.inertia_inv @ _skew(jnp.sum(forces, axis=0)))
+    arms = p.inertia_inv @ _skew(o.foot_pos[t] - x[None, 0:3])  # [4, 3, 3]
+    fu = jnp.zeros((NX, NU), dtype).at[6:9, :].set(jnp.tile(dt / o.mass * eye3, (1, 4)))
+    fu = fu.at[9:12, :].set(dt * jnp.concatenate(list(arms), axis=-1))
     return _ddp.Quadratization(
-        fx=fx, fu=fu, lx=w * dx, lu=o.r * us,
-        lxx=w[:, :, None] * jnp.eye(NX, dtype=dtype), luu=jnp.broadcast_to(jnp.diag(o.r),
-                                                                          (T, NU, NU)),
-        lux=jnp.zeros((T, NU, NX), dtype))
+        fx=fx, fu=fu, lx=o.q * (x - o.x_ref[t]), lu=o.r * u, lxx=jnp.diag(o.q),
+        luu=jnp.diag(o.r), lux=jnp.zeros((NU, NX), dtype))
+
+
+def _terminal(x, p: _Params):
+    return p.ocp.q_final * (x - p.ocp.x_ref[-1]), jnp.diag(p.ocp.q_final)
 
 
 def _contract(vx_next, x, u, t, p: _Params):
@@ -111,7 +107,7 @@ def _contract(vx_next, x, u, t, p: _Params):
     return jnp.zeros((NX, NX), x.dtype), hux, jnp.zeros((NU, NU), x.dtype)
 
 
-DERIVATIVES = _ddp.Derivatives(quadratize=_quadratize, contract=_contract)
+DERIVATIVES = _ddp.Derivatives(knot=_knot, terminal=_terminal, contract=_contract)
 
 
 def force_bounds(contact, fz_max, f_xy_max):

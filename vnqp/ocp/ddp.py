@@ -67,7 +67,9 @@ class BoxDDPOptions(NamedTuple):
     mu_factor: float = 10.0
     line_search_steps: int = 12  # α = 1, 1/2, ..., 2^-(steps-1)
     accept_ratio: float = 1e-4  # actual ≥ accept_ratio × expected reduction
-    box_qp_iterations: int | None = None  # None: 20 (while loop) / 6 (unrolled)
+    # None: 20 (while loop, stops at convergence) / 2 (unrolled: from the previous
+    # iteration's step, or from 0 at the solution, one iteration finds the free set)
+    box_qp_iterations: int | None = None
     hessian: str = "gauss_newton"  # expansion at the solution: "gauss_newton" | "full"
     # Loop structure: None picks per backend. "parallel" tries every α in one vmapped
     # rollout, "sequential" backtracks in a while loop; unrolled box-QP iterations avoid
@@ -83,7 +85,7 @@ class BoxDDPOptions(NamedTuple):
         return self._replace(
             line_search=self.line_search or ("parallel" if gpu else "sequential"),
             box_qp_unroll=unroll,
-            box_qp_iterations=self.box_qp_iterations or (6 if unroll else 20))
+            box_qp_iterations=self.box_qp_iterations or (2 if unroll else 20))
 
 
 class BoxDDPSolution(NamedTuple):
@@ -228,6 +230,8 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False) -
 
 
 class Quadratization(NamedTuple):
+    """Derivatives along a trajectory (one knot: drop the leading axis)."""
+
     fx: jax.Array  # [T, nx, nx]
     fu: jax.Array  # [T, nx, nu]
     lx: jax.Array  # [T+1, nx] (terminal gradient last)
@@ -238,36 +242,52 @@ class Quadratization(NamedTuple):
 
 
 class Derivatives(NamedTuple):
-    """A problem's own derivatives in place of automatic differentiation (either optional).
+    """A problem's derivatives at one knot, inside the backward pass's time scan (nothing of
+    the trajectory's derivatives is stored). :func:`auto_derivatives` builds them by
+    automatic differentiation; a problem may bring its own (hand-written sparse formulas,
+    for speed), which must equal those.
 
-    quadratize: ``(xs [T+1], us [T], params) -> Quadratization`` along a trajectory.
+    knot: ``(x, u, t, params) -> Quadratization`` of one knot (fx [nx, nx], fu [nx, nu],
+    lx [nx], lu [nu], lxx [nx, nx], luu [nu, nu], lux [nu, nx]).
+    terminal: ``(x, params) -> (lx [nx], lxx [nx, nx])``.
     contract: ``(vx_next [nx], x, u, t, params) -> (hxx [nx, nx], hux [nu, nx],
     huu [nu, nu])``, the Hessians of ``vx_next · dynamics(x, u, t)`` (the full value
-    Hessian's terms). Each must equal what :func:`quadratize` and automatic differentiation
-    give; they exist for speed (hand-written sparse formulas instead of Jacobians).
+    Hessian's terms).
     """
 
-    quadratize: Callable | None = None
-    contract: Callable | None = None
+    knot: Callable
+    terminal: Callable
+    contract: Callable
 
 
-def quadratize(dynamics, cost, terminal_cost, xs, us, params) -> Quadratization:
-    """Dynamics Jacobians and cost derivatives along (xs [T+1], us [T]), vmapped over t."""
+def auto_derivatives(dynamics, cost, terminal_cost) -> Derivatives:
+    """:class:`Derivatives` by ``jax.jacfwd`` / ``jax.grad`` / ``jax.hessian``."""
+
+    def knot(x, u, t, params):
+        fx, fu = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, t, params)
+        lx, lu = jax.grad(cost, argnums=(0, 1))(x, u, t, params)
+        (lxx, lxu), (_, luu) = jax.hessian(cost, argnums=(0, 1))(x, u, t, params)
+        return Quadratization(fx=fx, fu=fu, lx=lx, lu=lu, lxx=lxx, luu=luu, lux=lxu.T)
+
+    def terminal(x, params):
+        return jax.grad(terminal_cost)(x, params), jax.hessian(terminal_cost)(x, params)
+
+    def contract(vx_next, x, u, t, params):
+        (hxx, hxu), (_, huu) = jax.hessian(
+            lambda x_, u_: vx_next @ dynamics(x_, u_, t, params), argnums=(0, 1))(x, u)
+        return hxx, hxu.T, huu
+
+    return Derivatives(knot=knot, terminal=terminal, contract=contract)
+
+
+def quadratize(derivatives: Derivatives, xs, us, params) -> Quadratization:
+    """The derivatives along (xs [T+1], us [T]): ``derivatives.knot`` vmapped over t, the
+    terminal ones last (inspection and tests; the solver evaluates them knot by knot)."""
     T = us.shape[0]
-    ts = jnp.arange(T)
-    fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)), (0, 0, 0, None))(
-        xs[:-1], us, ts, params)
-    lx, lu = jax.vmap(jax.grad(cost, argnums=(0, 1)), (0, 0, 0, None))(xs[:-1], us, ts, params)
-    (lxx, lxu), (_, luu) = jax.vmap(jax.hessian(cost, argnums=(0, 1)), (0, 0, 0, None))(
-        xs[:-1], us, ts, params)
-    lx_T = jax.grad(terminal_cost)(xs[-1], params)
-    lxx_T = jax.hessian(terminal_cost)(xs[-1], params)
-    return Quadratization(
-        fx=fx, fu=fu,
-        lx=jnp.concatenate([lx, lx_T[None]]), lu=lu,
-        lxx=jnp.concatenate([lxx, lxx_T[None]]), luu=luu,
-        lux=jnp.swapaxes(lxu, -1, -2),
-    )
+    q = jax.vmap(derivatives.knot, (0, 0, 0, None))(xs[:-1], us, jnp.arange(T), params)
+    lx_T, lxx_T = derivatives.terminal(xs[-1], params)
+    return q._replace(lx=jnp.concatenate([q.lx, lx_T[None]]),
+                      lxx=jnp.concatenate([q.lxx, lxx_T[None]]))
 
 
 def rollout(dynamics, x0, us, params):
@@ -302,31 +322,26 @@ class BackwardPass(NamedTuple):
     ok: jax.Array  # [] bool
 
 
-def backward_pass(dynamics, quad: Quadratization, xs, us, u_lb, u_ub, k_warm, mu, params,
-                  *, second_order: bool, box_qp_iterations: int,
-                  box_qp_unroll: bool = False, contract=None) -> BackwardPass:
-    """Riccati recursion with the box-QP control step; see the module docstring.
-    ``contract``: :attr:`Derivatives.contract` (None: automatic differentiation)."""
+def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, params,
+                  *, second_order: bool, box_qp_iterations: int, box_qp_unroll: bool = False,
+                  value: bool = True) -> BackwardPass:
+    """Riccati recursion with the box-QP control step; see the module docstring. The
+    derivatives of each knot are evaluated in the scan step. ``value``: also return the
+    value expansion at every knot (``Vx``, ``Vxx``; else they are None: an iteration needs
+    only the gains, and storing ``Vxx`` would be the pass's largest array)."""
     nu = us.shape[-1]
     eye_u = jnp.eye(nu, dtype=us.dtype)
     T = us.shape[0]
 
-    def auto_contract(vx_next, x, u, t, params):
-        """(V^x'·f^xx, V^x'·f^ux, V^x'·f^uu) at (x, u): Hessians of V^x'·f."""
-        hxx, hxu, huu = _hessian_blocks(lambda x_, u_: vx_next @ dynamics(x_, u_, t, params),
-                                        x, u)
-        return hxx, hxu.T, huu
-
-    contract_fn = contract or auto_contract
-
     def step(carry, inp):
         Vx, Vxx, ok = carry
-        fx, fu, lx, lu, lxx, luu, lux, x, u, lb, ub, kw, t = inp
+        x, u, lb, ub, kw, t = inp
+        fx, fu, lx, lu, lxx, luu, lux = derivatives.knot(x, u, t, params)
         fxT_V, fuT_V = fx.T @ Vxx, fu.T @ Vxx
         Qx, Qu = lx + fx.T @ Vx, lu + fu.T @ Vx
         Qxx, Qux, Quu = lxx + fxT_V @ fx, lux + fuT_V @ fx, luu + fuT_V @ fu
         if second_order:
-            hxx, hux, huu = contract_fn(Vx, x, u, t, params)
+            hxx, hux, huu = derivatives.contract(Vx, x, u, t, params)
             Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
         Quu = 0.5 * (Quu + Quu.T)
         qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, box_qp_iterations, box_qp_unroll)
@@ -341,21 +356,18 @@ def backward_pass(dynamics, quad: Quadratization, xs, us, u_lb, u_ub, k_warm, mu
         Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
         ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
         dv = jnp.stack([k @ Qu, 0.5 * k @ (Quu @ k)])
-        return (Vx_new, Vxx_new, ok), (k, K, qp.free, Vx_new, Vxx_new, dv)
+        out = (k, K, qp.free, dv) + ((Vx_new, Vxx_new) if value else ())
+        return (Vx_new, Vxx_new, ok), out
 
-    inputs = (quad.fx, quad.fu, quad.lx[:-1], quad.lu, quad.lxx[:-1], quad.luu, quad.lux,
-              xs[:-1], us, u_lb, u_ub, k_warm, jnp.arange(T))
-    init = (quad.lx[-1], quad.lxx[-1], jnp.array(True))
-    (_, _, ok), (k, K, free, Vx, Vxx, dv) = jax.lax.scan(step, init, inputs, reverse=True)
-    Vx = jnp.concatenate([Vx, quad.lx[-1][None]])
-    Vxx = jnp.concatenate([Vxx, quad.lxx[-1][None]])
+    lx_T, lxx_T = derivatives.terminal(xs[-1], params)
+    inputs = (xs[:-1], us, u_lb, u_ub, k_warm, jnp.arange(T))
+    (_, _, ok), out = jax.lax.scan(step, (lx_T, lxx_T, jnp.array(True)), inputs, reverse=True)
+    k, K, free, dv = out[:4]
+    Vx = Vxx = None
+    if value:
+        Vx = jnp.concatenate([out[4], lx_T[None]])
+        Vxx = jnp.concatenate([out[5], lxx_T[None]])
     return BackwardPass(k=k, K=K, free=free, Vx=Vx, Vxx=Vxx, dV=jnp.sum(dv, axis=0), ok=ok)
-
-
-def _hessian_blocks(fn, x, u):
-    """Blocks (∂²/∂x², ∂²/∂x∂u, ∂²/∂u²) of a scalar fn(x, u)."""
-    (hxx, hxu), (_, huu) = jax.hessian(fn, argnums=(0, 1))(x, u)
-    return hxx, hxu, huu
 
 
 # --- forward pass -------------------------------------------------------------------------
@@ -386,11 +398,10 @@ def _start_from_guess(dynamics, cost, terminal_cost, derivatives: Derivatives, x
     """The first rollout of :func:`boxddp` from a state guess: one LQR step along
     ``(xs_guess, us)`` applied with its feedback from ``x0``; the open-loop rollout
     ``open_loop = (xs, us, cost)`` where that fails or costs more."""
-    quad = derivatives.quadratize(xs_guess, us, params)
-    bp = backward_pass(dynamics, quad, xs_guess, us, u_lb, u_ub, jnp.zeros_like(us),
+    bp = backward_pass(derivatives, xs_guess, us, u_lb, u_ub, jnp.zeros_like(us),
                        jnp.asarray(0.0, us.dtype), params, second_order=False,
                        box_qp_iterations=options.box_qp_iterations,
-                       box_qp_unroll=options.box_qp_unroll)
+                       box_qp_unroll=options.box_qp_unroll, value=False)
     xs_g, us_g = forward_pass(dynamics, xs_guess, us, bp.k, bp.K, u_lb, u_ub, 1.0, params,
                               x0=x0)
     cost_g = trajectory_cost(cost, terminal_cost, xs_g, us_g, params)
@@ -431,16 +442,13 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
         costs less than the open-loop rollout of ``us_init``. Far from the optimum an
         open-loop start of a long horizon drifts off and the iterations take small steps;
         this start needs a few full steps instead. Ignored when ``feedback`` is given.
-      derivatives: the problem's own :class:`Derivatives` (None: automatic differentiation).
+      derivatives: the problem's :class:`Derivatives` (None: :func:`auto_derivatives`).
     Returns:
       A :class:`BoxDDPSolution`. Never raises on numerical trouble: a NaN input or a failed
       solve is reported through ``converged``/``status``.
     """
     options = (options or BoxDDPOptions()).resolved()
-    derivatives = derivatives or Derivatives()
-    if derivatives.quadratize is None:
-        derivatives = derivatives._replace(quadratize=lambda xs, us, p: quadratize(
-            dynamics, cost, terminal_cost, xs, us, p))
+    derivatives = derivatives or auto_derivatives(dynamics, cost, terminal_cost)
     if options.line_search not in ("parallel", "sequential"):
         raise ValueError(f"line_search must be 'parallel' or 'sequential', got "
                          f"{options.line_search!r}")
@@ -468,10 +476,9 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
 
     def iterate(s: _LoopState) -> _LoopState:
-        quad = derivatives.quadratize(s.xs, s.us, params)
-        bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, s.k, s.mu, params,
+        bp = backward_pass(derivatives, s.xs, s.us, u_lb, u_ub, s.k, s.mu, params,
                            second_order=False, box_qp_iterations=options.box_qp_iterations,
-                           box_qp_unroll=options.box_qp_unroll)
+                           box_qp_unroll=options.box_qp_unroll, value=False)
         expected = -(bp.dV[0] + bp.dV[1])  # predicted reduction of a full step
         converged = bp.ok & (jnp.abs(bp.dV[0] + bp.dV[1]) < tol)
 
@@ -523,12 +530,11 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     s = jax.lax.while_loop(lambda s: s.status < 0, iterate, init)
 
     # The value expansion at the solution: one more backward pass, μ = 0.
-    quad = derivatives.quadratize(s.xs, s.us, params)
-    bp = backward_pass(dynamics, quad, s.xs, s.us, u_lb, u_ub, jnp.zeros_like(s.us),
+    bp = backward_pass(derivatives, s.xs, s.us, u_lb, u_ub, jnp.zeros_like(s.us),
                        jnp.asarray(0.0, dtype), params,
                        second_order=options.hessian == "full",
                        box_qp_iterations=options.box_qp_iterations,
-                       box_qp_unroll=options.box_qp_unroll, contract=derivatives.contract)
+                       box_qp_unroll=options.box_qp_unroll)
     finite = (bp.ok & jnp.all(jnp.isfinite(s.xs)) & jnp.all(jnp.isfinite(s.us))
               & jnp.isfinite(s.cost))
     status = jnp.where((s.status == Status.CONVERGED) & ~finite, Status.NONFINITE, s.status)
