@@ -29,8 +29,8 @@ def load(path: str) -> dict:
 
 
 def compare(a: dict, b: dict) -> dict:
-    ka = {(int(j), int(t)): i for i, (j, t) in enumerate(zip(a["traj_id"], a["knot"]))}
-    kb = {(int(j), int(t)): i for i, (j, t) in enumerate(zip(b["traj_id"], b["knot"]))}
+    ka = {(int(j), int(t)): i for i, (j, t) in enumerate(zip(a["traj_id"], a["knot"], strict=True))}
+    kb = {(int(j), int(t)): i for i, (j, t) in enumerate(zip(b["traj_id"], b["knot"], strict=True))}
     both = sorted(set(ka) & set(kb))
     out = {"samples_a": len(ka), "samples_b": len(kb), "common": len(both),
            "mean_iterations_a": float(np.mean(a["iterations"])),
