@@ -68,7 +68,7 @@ class DataConfig:
     shard_long: int = 8  # long trajectories per shard
     batch_long: int = 0  # long problems per solve call; 0: sized to the device memory
     batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
-    cold_start_probe: int = 32  # short problems also solved cold, to measure the warm start
+    cold_start_probe: int = 16  # short problems also solved cold, to measure the warm start
     # Straggler compaction: short solves first get this many iterations, long ones
     # compaction_iterations_long; those still unconverged continue in a smaller batch.
     # 0: one pass. A batch runs as long as its slowest problem; warm-started short solves

@@ -362,6 +362,12 @@ def _short_fn(st: Setup, max_iterations: int):
     return one
 
 
+def _rest_chunk(batch: int) -> int:
+    """The batch of a continuation pass: one fixed size per run (a quarter of the first
+    pass's, at least 16), so every shard's stragglers reuse one compiled solve."""
+    return max(16, batch // 4)
+
+
 def _first_pass(max_iterations: int, compaction: int) -> int:
     return max_iterations if compaction <= 0 else min(compaction, max_iterations)
 
@@ -413,7 +419,7 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
             rest = _long_fn(st, data.max_iterations_long - first, False)
             inp2 = LongInput(inp.x0[redo], inp.v_cmd[redo], out["us"][redo],
                              np.ones(redo.size, bool))
-            out = _merge(out, _map_chunked(rest, inp2, (), bucket(redo.size, batch)), redo)
+            out = _merge(out, _map_chunked(rest, inp2, (), _rest_chunk(batch)), redo)
         parts.append(out)
         rate = b / (time.perf_counter() - t0)
         log(f"[datagen] long problems {b}/{hi - lo} ({rate:.1f}/s), converged "
@@ -482,7 +488,7 @@ def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, 
             inp2 = ShortInput(inp.j[redo], inp.t[redo], out.us[redo],
                               np.full(redo.size, Start.GIVEN))
             more = _map_chunked(_short_fn(st, data.max_iterations_short - first), inp2,
-                                dev_long, bucket(redo.size, batch))
+                                dev_long, _rest_chunk(batch))
             out = _merge(out, more, redo)
         results = [out]
     attempted = (hi - lo) * K if limit is None else js.size
