@@ -35,7 +35,9 @@ def flops_per_knot_iteration(nx: int = 12, nu: int = 12, qp_iterations: int = 1)
     the gradient and 10 candidate objectives; the gains' solve with nx right-hand sides;
     the value update, 3 products), forward pass (one step length) and the closed-form
     derivatives."""
-    mm = lambda a, b, c: 2 * a * b * c  # noqa: E731
+    def mm(a, b, c):  # an [a, b] @ [b, c] product
+        return 2 * a * b * c
+
     q_expansion = mm(nx, nx, nx) * 2 + mm(nu, nx, nx) * 2 + mm(nu, nx, nu) + 4 * nx * (nx + nu)
     qp = qp_iterations * (nu ** 3 // 3 + 2 * 2 * nu * nu + 2 * nu * nu + 10 * 2 * nu * nu)
     gains = 2 * 2 * nu * nu * nx
@@ -225,14 +227,16 @@ def main():
                 print(c, flush=True)
             write_json(args.out, record)
     if "crocoddyl" in record:
-        best = max((r for r in record["results"] if r["hessian"] == "gauss_newton"),
-                   key=lambda r: r["useful_knot_iterations_per_s"], default=None)
-        if best:
-            record["best_gauss_newton_vs_crocoddyl"] = {
-                "batch": best["batch"], "mode": best["mode"],
-                "ratio": best["useful_knot_iterations_per_s"]
-                / record["crocoddyl"]["knot_iterations_per_s"]}
-            print(record["best_gauss_newton_vs_crocoddyl"])
+        croc = record["crocoddyl"]["knot_iterations_per_s"]
+        for hessian in args.hessian:
+            best = max((r for r in record["results"] if r["hessian"] == hessian),
+                       key=lambda r: r["useful_knot_iterations_per_s"], default=None)
+            if best:
+                record[f"best_{hessian}_vs_crocoddyl"] = {
+                    "batch": best["batch"], "mode": best["mode"],
+                    "useful_ratio": best["useful_knot_iterations_per_s"] / croc,
+                    "run_ratio": best["run_knot_iterations_per_s"] / croc}
+                print(hessian, record[f"best_{hessian}_vs_crocoddyl"])
     write_json(args.out, record)
 
 

@@ -7,6 +7,7 @@ from vnqp.dynamics.centroidal import (
     CentroidalParams,
     centroidal_dynamics,
     linearize,
+    skew,
     velocity_input_matrix,
 )
 
@@ -17,5 +18,6 @@ __all__ = [
     "CentroidalParams",
     "centroidal_dynamics",
     "linearize",
+    "skew",
     "velocity_input_matrix",
 ]

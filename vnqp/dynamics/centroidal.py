@@ -42,12 +42,12 @@ class CentroidalParams(NamedTuple):
     dt: jax.Array
 
 
-def _skew(a: jax.Array) -> jax.Array:
-    """[a]_x such that [a]_x b = a × b; a [3] -> [3, 3]."""
-    z = jnp.zeros_like(a[0])
-    return jnp.array(
-        [[z, -a[2], a[1]], [a[2], z, -a[0]], [-a[1], a[0], z]], dtype=a.dtype
-    )
+def skew(a: jax.Array) -> jax.Array:
+    """[a]ₓ such that [a]ₓ b = a × b; a [..., 3] -> [..., 3, 3]."""
+    z = jnp.zeros_like(a[..., 0])
+    return jnp.stack([jnp.stack([z, -a[..., 2], a[..., 1]], -1),
+                      jnp.stack([a[..., 2], z, -a[..., 0]], -1),
+                      jnp.stack([-a[..., 1], a[..., 0], z], -1)], -2)
 
 
 def centroidal_dynamics(x: jax.Array, u: jax.Array, params: CentroidalParams) -> jax.Array:
@@ -80,7 +80,7 @@ def velocity_input_matrix(
     """
     dtype = foot_pos.dtype
     lin = jnp.tile(jnp.eye(3, dtype=dtype) / mass, (1, 4))
-    ang = jnp.concatenate([inertia_inv @ _skew(r - com) for r in foot_pos], axis=1)
+    ang = jnp.concatenate([inertia_inv @ skew(r - com) for r in foot_pos], axis=1)
     b_f = dt * jnp.concatenate([lin, ang], axis=0)
     b_0 = dt * jnp.array([0.0, 0.0, -GRAVITY, 0.0, 0.0, 0.0], dtype=dtype)
     return b_f, b_0

@@ -13,7 +13,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vnqp.dynamics import GRAVITY, NU, NX, CentroidalParams, centroidal_dynamics
+from vnqp.dynamics import (
+    GRAVITY,
+    NU,
+    NX,
+    CentroidalParams,
+    centroidal_dynamics,
+    skew,
+    velocity_input_matrix,
+)
 from vnqp.gait import FootPlan, Gait, plan_footholds
 from vnqp.ocp import ddp as _ddp
 from vnqp.ocp.config import OCPConfig
@@ -68,28 +76,18 @@ def _terminal_cost(x, p: _Params):
     return 0.5 * jnp.sum(p.ocp.q_final * dx * dx)
 
 
-def _skew(a):
-    """[a]ₓ [..., 3, 3] with [a]ₓ b = a × b, a [..., 3]."""
-    z = jnp.zeros_like(a[..., 0])
-    return jnp.stack([jnp.stack([z, -a[..., 2], a[..., 1]], -1),
-                      jnp.stack([a[..., 2], z, -a[..., 0]], -1),
-                      jnp.stack([-a[..., 1], a[..., 0], z], -1)], -2)
-
-
 def _knot(x, u, t, p: _Params) -> _ddp.Quadratization:
     """The model's and cost's derivatives at knot t in closed form (what automatic
     differentiation gives, :func:`vnqp.ocp.ddp.auto_derivatives`): ``∂c'/∂ċ = ∂α'/∂ω =
-    dt I``, ``∂ω'/∂c = dt I⁻¹ [Σ F_i]ₓ``, ``∂ċ'/∂F_i = dt/m I``, ``∂ω'/∂F_i = dt I⁻¹
-    [r_i − c]ₓ``; the cost is diagonal."""
+    dt I``, ``∂ω'/∂c = dt I⁻¹ [Σ F_i]ₓ``; ``∂v'/∂F`` is the model's velocity input
+    matrix (:func:`vnqp.dynamics.velocity_input_matrix`); the cost is diagonal."""
     o = p.ocp
     dtype, dt = u.dtype, o.dt
     eye3 = jnp.eye(3, dtype=dtype)
-    forces = u.reshape(4, 3)
     fx = jnp.eye(NX, dtype=dtype).at[0:3, 6:9].set(dt * eye3).at[3:6, 9:12].set(dt * eye3)
-    fx = fx.at[9:12, 0:3].set(dt * p.inertia_inv @ _skew(jnp.sum(forces, axis=0)))
-    arms = p.inertia_inv @ _skew(o.foot_pos[t] - x[None, 0:3])  # [4, 3, 3]
-    fu = jnp.zeros((NX, NU), dtype).at[6:9, :].set(jnp.tile(dt / o.mass * eye3, (1, 4)))
-    fu = fu.at[9:12, :].set(dt * jnp.concatenate(list(arms), axis=-1))
+    fx = fx.at[9:12, 0:3].set(dt * p.inertia_inv @ skew(jnp.sum(u.reshape(4, 3), axis=0)))
+    b_f, _ = velocity_input_matrix(x[0:3], o.foot_pos[t], o.mass, p.inertia_inv, dt)
+    fu = jnp.zeros((NX, NU), dtype).at[6:12, :].set(b_f)
     return _ddp.Quadratization(
         fx=fx, fu=fu, lx=o.q * (x - o.x_ref[t]), lu=o.r * u, lxx=jnp.diag(o.q),
         luu=jnp.diag(o.r), lux=jnp.zeros((NU, NX), dtype))
@@ -103,7 +101,7 @@ def _contract(vx_next, x, u, t, p: _Params):
     """Hessians of ``vx_next · f(x, u)``: only ω' is not affine, ``μ · Σ (r_i − c) × F_i``
     with ``μ = dt I⁻ᵀ vx_next[ω]``, whose only second derivative is ``∂²/∂c ∂F_i = [μ]ₓ``."""
     mu = p.ocp.dt * p.inertia_inv.T @ vx_next[9:12]
-    hux = jnp.zeros((NU, NX), x.dtype).at[:, 0:3].set(jnp.tile(_skew(mu).T, (4, 1)))
+    hux = jnp.zeros((NU, NX), x.dtype).at[:, 0:3].set(jnp.tile(skew(mu).T, (4, 1)))
     return jnp.zeros((NX, NX), x.dtype), hux, jnp.zeros((NU, NU), x.dtype)
 
 

@@ -409,7 +409,6 @@ def _start_from_guess(dynamics, cost, terminal_cost, derivatives: Derivatives, x
     return jax.tree.map(lambda a, b: jnp.where(better, a, b), (xs_g, us_g, cost_g), open_loop)
 
 
-
 class _LoopState(NamedTuple):
     xs: jax.Array
     us: jax.Array
