@@ -287,6 +287,22 @@ def test_resumes_a_directory_written_before_the_parts(tiny, tmp_path):
     assert load_dataset(out).manifest["solve_seconds"] > 0
 
 
+def test_local_worker_processes_give_the_same_dataset(tiny, tmp_path):
+    """data.workers=2: a second process generates part 1 of 2 beside this one; the merged
+    dataset is the one-process dataset, sample for sample, and the cold-start probe (solved
+    in shard 0's batches) is there."""
+    out = str(tmp_path / "two")
+    logs = []
+    two = generate(dataclasses.replace(TINY, workers=2), GAIT, OCP, out_dir=out,
+                   log=logs.append)
+    assert any("2 processes" in m for m in logs), logs
+    assert sorted(store.part_files(out)) == [store.part_file(i, 2) for i in range(2)]
+    assert two.manifest["counts"] == tiny.manifest["counts"]
+    assert two.manifest["warm_start"] == tiny.manifest["warm_start"]
+    for name, a in tiny.arrays().items():
+        np.testing.assert_array_equal(getattr(two, name), a, err_msg=name)
+
+
 @pytest.mark.slow  # ~21 s (a subprocess with 2 host devices)
 def test_two_devices_give_the_same_dataset(tiny, tmp_path):
     script = textwrap.dedent(f"""

@@ -68,7 +68,13 @@ class DataConfig:
     shard_long: int = 8  # long trajectories per shard
     batch_long: int = 0  # long problems per solve call; 0: sized to the device memory
     batch_short: int = 0  # short problems per solve call; 0: sized to the device memory
-    cold_start_probe: int = 16  # short problems also solved cold, to measure the warm start
+    # Short problems of the last shard also solved cold, to measure what the warm start
+    # saves (manifest.json: warm_start); a measurement, off by default (experiment=paper
+    # and experiments/bench_datagen.py turn it on): cold solves take ~40 iterations.
+    cold_start_probe: int = 0
+    # Processes generating on this machine, each a part of the shards (vnqp.data.generate);
+    # 0: auto (on a CPU its cores, at most one per two shards; on a GPU one).
+    workers: int = 0
     # Straggler compaction: short solves first get this many iterations, long ones
     # compaction_iterations_long; those still unconverged continue in a smaller batch.
     # 0: one pass. A batch runs as long as its slowest problem; warm-started short solves
@@ -83,7 +89,8 @@ class DataConfig:
                      "knot_stride"):
             if getattr(self, name) < 1:
                 raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("batch_long", "batch_short", "cold_start_probe", "compaction_iterations",
+        for name in ("batch_long", "batch_short", "cold_start_probe", "workers",
+                     "compaction_iterations",
                      "compaction_iterations_long"):
             if getattr(self, name) < 0:
                 raise ValueError(f"data.{name} must be >= 0, got {getattr(self, name)}")
@@ -140,7 +147,7 @@ def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
     Compaction is included: a continued solve restarts its regularisation, so its result
     differs from a one-pass solve within the solve tolerance."""
     d = dataclasses.asdict(data)
-    for k in ("batch_long", "batch_short", "cold_start_probe"):
+    for k in ("batch_long", "batch_short", "cold_start_probe", "workers"):
         d.pop(k)
     for k, v in LATER_FIELDS.items():
         if d[k] == v:

@@ -19,10 +19,16 @@ process) nothing is written and the dataset stays in memory.
 
 Each shard depends only on the config, not on the order shards run in or on the process
 count; the format on disk is :mod:`vnqp.data.store`.
+
+On one machine the same split serves its cores: one XLA:CPU process runs these small,
+sequential solves on about one core, so with ``data.workers`` > 1 (auto: the CPU's cores)
+:func:`generate` starts ``workers - 1`` processes beside itself, each generating one part
+as a separate host would, and loads the merged dataset when all are done.
 """
 
 import dataclasses
 import importlib.metadata
+import multiprocessing
 import os
 import time
 
@@ -32,7 +38,7 @@ import numpy as np
 from vnqp import distributed
 from vnqp.data import store
 from vnqp.data.config import DataConfig, check_speed, config_hash
-from vnqp.data.solves import solve_long, solve_shard, warm_start_probe
+from vnqp.data.solves import solve_long, solve_shard
 from vnqp.data.store import CorruptDatasetError, Dataset
 from vnqp.gait.config import GaitConfig
 from vnqp.ocp.config import OCPConfig, problem_record
@@ -85,8 +91,68 @@ def generate(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir: str | 
     if count > 1 and out_dir is None:
         raise ValueError("generation over several processes needs out_dir (one directory "
                          "all of them write into)")
+    workers = local_workers(data) if count == 1 and out_dir is not None else 1
+    if workers > 1:
+        return _generate_local(data, gait, ocp, out_dir, log, workers)
     with jax.enable_x64(data.x64):
         return _generate_part(data, gait, ocp, out_dir, log, index, count)
+
+
+def local_workers(data: DataConfig) -> int:
+    """Processes that generate ``data`` on this machine: ``data.workers``, or where that is
+    0 (auto) on a CPU backend its cores, at most one per two shards and at most 8; else 1."""
+    if data.workers:
+        return data.workers
+    if jax.default_backend() != "cpu":
+        return 1
+    shards = -(-data.num_long // data.shard_long)
+    return max(1, min(os.cpu_count() or 1, shards // 2, 8))
+
+
+def _worker(data, gait, ocp, out_dir, index, count, cache):
+    """A local worker process (:func:`_generate_local`): part ``index`` of ``count``."""
+    if cache:
+        jax.config.update("jax_compilation_cache_dir", cache[0])
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", cache[1])
+    with jax.enable_x64(data.x64):
+        _generate_part(data, gait, ocp, out_dir, lambda m: print(m, flush=True), index, count)
+
+
+def _generate_local(data, gait, ocp, out_dir, log, workers: int) -> Dataset:
+    """Parts 1..workers-1 in processes of their own, part 0 here; then the merged dataset."""
+    cache = jax.config.jax_compilation_cache_dir
+    cache = (cache, jax.config.jax_persistent_cache_min_compile_time_secs) if cache else None
+    ctx = multiprocessing.get_context("spawn")  # a fresh JAX runtime in each
+    procs = [ctx.Process(target=_worker, args=(data, gait, ocp, out_dir, i, workers, cache),
+                         daemon=True, name=f"vnqp-datagen-part{i}")
+             for i in range(1, workers)]
+    t0 = time.perf_counter()
+    log(f"[datagen] {workers} processes on this machine, one part each")
+    for p in procs:
+        p.start()
+    try:
+        with jax.enable_x64(data.x64):
+            _generate_part(data, gait, ocp, out_dir, log, 0, workers)
+        for p in procs:
+            p.join()
+    finally:
+        for p in procs:  # on an error or an interrupt here (finished shards stay on disk)
+            if p.is_alive():
+                p.terminate()
+    failed = {p.name: p.exitcode for p in procs if p.exitcode != 0}
+    if failed:
+        raise RuntimeError(f"dataset generation in {out_dir}: worker processes failed "
+                           f"(exit codes {failed}); rerun to resume (finished shards are "
+                           "kept)")
+    merged = store.merge_parts(out_dir, workers)
+    if merged is None:
+        raise RuntimeError(f"dataset generation in {out_dir}: a part is incomplete after "
+                           "every worker finished")
+    c = merged["counts"]
+    log(f"[datagen] done: {c['samples']} samples from {c['long']} long trajectories, "
+        f"{c['failed']} failed ({c['failed_long']} long), {time.perf_counter() - t0:.1f} s "
+        f"in {workers} processes")
+    return store.load_dataset(out_dir)
 
 
 def _reuse_long(out_dir: str, entries: list, lo: int, hi: int, log) -> dict | None:
@@ -172,16 +238,14 @@ def _generate_part(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir, 
         if disk:
             name = store.long_file(lo, hi)
             part["long"].update(file=name,
-                                sha256=store.write_npz(os.path.join(out_dir, name), rows))
+                                sha256=store.write_npz(os.path.join(out_dir, name),
+                                                       {k: v for k, v in rows.items()
+                                                        if k != "K"}))  # gains: memory only
         long = _expand(rows, lo, N)
-        part["warm_start"] = (warm_start_probe(data, gait, ocp, long) if index == 0
-                              else {"n": 0})
         save_part()
-        if index == 0:
-            log(f"[datagen] warm start: {part['warm_start']}")
     # Every owned shard was on disk already (e.g. from a run with another process count).
     part.setdefault("long", {"file": None, "range": [lo, hi], "mean_iterations": float("nan")})
-    part.setdefault("warm_start", old_warm if index == 0 else {"n": 0})
+    part.setdefault("warm_start", old_warm if b == n_shards else {"n": 0})
     # Stage 2: the shards of short problems.
     t_shards, new_samples, new_shards = time.perf_counter(), 0, 0
     for i in range(a, b):
@@ -190,7 +254,14 @@ def _generate_part(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir, 
             continue
         s_lo, s_hi = i * S, min((i + 1) * S, N)
         t_shard = time.perf_counter()
-        samples, counts = solve_shard(data, gait, ocp, long, s_lo, s_hi, log=log)
+        # The last shard also measures the warm start against cold starts (the warm-start
+        # probe; in the last part, which has no fewer shards than the others).
+        probe = data.cold_start_probe if i == n_shards - 1 else 0
+        samples, counts = solve_shard(data, gait, ocp, long, s_lo, s_hi, log=log,
+                                      cold_probe=probe)
+        if probe:
+            part["warm_start"] = counts.pop("warm_start")
+            log(f"[datagen] warm start: {part['warm_start']}")
         entry = {"index": i, "file": store.shard_file(i), "long": [s_lo, s_hi], **counts,
                  "seconds": time.perf_counter() - t_shard}
         if disk:

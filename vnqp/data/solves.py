@@ -69,21 +69,23 @@ def sample_long(data: DataConfig, ocp: OCPConfig):
 # --- device-parallel batched map ----------------------------------------------------------
 
 
-def device_map(fn: Callable, batched, replicated=(), pad_to: int = 0):
+def device_map(fn: Callable, batched, replicated=(), pad_to: int = 0, idle=None):
     """``jax.vmap(fn)`` over the leading axis of the pytree ``batched``, split across all
     local devices; ``fn(batched_item, replicated)``. Returns NumPy arrays (on the host).
 
     ``replicated`` are passed to every call unbatched. The batch is padded (repeating the
-    last element) to at least ``pad_to`` and to a multiple of the device count, and the
-    padding cut off afterwards: fixed shapes mean one compilation for many calls.
+    last element, passed through ``idle`` if given) to at least ``pad_to`` and to a
+    multiple of the device count, and the padding cut off afterwards: fixed shapes mean
+    one compilation for many calls.
     """
     n = jax.tree.leaves(batched)[0].shape[0]
     ndev = jax.local_device_count()
     size = max(n, pad_to)
     pad = size - n + (-size) % ndev
     if pad:
-        batched = jax.tree.map(
-            lambda a: jnp.concatenate([a, jnp.repeat(a[-1:], pad, axis=0)]), batched)
+        extra = jax.tree.map(lambda a: jnp.repeat(a[-1:], pad, axis=0), batched)
+        extra = extra if idle is None else idle(extra)
+        batched = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), batched, extra)
     call, mesh = _device_map_jit(fn, ndev)
     if mesh is not None:
         batched = jax.device_put(batched, NamedSharding(mesh, P("batch")))
@@ -111,14 +113,14 @@ def bucket(n: int, cap: int) -> int:
     return int(min(cap, max(16, 1 << max(0, int(n - 1).bit_length()))))
 
 
-def _map_chunked(fn, inputs, replicated, chunk: int, progress=None) -> dict:
-    """device_map over ``inputs`` in chunks of ``chunk`` (all padded to that size);
-    ``progress(done, n)`` after each chunk."""
+def _map_chunked(fn, inputs, replicated, chunk: int, progress=None, idle=None) -> dict:
+    """device_map over ``inputs`` in chunks of ``chunk`` (all padded to that size, the
+    padding through ``idle``); ``progress(done, n)`` after each chunk."""
     n = jax.tree.leaves(inputs)[0].shape[0]
     outs = []
     for a in range(0, n, chunk):
         outs.append(device_map(fn, jax.tree.map(lambda x, a=a: x[a:a + chunk], inputs),
-                               replicated, pad_to=chunk))
+                               replicated, pad_to=chunk, idle=idle))
         if progress is not None:
             progress(min(a + chunk, n), n)
     return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
@@ -206,22 +208,31 @@ class Start(enum.IntEnum):
 
 class LongInput(NamedTuple):
     """One long problem: start state [12], command [2], controls to continue from
-    ([T, 12], or a placeholder where ``given`` is False)."""
+    ([T, 12], used where ``given``) and its iteration budget in this pass. Both passes of
+    compaction have the same shapes and differ only in these arrays: one compile."""
 
     x0: jax.Array
     v_cmd: jax.Array
     us_init: jax.Array
     given: jax.Array
+    budget: jax.Array
 
 
 class ShortInput(NamedTuple):
     """One short problem: long trajectory ``j``, start knot ``t``, controls to continue from
-    (``Start.GIVEN``; else a placeholder) and :class:`Start`."""
+    ([Ts, 12], used for ``Start.GIVEN``), :class:`Start` and its iteration budget in this
+    pass (as :class:`LongInput`: one compile for both passes)."""
 
     j: jax.Array
     t: jax.Array
     us_init: jax.Array
     start: jax.Array
+    budget: jax.Array
+
+
+def _idle(inp):
+    """Padding problems of a batch: one iteration each."""
+    return inp._replace(budget=jnp.ones_like(inp.budget))
 
 
 class ShortResult(NamedTuple):
@@ -243,23 +254,28 @@ def _long_problem(st: Setup, x0, v_cmd):
 
 
 @functools.cache
-def _long_fn(st: Setup, max_iterations: int, from_plan: bool):
-    """Per long problem: (:class:`LongInput`, _) -> solution dict. ``from_plan``: the first
-    rollout follows the planned motion (``data.long_start``), else ``us_init`` (gravity
-    compensation, or where a first pass stopped: ``given``) open loop."""
+def _long_fn(st: Setup):
+    """Per long problem: (:class:`LongInput`, _) -> solution dict (with the feedback gains
+    ``K`` where the short problems start off the optimum and track it). The first rollout
+    plays ``us_init`` (gravity compensation, or where a first pass stopped: ``given``)
+    open loop; with ``data.long_start=plan`` the LQR step along the planned motion is
+    offered too and taken where it costs less (a continuation near its optimum keeps its
+    own rollout)."""
     d = st.data
+    from_plan, gains = d.long_start == "plan", _perturbed(d)
 
     def one(args: LongInput, _):
-        x0, v_cmd, us_init, given = args
+        x0, v_cmd, us_init, given, budget = args
         plan, problem = _long_problem(st, x0, v_cmd)
         us0 = jnp.where(given, us_init,
                         gravity_compensation(problem.contact, problem.mass).astype(x0.dtype))
         guess = state_guess(plan, x0, st.ocp.com_height) if from_plan else None
-        sol = solve(problem, x0, us0, max_iterations=max_iterations, tolerance=d.tolerance,
+        sol = solve(problem, x0, us0, max_iterations=budget, tolerance=d.tolerance,
                     xs_guess=guess)
-        return {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
-                "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
-                "contact": plan.contact, "time_to_switch": plan.time_to_switch}
+        out = {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
+               "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
+               "contact": plan.contact, "time_to_switch": plan.time_to_switch}
+        return {**out, "K": sol.K} if gains else out
 
     return one
 
@@ -282,7 +298,8 @@ def _perturbed(data: DataConfig) -> bool:
 @functools.cache
 def _gains_fn(st: Setup):
     """Per long trajectory: ((x0, v_cmd, xs, us), _) -> K [T, 12, 12], the feedback gains
-    of its solution (one stop test and the final backward pass of a solve started at it)."""
+    of its solution (one stop test and the final backward pass of a solve started at it:
+    for long solutions read back from disk, which keeps no gains)."""
     d = st.data
 
     def one(args, _):
@@ -326,13 +343,13 @@ def generation_problems(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, j: i
 
 
 @functools.cache
-def _short_fn(st: Setup, max_iterations: int):
+def _short_fn(st: Setup):
     """Per short problem: (:class:`ShortInput`, long solutions) -> :class:`ShortResult`."""
     d = st.data
     Ts = st.short_knots
 
     def one(inp: ShortInput, long) -> ShortResult:
-        j, t, us_given, start = inp
+        j, t, us_given, start, budget = inp
         problem, x0, us_warm = _short_problem(st.ocp, long, j, t, Ts)
         feedback = None
         if "K" in long:  # off the optimum: the warm start tracks the long solution
@@ -343,7 +360,7 @@ def _short_fn(st: Setup, max_iterations: int):
         cold = gravity_compensation(problem.contact, problem.mass).astype(x0.dtype)
         us_init = jnp.where(start == Start.WARM, us_warm,
                             jnp.where(start == Start.COLD, cold, us_given))
-        sol = solve(problem, x0, us_init, max_iterations=max_iterations,
+        sol = solve(problem, x0, us_init, max_iterations=budget,
                     tolerance=d.tolerance, hessian=d.hessian, feedback=feedback)
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         v_cmd = long["v_cmd"][j]
@@ -362,10 +379,19 @@ def _short_fn(st: Setup, max_iterations: int):
     return one
 
 
-def _rest_chunk(batch: int) -> int:
-    """The batch of a continuation pass: one fixed size per run (a quarter of the first
-    pass's, at least 16), so every shard's stragglers reuse one compiled solve."""
-    return max(16, batch // 4)
+def _rest_chunk(batch: int, chunk: int) -> int:
+    """The batch of a continuation pass, whose first pass ran in chunks of ``chunk`` of at
+    most ``batch``. On a CPU, where a problem in a batch costs what it costs alone, the
+    first pass's: both passes share one compile. Elsewhere one fixed size per run (a
+    quarter of ``batch``, at least 16): a large batch would run its few stragglers at
+    the cost of all its members, and every shard's stragglers share one compile."""
+    return chunk if jax.default_backend() == "cpu" else max(16, batch // 4)
+
+
+def _cpu_batch() -> int:
+    """Problems per solve call on a CPU (no device memory to size it by): small, so that
+    a continuation pass of the same shape (:func:`_rest_chunk`) wastes little on padding."""
+    return 16
 
 
 def _first_pass(max_iterations: int, compaction: int) -> int:
@@ -402,24 +428,26 @@ def solve_long(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, log=print, lo
     st = Setup.of(data, gait, ocp)
     x0, v_cmd = (a[lo:hi] for a in sample_long(data, st.ocp))
     batch = data.batch_long or auto_batch(
-        _bytes_per_problem(st.long_knots, 8 if data.x64 else 4), 64)
+        _bytes_per_problem(st.long_knots, 8 if data.x64 else 4), _cpu_batch())
     first = _first_pass(data.max_iterations_long, data.compaction_iterations_long)
     batch = min(batch, bucket(data.num_long, batch))
-    fn = _long_fn(st, first, data.long_start == "plan")
+    fn = _long_fn(st)
     parts = []
     t0 = time.perf_counter()
     for a in range(0, hi - lo, batch):  # batch shapes as for all N: one compilation
         b = min(a + batch, hi - lo)
         n = b - a
         inp = LongInput(jnp.asarray(x0[a:b], dtype), jnp.asarray(v_cmd[a:b], dtype),
-                        jnp.zeros((n, 1, 12), dtype), jnp.zeros(n, bool))
-        out = device_map(fn, inp, pad_to=batch)
+                        jnp.zeros((n, st.long_knots, 12), dtype), jnp.zeros(n, bool),
+                        jnp.full(n, first, jnp.int32))
+        out = device_map(fn, inp, pad_to=batch, idle=_idle)
         redo = np.flatnonzero(out["status"] == Status.MAX_ITERATIONS)
         if redo.size and first < data.max_iterations_long:
-            rest = _long_fn(st, data.max_iterations_long - first, False)
             inp2 = LongInput(inp.x0[redo], inp.v_cmd[redo], out["us"][redo],
-                             np.ones(redo.size, bool))
-            out = _merge(out, _map_chunked(rest, inp2, (), _rest_chunk(batch)), redo)
+                             np.ones(redo.size, bool),
+                             np.full(redo.size, data.max_iterations_long - first, np.int32))
+            out = _merge(out, _map_chunked(fn, inp2, (), _rest_chunk(batch, batch),
+                                           idle=_idle), redo)
         parts.append(out)
         rate = b / (time.perf_counter() - t0)
         log(f"[datagen] long problems {b}/{hi - lo} ({rate:.1f}/s), converged "
@@ -443,89 +471,77 @@ def short_starts(data: DataConfig, knots: int, traj: np.ndarray):
 
 
 def solve_shard(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict, lo: int,
-                hi: int, warm: bool = True, limit: int | None = None, log=None):
+                hi: int, log=None, cold_probe: int = 0):
     """Short solves from long trajectories [lo, hi): (samples dict, counts dict).
 
     Long trajectories that did not converge start no short problems; their knots count as
-    failures. ``limit``: solve only the first ``limit`` short problems (for probes).
-    Stragglers are compacted as in :func:`solve_long`. ``log``: a line per batch of the
-    first pass (rate, ETA) where the shard takes more than one.
+    failures. Stragglers are compacted as in :func:`solve_long`. ``log``: a line per batch
+    of the first pass (rate, ETA) where the shard takes more than one.
+
+    ``cold_probe``: the first ``cold_probe`` problems are also solved from a cold start
+    (gravity compensation), in the same batches (no compile of their own), to measure what
+    the warm start saves; the counts then hold ``warm_start``: ``n`` (problems converged both
+    ways) and the mean iterations of either start over them. The cold solves store nothing.
     """
     st = Setup.of(data, gait, ocp)
     Ts = st.short_knots
     ok_long = np.asarray(long["converged"][lo:hi])
     js, ts, K = short_starts(data, st.sample_knots, np.arange(lo, hi)[ok_long])
-    if limit is not None:
-        js, ts = js[:limit], ts[:limit]
-    batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4), 256)
+    n, m = js.size, min(cold_probe, js.size)
+    attempted = (hi - lo) * K
+    counts = {"attempted": attempted, "failed": attempted, "samples": 0,
+              "failed_long": int((~ok_long).sum())}
+    if cold_probe:
+        counts["warm_start"] = {"n": 0}
+    if n == 0:
+        return {}, counts
+    js_all, ts_all = np.concatenate([js, js[:m]]), np.concatenate([ts, ts[:m]])
+    starts = np.concatenate([np.full(n, Start.WARM), np.full(m, Start.COLD)])
+    batch = data.batch_short or auto_batch(_bytes_per_problem(Ts, 8 if data.x64 else 4),
+                                           _cpu_batch())
     dev_long = {k: jnp.asarray(long[k]) for k in ("xs", "us", "foot_pos", "contact",
                                                    "time_to_switch", "v_cmd")}
-    if _perturbed(data) and js.size:
+    if _perturbed(data):
         # The gains of this shard's long solutions (in memory only, [n, T, 12, 12]): a
         # perturbed start rolls out along the long solution instead of drifting off it
         # open loop (a few iterations instead of about as many as a cold start).
         sl = slice(int(js.min()), int(js.max()) + 1)  # the long trajectories used
-        dev_long["K"] = jnp.asarray(_map_chunked(_gains_fn(st), (
+        K = long["K"][sl] if "K" in long else _map_chunked(_gains_fn(st), (
             long["x0"][sl], long["v_cmd"][sl], long["xs"][sl], long["us"][sl]), (),
-            min(sl.stop - sl.start, 64)))
-        dev_long["K_lo"] = jnp.asarray(sl.start)
+            min(sl.stop - sl.start, 64))
+        dev_long["K"], dev_long["K_lo"] = jnp.asarray(K), jnp.asarray(sl.start)
     first = _first_pass(data.max_iterations_short, data.compaction_iterations)
     dtype = dev_long["xs"].dtype
-    if js.size == 0:
-        results = []
-    else:
-        chunk = min(batch, bucket(js.size, batch))
-        n = js.size
-        # First pass from the long solution or gravity compensation (the [n, 1, 12]
-        # placeholder for given controls broadcasts).
-        inp = ShortInput(np.asarray(js), np.asarray(ts), np.zeros((n, 1, 12), dtype),
-                         np.full(n, Start.WARM if warm else Start.COLD))
-        out = _map_chunked(_short_fn(st, first), inp, dev_long, chunk,
-                           _progress_line(log, f"short problems of shard [{lo}, {hi})"))
-        # Stragglers of the whole shard continue together, warm-started where they stopped.
-        redo = np.flatnonzero(out.status == Status.MAX_ITERATIONS)
-        if redo.size and first < data.max_iterations_short:
-            inp2 = ShortInput(inp.j[redo], inp.t[redo], out.us[redo],
-                              np.full(redo.size, Start.GIVEN))
-            more = _map_chunked(_short_fn(st, data.max_iterations_short - first), inp2,
-                                dev_long, _rest_chunk(batch))
-            out = _merge(out, more, redo)
-        results = [out]
-    attempted = (hi - lo) * K if limit is None else js.size
-    if not results:
-        return {}, {"attempted": attempted, "failed": attempted, "samples": 0,
-                    "failed_long": int((~ok_long).sum())}
-    s = {k: np.concatenate([r.sample[k] for r in results]) for k in results[0].sample}
-    ok = np.concatenate([r.ok for r in results])
+    chunk = min(batch, bucket(js_all.size, batch))
+    # First pass from the long solution (or gravity compensation: the probe's cold starts).
+    fn = _short_fn(st)
+    inp = ShortInput(js_all, ts_all, np.zeros((js_all.size, Ts, 12), dtype), starts,
+                     np.full(js_all.size, first, np.int32))
+    out = _map_chunked(fn, inp, dev_long, chunk,
+                       _progress_line(log, f"short problems of shard [{lo}, {hi})"), _idle)
+    # Stragglers of the whole shard continue together, warm-started where they stopped.
+    redo = np.flatnonzero(out.status == Status.MAX_ITERATIONS)
+    if redo.size and first < data.max_iterations_short:
+        inp2 = ShortInput(inp.j[redo], inp.t[redo], out.us[redo],
+                          np.full(redo.size, Start.GIVEN),
+                          np.full(redo.size, data.max_iterations_short - first, np.int32))
+        more = _map_chunked(fn, inp2, dev_long, _rest_chunk(batch, chunk), idle=_idle)
+        out = _merge(out, more, redo)
+    iterations, ok = out.sample["iterations"], out.ok
+    if cold_probe:
+        both = ok[:m] & ok[n:]
+        counts["warm_start"] = {"n": int(both.sum())}
+        if both.any():
+            counts["warm_start"].update(
+                warm_mean_iterations=float(iterations[:m][both].mean()),
+                cold_mean_iterations=float(iterations[n:][both].mean()))
+    s = {k: v[:n] for k, v in out.sample.items()}
+    ok = ok[:n]
     s["traj_id"], s["knot"] = js.astype(np.int32), ts.astype(np.int32)
     s = {k: v[ok] for k, v in s.items()}
     s["contact"] = s["contact"].astype(bool)
     s["iterations"] = s["iterations"].astype(np.int32)
     n_ok = int(ok.sum())
-    return s, {"attempted": attempted, "failed": attempted - n_ok, "samples": n_ok,
-               "failed_long": int((~ok_long).sum()),
-               "mean_iterations": float(s["iterations"].mean()) if n_ok else float("nan")}
-
-
-def warm_start_probe(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, long: dict) -> dict:
-    """Iterations of the first ``cold_start_probe`` short problems, warm vs cold start.
-
-    Compared over the problems that converged both ways.
-    """
-    n = data.cold_start_probe
-    if n == 0:
-        return {"n": 0}
-    probe = dataclasses.replace(data, batch_short=n)
-    warm, _ = solve_shard(probe, gait, ocp, long, 0, data.num_long, warm=True, limit=n)
-    cold, _ = solve_shard(probe, gait, ocp, long, 0, data.num_long, warm=False, limit=n)
-    if not warm or not cold:
-        return {"n": 0}
-    def by_problem(s):
-        return {(int(a), int(b)): int(i)
-                for a, b, i in zip(s["traj_id"], s["knot"], s["iterations"], strict=True)}
-
-    w, c = by_problem(warm), by_problem(cold)
-    both = sorted(set(w) & set(c))
-    return {"n": len(both),
-            "warm_mean_iterations": float(np.mean([w[k] for k in both])) if both else None,
-            "cold_mean_iterations": float(np.mean([c[k] for k in both])) if both else None}
+    counts.update(failed=attempted - n_ok, samples=n_ok,
+                  mean_iterations=float(s["iterations"].mean()) if n_ok else float("nan"))
+    return s, counts

@@ -234,7 +234,7 @@ def known_shards(out_dir: str, config_hash: str) -> tuple[dict, dict, dict | Non
 
 def merge_manifests(parts: list[dict]) -> dict:
     """The manifest of a dataset from its complete parts' manifests (pure): shards sorted by
-    index, counts summed, the warm-start probe from part 0."""
+    index, counts summed, the warm-start probe from the part that ran it."""
     if len({p["config_hash"] for p in parts}) != 1:
         raise ValueError("manifest parts of different configs")
     p0 = parts[0]
@@ -244,6 +244,8 @@ def merge_manifests(parts: list[dict]) -> dict:
     longs = [p["long"] for p in parts]
     n = [lg["range"][1] - lg["range"][0] for lg in longs]
     merged = {k: v for k, v in p0.items() if k not in ("process", "long", "shards", "counts")}
+    merged["warm_start"] = next((p["warm_start"] for p in parts
+                                 if p.get("warm_start", {}).get("n")), {"n": 0})
     merged["shards"] = shards
     merged["long"] = {
         "failed": sum(s["failed_long"] for s in shards),
