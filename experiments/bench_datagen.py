@@ -6,10 +6,20 @@ baseline the warm start is measured against), the convergence rate and peak devi
 A second, timed run reuses the compiled functions, so compile time is reported apart.
 
     python experiments/bench_datagen.py --num-long 2048 --gait trot --out results.json
+
+``--main-job``: the main job's default dataset (``vnqp-datagen`` with no overrides) as a
+new user's machine makes it: each run a fresh process, first with an empty compilation
+cache, then again with the cache that run filled, with ``data.workers=1`` and with the
+default (auto: one process per core); wall time per run, its stages, and the ratios.
 """
 
 import argparse
 import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import jax
@@ -26,8 +36,47 @@ def peak_memory() -> int | None:
     return stats.get("peak_bytes_in_use")
 
 
+def _datagen_run(out: str, cache: str, workers: int | None) -> dict:
+    """One ``vnqp-datagen`` run into ``out`` (a fresh process): wall time and the stages."""
+    args = [f"hydra.run.dir={out}"] + ([] if workers is None else [f"data.workers={workers}"])
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", "from vnqp.apps.cli import datagen; datagen()",
+                    *args], check=True, env=dict(os.environ, VNQP_JAX_CACHE=cache),
+                   stdout=subprocess.DEVNULL)
+    wall = time.perf_counter() - t0
+    with open(os.path.join(out, "dataset", "manifest.json")) as f:
+        m = json.load(f)
+    return {"workers": workers or "auto", "wall_seconds_incl_startup": wall,
+            "datagen_seconds": m["seconds"], "samples": m["counts"]["samples"],
+            "processes": [{k: p[k] for k in ("index", "seconds", "shards")}
+                          for p in m["processes"]],
+            "long_seconds_per_part": [p["seconds"] for p in m["long"]["parts"]],
+            "shard_seconds": [e["seconds"] for e in m["shards"]]}
+
+
+def main_job(out: str) -> None:
+    runs = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for workers in (1, None):
+            cache = os.path.join(tmp, f"cache-{workers}")
+            for state in ("empty", "filled"):
+                r = _datagen_run(os.path.join(tmp, f"run-{workers}-{state}"), cache, workers)
+                runs.append({"compilation_cache": state, **r})
+                print({k: r[k] for k in ("workers", "datagen_seconds", "samples")}, state,
+                      flush=True)
+    by = {(r["workers"], r["compilation_cache"]): r["datagen_seconds"] for r in runs}
+    record = {"benchmark": "bench_datagen --main-job", **environment(),
+              "config": "vnqp-datagen defaults (the main job's dataset)", "runs": runs,
+              "auto_vs_one_process": {c: by[(1, c)] / by[("auto", c)]
+                                      for c in ("empty", "filled")}}
+    print(record["auto_vs_one_process"])
+    write_json(out, record)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--main-job", action="store_true",
+                    help="the main job's default dataset, fresh processes (module docstring)")
     ap.add_argument("--num-long", type=int, default=8)
     ap.add_argument("--gait", default="trot")
     ap.add_argument("--cycle", type=float, default=None)
@@ -39,6 +88,9 @@ def main():
                     help="long trajectories of the compile/warm-up run (default: shard size)")
     ap.add_argument("--out", default="experiments/results/bench_datagen_cpu.json")
     args = ap.parse_args()
+    if args.main_job:
+        return main_job(args.out if args.out != ap.get_default("out")
+                        else "experiments/results/bench_datagen_main_job_cpu.json")
 
     cycle = args.cycle or {"bound": 0.2}.get(args.gait, 0.4)
     gait, ocp = GaitConfig(name=args.gait, cycle=cycle), OCPConfig()

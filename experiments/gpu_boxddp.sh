@@ -5,6 +5,9 @@
 # Steps, run in the order given:
 #   bench[=BATCH]   experiments/bench_ocp.py: batched float64 BoxDDP (Gauss-Newton) at batch 1
 #                   and BATCH (default 4096), against the device's measured matmul peak;
+#   benchcb[=BATCH] the same with XLA's command buffers (CUDA graphs) also for while loops
+#                   and conditionals: the time scans and the solver's loops as graphs;
+#   datagencb=GAIT  the paper-scale dataset with those command buffers;
 #   paper=GAIT      the paper-scale main job (datagen, training, MJX check; the log reports
 #                   each stage's time) on the current compilation cache;
 #   datagen=GAIT    the paper-scale dataset only (vnqp-datagen experiment=paper), into a new
@@ -15,6 +18,7 @@ shift
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1 VNQP_JAX_CACHE=/tmp/vnqp_jax_cache
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+CB="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1"
 run() { local t=$1; shift; echo "=== $* (limit ${t}s)"; timeout "$t" "$@" 2>&1 | grep -v -i -E "warp|polishing"; }
 n=0
 for step in "$@"; do
@@ -27,6 +31,15 @@ for step in "$@"; do
       [ "$arg" = bench ] && arg=4096
       run 150 python3 experiments/bench_ocp.py --batch 1 "$arg" --hessian gauss_newton \
         --out "$out/bench_ocp_gpu.json" ;;
+    benchcb)
+      [ "$arg" = benchcb ] && arg=4096
+      XLA_FLAGS="$CB" run 200 python3 experiments/bench_ocp.py --batch 1 "$arg" \
+        --hessian gauss_newton --out "$out/bench_ocp_gpu_command_buffers.json" ;;
+    datagencb)
+      XLA_FLAGS="$CB" run 200 python3 -c "from vnqp.apps.cli import datagen; datagen()" \
+        experiment=paper gait=$arg hydra.run.dir=runs/datagen_cb_${arg}_$n \
+        > "$out/log_datagen_cb_${arg}_$n.txt"
+      grep -v "short problems of" "$out/log_datagen_cb_${arg}_$n.txt" | grep datagen ;;
     paper)
       run 400 python3 -m vnqp.apps.cli experiment=paper gait=$arg hydra.run.dir=runs/paper_$arg \
         > "$out/log_paper_$arg.txt"
