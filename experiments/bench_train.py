@@ -34,7 +34,14 @@ import numpy as np
 import optax
 
 from vnqp.benchmarking import environment, write_json
-from vnqp.valuenet import TrainConfig, ValueNetConfig, train
+from vnqp.valuenet import (
+    TrainConfig,
+    ValueNetConfig,
+    as_arrays,
+    fit_normalizer,
+    split_by_trajectory,
+    train,
+)
 from vnqp.valuenet import training as T
 from vnqp.valuenet.testing import synthetic_dataset
 
@@ -135,9 +142,9 @@ def main():
     data_s = time.perf_counter() - t0
     cfg = TrainConfig(model=ValueNetConfig(width=args.width, depth=args.depth),
                       batch_size=args.batch, log_every=1)
-    data = T.as_arrays(ds)
-    tr, _ = T.split_by_trajectory(data.traj_id, cfg.val_fraction, cfg.seed)
-    tn, fn = T.fit_normalizer(data.targets[tr]), T.fit_normalizer(data.features[tr])
+    data = as_arrays(ds)
+    tr, _ = split_by_trajectory(data.traj_id, cfg.val_fraction, cfg.seed)
+    tn, fn = fit_normalizer(data.targets[tr]), fit_normalizer(data.features[tr])
     x_host = fn.normalize(data.features[tr].astype(np.float64)).astype(np.float32)
     y_host = tn.normalize(data.targets[tr].astype(np.float64)).astype(np.float32)
     x, y = jax.device_put(x_host), jax.device_put(y_host)

@@ -247,8 +247,8 @@ def test_full_targets_of_the_copies_reduce_to_the_transformed_targets():
     controller's reduce_full, give the transformed (g, V^vv) of the original's."""
     from types import SimpleNamespace
 
+    from vnqp.valuenet.data import full_targets_of
     from vnqp.valuenet.model import reduce_full
-    from vnqp.valuenet.training import _full_targets_of
 
     rng = np.random.default_rng(4)
     n = 6
@@ -261,7 +261,7 @@ def test_full_targets_of_the_copies_reduce_to_the_transformed_targets():
                                        [x0[:, 6:], np.zeros((n, 6))], axis=1)})
     rows = np.array([0, 2, 5])
     names = list(SYMMETRIES)
-    y = _full_targets_of(ds, names, rows)
+    y = full_targets_of(ds, names, rows)
     assert y.shape == (n + len(names) * len(rows), 156)
     tts = rng.uniform(0, 0.2, (n, 4))
     with jax.enable_x64(True):

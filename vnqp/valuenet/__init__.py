@@ -1,4 +1,9 @@
-"""ValueNet (DESIGN §5): MLP φ → (g, V^vv), target normaliser, training, orbax checkpoints.
+"""ValueNet (DESIGN §5): MLP φ → (g, V^vv), normalisers, training, orbax checkpoints.
+
+One concept per module: ``model`` (the MLP, targets, predict), ``normalizer``, ``data``
+(what training sees of a dataset), ``training`` (the loop), ``checkpoint`` (format, save,
+restore, resume), ``metrics`` (per-epoch metrics and log files), ``committed`` (the nets
+shipped with the package).
 
 Public API::
 
@@ -8,7 +13,10 @@ Public API::
     ckpt = load_checkpoint(ckpt_dir, model=cfg.model)   # ckpt.params for predict
 """
 
+from vnqp.valuenet.checkpoint import Checkpoint, CheckpointMismatchError, load_checkpoint
 from vnqp.valuenet.config import TrainConfig, ValueNetConfig
+from vnqp.valuenet.data import as_arrays, dataset_hash, split_by_trajectory
+from vnqp.valuenet.metrics import plot_learning_curves, write_metrics
 from vnqp.valuenet.model import (
     N_TARGETS,
     TARGET_LAYOUT,
@@ -21,18 +29,7 @@ from vnqp.valuenet.model import (
     unpack_targets,
 )
 from vnqp.valuenet.normalizer import Normalizer, fit_normalizer
-from vnqp.valuenet.training import (
-    Checkpoint,
-    CheckpointMismatchError,
-    TrainResult,
-    as_arrays,
-    dataset_hash,
-    load_checkpoint,
-    plot_learning_curves,
-    split_by_trajectory,
-    train,
-    write_metrics,
-)
+from vnqp.valuenet.training import TrainResult, train
 
 __all__ = [
     "N_TARGETS",

@@ -10,18 +10,16 @@ ACTIVATION_NAMES = ("tanh", "relu", "gelu", "silu", "elu", "softplus")
 TARGET_KINDS = ("g", "velocity", "full")
 
 
-
-
 @dataclass(unsafe_hash=True)
 class ValueNetConfig:
     """Architecture: ``depth`` hidden Dense layers of ``width`` units, then a linear head.
 
-    Paper defaults: 3 × 256, tanh. ``normalize_features``: standardise φ with statistics of
-    the training split (the paper is silent on input scaling; ``False`` feeds raw φ).
-    ``normalize_targets``: regress standardised targets (the paper's choice; ``False``
-    regresses them in physical units, an ablation). ``drop_foot_positions``: zero φ's foot
+    Paper defaults: 3 × 256, tanh. φ is standardised with statistics of the training split
+    (the paper is silent on input scaling). ``normalize_targets``: regress standardised
+    targets (the paper's choice; ``False`` regresses them in physical units, an ablation of
+    ``experiment=learning_ablations_train``). ``drop_foot_positions``: zero φ's foot
     positions (``φ[PHI.feet]``, :data:`vnqp.data.features.PHI`) in training and prediction
-    (an ablation of φ).
+    (the same preset's ablation of φ).
     Hashable (``unsafe_hash``) because it is a static field of :class:`ValueNetParams`;
     do not mutate an instance that is in use.
     """
@@ -29,7 +27,6 @@ class ValueNetConfig:
     width: int = 256
     depth: int = 3
     activation: str = "tanh"
-    normalize_features: bool = True
     # What the net regresses: "g" (the paper's linear coefficient) or "velocity"
     # (Δv = −V^vv⁻¹ g − v, the value's preferred next velocity minus the current one;
     # predict() turns it back into g = −V^vv (v + Δv)), both with V^vv (42 outputs); or
@@ -90,7 +87,7 @@ class TrainConfig:
     # (no extra solves; validation stays as solved). Named ones must hold for the dataset's
     # gait and robot; ["auto"]: every one that holds (none for a dataset that does not
     # record its gait and robot); []: none (the paper's, and the committed nets'). An epoch
-    # is (1 + the number used) times as long. Measured: docs/results.md, "Symmetries".
+    # is (1 + the number used) times as long (docs/results.md, "Symmetries").
     symmetries: list[str] = field(default_factory=lambda: ["auto"])
 
     def validate(self) -> "TrainConfig":
@@ -122,10 +119,5 @@ class TrainConfig:
         for k in ("epochs", "checkpoint_every", "max_to_keep", "ckpt_dir", "log_dir",
                   "restart", "log_every", "scan_unroll", "devices"):
             d.pop(k)
-        if d["init_from"] is None:
-            d.pop("init_from")
-        if not d["symmetries"]:  # checkpoints from before the field keep their fingerprint
-            d.pop("symmetries")
-        else:
-            d["symmetries"] = list(d["symmetries"])
+        d["symmetries"] = list(d["symmetries"])
         return d

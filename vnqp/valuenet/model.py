@@ -12,9 +12,7 @@ The first six outputs ``a`` depend on ``ValueNetConfig.targets``:
   next velocity the value prefers, and :func:`predict` returns ``g = −V^vv (v + Δv)``. The
   same information, but ``g ≈ −V^vv v̂₁`` is dominated by a large term the controller does
   not need to learn (``|V^vv|`` ~ 1e2–1e4, so an error of 1 in g moves the QP's velocity
-  target by ~1e-3 m/s, i.e. about 0.6 N of force at dt = 4 ms). On a 9600-sample trot
-  dataset the QP forces from predicted targets were 3× closer to those from the true ones
-  with ``"velocity"`` (mean |ΔF| 4.7 N vs 14.9 N, same net and schedule; README).
+  target by ~1e-3 m/s). docs/deviations.md compares the two.
 """
 
 import functools
@@ -37,7 +35,7 @@ N_X = 12
 N_FULL = N_X + N_X * N_X  # 156
 FULL_LAYOUT = "V^x - V^xx x_hat [12] + V^xx[12,12] row-major (156), CoM x/y relative to x0"
 # [s] the OCP knot interval the "full" reduction assumes (s_1 = s_0 + dt v_0): the default
-# one; training refuses a dataset of another (vnqp.valuenet.training).
+# one; training refuses a dataset of another (vnqp.valuenet.data).
 FULL_DT = OCPConfig().dt
 
 
@@ -106,9 +104,9 @@ class ValueNetModel(nn.Module):
 class ValueNetParams:
     """Everything :func:`predict` needs: network variables, both normalisers, architecture.
 
-    ``net``: Flax variables ``{"params": ...}``; ``features``: Normalizer [F] (identity when
-    ``config.normalize_features`` is off); ``targets``: Normalizer [42]; ``config`` is a
-    static (non-pytree) field, so a ValueNetParams passes through jit/vmap as one argument.
+    ``net``: Flax variables ``{"params": ...}``; ``features``: Normalizer [F]; ``targets``:
+    Normalizer [42] (or [156]); ``config`` is a static (non-pytree) field, so a
+    ValueNetParams passes through jit/vmap as one argument.
     """
 
     net: dict
