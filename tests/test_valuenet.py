@@ -314,6 +314,34 @@ def test_epochs_do_not_retrace(tiny_data):
     assert train_mod._train_epoch._cache_size() == before + 1
 
 
+def test_a_format_2_checkpoint_is_refused_and_upgraded_bit_for_bit(tiny_data, tmp_path):
+    """A checkpoint in the previous format (its config without ``symmetries``/``init_from``,
+    ``normalize_features`` recorded) is refused with the upgrade command; the upgrade
+    re-saves it with every array byte-identical and the config read as it was written."""
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    from upgrade_checkpoints import upgrade
+
+    cfg = _tiny_cfg(tmp_path, epochs=2, symmetries=[])
+    ref = train(cfg, tiny_data)
+    meta_path = os.path.join(cfg.ckpt_dir, "2", "meta", "metadata")
+    meta = json.load(open(meta_path))
+    for k in ("symmetries", "init_from"):
+        meta["config"].pop(k)
+        meta["fingerprint"].pop(k)
+    meta["config"]["model"]["normalize_features"] = True
+    json.dump({**meta, "format": "vnqp.valuenet/2"}, open(meta_path, "w"))
+    with pytest.raises(CheckpointMismatchError, match="upgrade_checkpoints.py"):
+        load_checkpoint(cfg.ckpt_dir)
+    upgrade(cfg.ckpt_dir)
+    ck = load_checkpoint(cfg.ckpt_dir)
+    assert _tree_equal(ck.params.net, ref.params.net)
+    assert ck.config == cfg and ck.epoch == 2
+    again = train(dataclasses.replace(cfg, epochs=3), tiny_data)  # resumes the upgraded one
+    assert again.resumed_from == 2
+
+
 @pytest.mark.slow
 def test_paper_architecture_learns_paper_shaped_data():
     """3 × 256 tanh, Adam 3e-4, batch 128 on 61k samples with F = 32, 16 epochs (~20 s).
@@ -331,8 +359,8 @@ def test_paper_architecture_learns_paper_shaped_data():
 
 
 def test_committed_checkpoint_records_the_ablation_switches():
-    """The committed trot net (format 2: the whole model config recorded) matches a config
-    at the switches' defaults and is refused, naming the field, for another value."""
+    """The committed trot net (format 3: the whole config recorded) matches a config at the
+    switches' defaults and is refused, naming the field, for another value."""
     path = os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets", "valuenet", "trot")
     ck = load_checkpoint(path, model=ValueNetConfig())
     assert ck.params.config.drop_foot_positions is False
