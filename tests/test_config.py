@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 from hydra.errors import ConfigCompositionException
@@ -73,6 +74,27 @@ def test_robot_preset_sets_the_robot_and_its_problem():
     assert solo.ocp == OCPConfig() and solo.ocp.robot == "solo12"
     bound = to_config(_compose(["robot=go2", "gait=bound"]))
     assert bound.ocp.robot == "go2" and bound.ocp.q[4] == 10.0  # bound's own weights kept
+
+
+def test_a_robots_ocp_numbers_derive_from_its_model():
+    """Left unset, the OCP's force bounds, force weight and CoM height are the robot's:
+    Solo12's are DESIGN's numbers exactly (its datasets keep their hashes); Go2's scale with
+    its weight (16.085 kg, the URDF's link masses, against Solo12's 2.5 kg); f_xy_max
+    follows a given fz_max with μ = 0.6; the Go2 preset keeps its rounded numbers."""
+    from vnqp.ocp import OCPConfig
+    from vnqp.ocp.config import robot_problem
+
+    assert robot_problem("solo12") == {"fz_max": 30.0, "f_xy_max": 18.0, "r": 1e-3,
+                                       "com_height": 0.21}
+    s = 16.085 / 2.5
+    go2 = to_config(_compose(["ocp.robot=go2"])).ocp
+    np.testing.assert_allclose([go2.fz_max, go2.f_xy_max, go2.r, go2.com_height],
+                               [30 * s, 18 * s, 1e-3 / s**2, 0.27], rtol=1e-5)
+    assert OCPConfig(robot="go2") == go2
+    assert to_config(_compose(["ocp.fz_max=25"])).ocp.f_xy_max == pytest.approx(15.0)
+    preset = to_config(_compose(["robot=go2"])).ocp
+    assert (preset.fz_max, preset.f_xy_max, preset.r) == (193.0, 116.0, 2.4e-5)
+    assert abs(preset.f_xy_max - go2.f_xy_max) > 0.1  # why the preset keeps them
 
 
 def test_unknown_key_and_wrong_type_fail_at_compose():

@@ -26,6 +26,7 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from vnqp.apps.config import Config
+from vnqp.ocp.config import ROBOT_FIELDS
 
 # The Hydra configs ship inside the package (vnqp/conf/), so every install finds them.
 CONF_DIR = str(resources.files("vnqp") / "conf")
@@ -58,10 +59,22 @@ OmegaConf.register_new_resolver("vnqp_run_name", run_name, replace=True)
 logging.getLogger("absl").setLevel(logging.WARNING)
 log = logging.getLogger("vnqp")
 
+
+
+def _schema() -> DictConfig:
+    """The structured schema of :class:`Config`, with the OCP's robot-dependent numbers
+    (:data:`vnqp.ocp.config.ROBOT_FIELDS`) left None, so that the composed config derives
+    them from the composed ``ocp.robot`` unless a preset sets them."""
+    schema = OmegaConf.structured(Config)
+    for name in ROBOT_FIELDS:
+        schema.ocp[name] = None
+    return schema
+
+
 # The schema: the root config's first default (vnqp/conf/config.yaml). The stage groups
 # need no schema entries of their own (the root one types them), so --help lists only the
 # presets as their options.
-ConfigStore.instance().store(name="config_schema", node=Config)
+ConfigStore.instance().store(name="config_schema", node=_schema())
 
 
 def to_config(cfg: DictConfig, in_job: bool = True) -> Config:

@@ -21,7 +21,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-GRAVITY = 9.81
+from vnqp.robot.constants import GRAVITY
+
 NX = 12
 NU = 12
 

@@ -16,7 +16,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from vnqp.gait.config import GaitConfig
-from vnqp.robot.constants import DEFAULT_ROBOT, robot_spec
+from vnqp.robot.constants import DEFAULT_ROBOT, FRICTION, robot_constants, robot_spec
 
 DEFAULT_Q = (0.0, 0.0, 1e4, 1e2, 1e2, 1e2, 1e1, 1e1, 1e2, 1.0, 1.0, 1.0)
 HESSIANS = ("gauss_newton", "full")
@@ -27,6 +27,25 @@ PROBLEM_FIELDS = ("dt", "q", "q_final_factor", "r", "fz_max", "f_xy_max", "com_h
 # solves). Dataset generation has its own (DataConfig: long/short horizons, iteration caps,
 # tolerance, Hessian), so these do not enter a dataset.
 SOLVE_FIELDS = ("horizon_cycles", "max_iterations", "tolerance", "hessian")
+# DESIGN §2-3's Solo12 problem, the reference the robot-dependent numbers scale from: the
+# normal-force bound [N] and the force weight.
+SOLO12_FZ_MAX = 30.0
+SOLO12_R = 1e-3
+# The fields a robot's constants determine unless a preset sets them (None: derive).
+ROBOT_FIELDS = ("fz_max", "f_xy_max", "r", "com_height")
+
+
+def robot_problem(robot: str) -> dict:
+    """The OCP numbers ``robot``'s constants determine (:data:`ROBOT_FIELDS`): with
+    ``s = m / m_Solo12`` the ratio of the robots' weights, ``fz_max = s · 30 N``,
+    ``f_xy_max = μ fz_max`` (μ: :data:`vnqp.robot.FRICTION`), ``r = 10⁻³ / s²`` (the same
+    cost balance for the same accelerations) and ``com_height`` its model's standing CoM
+    height, to the micrometre (the model is built to a round height). Solo12's are
+    DESIGN's 30 N, 18 N, 10⁻³ and 0.21 m exactly."""
+    s = robot_constants(robot).mass / robot_constants(DEFAULT_ROBOT).mass
+    fz_max = SOLO12_FZ_MAX * s
+    return {"fz_max": fz_max, "f_xy_max": FRICTION * fz_max, "r": SOLO12_R / s**2,
+            "com_height": round(robot_constants(robot).com_height, 6)}
 
 
 @dataclass
@@ -35,15 +54,17 @@ class OCPConfig:
 
     Attributes:
       robot: the robot whose centroidal model this is (:data:`vnqp.robot.ROBOTS`: its mass,
-        inertia and nominal feet); the ``robot=<name>`` preset sets it with the robot's
-        force bounds and CoM height.
+        inertia and nominal feet).
       dt: knot interval [s] (the learned value is the value one knot ahead).
       horizon_cycles: horizon of a receding-horizon solve (the BoxDDP source, the demo
         solves) in gait cycles.
       q: 12 state weights [c, rpy, ċ, ω]; q_final_factor: terminal weights = factor · q.
       r: force weight. fz_max: normal-force bound [N]; f_xy_max: tangential box [N]
-        (μ · fz_max with μ = 0.6).
+        (None: μ · fz_max, μ = :data:`vnqp.robot.FRICTION`).
       com_height: reference CoM height [m].
+        These four left None are the robot's (:func:`robot_problem`), filled in when the
+        config is made (``dataclasses.replace(ocp, robot=...)`` keeps the old robot's
+        unless they are passed as None); a preset that sets them overrides them.
       max_iterations, tolerance (None: per dtype): BoxDDP stopping rules of one solve.
       hessian: value Hessian of the solves (``gauss_newton`` | ``full``).
     """
@@ -53,13 +74,25 @@ class OCPConfig:
     horizon_cycles: float = 2.5
     q: list[float] = field(default_factory=lambda: list(DEFAULT_Q))
     q_final_factor: float = 10.0
-    r: float = 1e-3
-    fz_max: float = 30.0
-    f_xy_max: float = 18.0
-    com_height: float = 0.21
+    r: float | None = None
+    fz_max: float | None = None
+    f_xy_max: float | None = None
+    com_height: float | None = None
     max_iterations: int = 150
     tolerance: float | None = None
     hessian: str = "gauss_newton"
+
+    def __post_init__(self):
+        missing = [k for k in ROBOT_FIELDS if getattr(self, k) is None]
+        if missing:
+            try:
+                derived = robot_problem(self.robot)
+            except ValueError as e:
+                raise ValueError(f"ocp.robot: {e}") from None
+            for k in missing:
+                setattr(self, k, derived[k])
+            if "f_xy_max" in missing:  # μ times this config's normal-force bound
+                self.f_xy_max = FRICTION * self.fz_max
 
     def horizon(self, gait) -> int:
         """Horizon in knots for ``gait`` (anything with ``cycle`` [s])."""

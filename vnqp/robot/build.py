@@ -20,7 +20,7 @@ inertias; the spec is then edited:
   pattern), so each foot lies under its hip, θ and the base height solved so that the feet
   touch z = 0 and the whole-body CoM is at ``com_height``;
 * options for MJX: timestep 1 ms, Euler (eulerdamp off), Newton with ``iterations=1,
-  ls_iterations=4`` (DESIGN §7: 3× the default's throughput on an H100); raise them on the
+  ls_iterations=4`` (DESIGN §7 gives their throughput against the defaults); raise them on the
   ``MjModel.opt`` before ``mjx.put_model`` where accuracy matters more.
 
 Regenerate the committed assets with ``python -m vnqp.robot.build [robot ...]``.
@@ -41,9 +41,8 @@ from xml.etree import ElementTree
 import mujoco
 import numpy as np
 
-from vnqp.robot.constants import DEFAULT_ROBOT, FOOT_NAMES, ROBOTS, robot_spec
+from vnqp.robot.constants import DEFAULT_ROBOT, FOOT_NAMES, FRICTION, ROBOTS, robot_spec
 
-FRICTION = 0.6
 ERD = "cmeel.prefix/share/example-robot-data/robots/"
 
 

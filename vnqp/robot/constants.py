@@ -24,6 +24,12 @@ FOOT_GEOMS = tuple(f"{leg}_foot" for leg in FOOT_NAMES)
 STANDING_KEY = "standing"
 ASSETS = Path(__file__).parent / "assets"
 DEFAULT_ROBOT = "solo12"
+# The world every robot stands in: gravity [m/s²] (the centroidal model's, the MJCFs' own is
+# MuJoCo's default, the same value), and the ground's friction coefficient μ: the floor of
+# every generated MJCF, the tangential force bound of the OCP (ocp.f_xy_max = μ fz_max) and
+# the force QP's friction pyramid by default (ControllerConfig.mu).
+GRAVITY = 9.81
+FRICTION = 0.6
 
 
 @dataclasses.dataclass(frozen=True)

@@ -30,6 +30,7 @@ from vnqp.gait import Gait, contact_schedule
 from vnqp.gait.pattern import raibert_foothold, relax_velocity
 from vnqp.ocp.config import OCPConfig
 from vnqp.qp import ForceQPParams, QPStatus, solve_force_qp
+from vnqp.robot.constants import FRICTION
 from vnqp.sim.impedance import leg_torques, swing_trajectory
 from vnqp.sim.sources import SourceInput, ValueSource, plan_from
 
@@ -91,7 +92,8 @@ class ControllerConfig:
       command_accel: the followed command ramps from the initial velocity at this rate
         [m/s²] (0: steps). constrained: the QP's friction / unilateral / fz bounds.
       qp_solver: force-QP solver (:data:`vnqp.qp.SOLVERS`; None: the QP's default).
-      mu: friction coefficient of the QP. psd_floor: eigenvalue floor of the PSD projection.
+      mu: friction coefficient the QP assumes (default: the ground's,
+        :data:`vnqp.robot.FRICTION`). psd_floor: eigenvalue floor of the PSD projection.
       kp_swing … apex_height, bias_compensation, rolling_anchor: :class:`ControllerParams`;
         the gains and apex None: the robot's (:attr:`vnqp.robot.RobotSpec.gains`).
       latency_buffer: delay-line length in control steps (the largest latency a scenario
@@ -103,7 +105,7 @@ class ControllerConfig:
     command_accel: float = 1.5
     constrained: bool = True
     qp_solver: str | None = None
-    mu: float = 0.6
+    mu: float = FRICTION
     psd_floor: float = 1e-6
     kp_swing: float | None = None
     kd_swing: float | None = None

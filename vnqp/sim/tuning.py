@@ -39,12 +39,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from vnqp.robot.constants import GRAVITY
 from vnqp.sim.controller import GAIN_FIELDS
 from vnqp.sim.rollout import RolloutConfig, rollout
 from vnqp.sim.sources import tracking_source, valuenet_source
 
 GAINS = tuple(g for g in GAIN_FIELDS if g.startswith("k"))  # the impedance gains
-GRAVITY = 9.81
 
 
 @dataclasses.dataclass(frozen=True)
