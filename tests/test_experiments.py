@@ -27,6 +27,16 @@ EVAL_PRESETS = [p for p in PRESETS if p in ex.ANALYSES]
 REPORT = os.path.join(os.path.dirname(__file__), "..", "experiments", "report.py")
 
 
+def _report():
+    spec = importlib.util.spec_from_file_location("report", REPORT)
+    report = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(report)
+    return report
+
+
+rep = _report()  # the summaries across runs and the claims
+
+
 def _compose(overrides, hydra=False):
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         return compose(config_name="config", overrides=overrides, return_hydra_config=hydra)
@@ -113,7 +123,7 @@ def test_force_stats_against_hand_computed():
     c = np.zeros((1, 4, 4), bool)
     c[0, :3, 0] = True
     c[0, :, 1] = True
-    s = ex.force_stats(f, c, dt)
+    s = ex.force_stats(f, c, dt, 0.6)
     d1 = np.sqrt(1.0 + 6.005**2)
     d2 = np.sqrt(6.0**2 + 1.0**2)
     d3 = 11.0
@@ -122,7 +132,7 @@ def test_force_stats_against_hand_computed():
     assert s["min_fz"] == pytest.approx(-1.0)
     assert s["neg_fz_fraction"] == pytest.approx(2 / 7)  # 7 stance foot-steps, 2 with fz<0
     assert s["cone_violation_fraction"] == pytest.approx(2 / 7)
-    assert ex.force_stats(f, c, dt, seconds=2 * dt)["steps"] == 2
+    assert ex.force_stats(f, c, dt, 0.6, seconds=2 * dt)["steps"] == 2
 
 
 def test_push_table_and_lowest_stable_rate():
@@ -137,7 +147,7 @@ def test_push_table_and_lowest_stable_rate():
     assert t["success_rate"] == [1.0, 0.5, 0.0]
     runs = [{"gait": "bound", "experiment": {"value_hz": hz, "falls": f}}
             for hz, f in [(500, 0), (250, 0), (125, 0), (62.5, 1), (31.25, 0)]]
-    s = ex.lowest_stable_rate(runs)["bound"]
+    s = rep.lowest_stable_rate(runs)["bound"]
     assert s["lowest_stable_hz"] == 125  # 31.25 Hz stable but 62.5 Hz fell: not counted
 
 
@@ -166,11 +176,11 @@ def test_obstacles_summary_and_claim():
 
     runs = [run("trot", 0.04, 3), run("trot", 0.01, 0), run("trot", 0.025, 0),
             run("bound", 0.025, 1), run("bound", 0.01, 4)]
-    s = ex.obstacles_summary(runs)
+    s = rep.obstacles_summary(runs)
     assert [r["height"] for r in s["trot"]["rows"]] == [0.01, 0.025, 0.04]
     assert [r["success_rate"] for r in s["trot"]["rows"]] == [1.0, 1.0, 0.25]
     assert s["bound"]["rows"][1]["speeds"] == [0.2, 0.3]
-    rows = {r["experiment"]: r for r in ex.claims({"obstacles": runs})}
+    rows = {r["experiment"]: r for r in rep.claims({"obstacles": runs})}
     assert rows["3 obstacles (trot)"]["reproduced"] == "yes"
     assert rows["3 obstacles (bound)"]["reproduced"] == "partly"
     assert "2.5 cm 3/4" in rows["3 obstacles (bound)"]["ours"]
@@ -227,9 +237,7 @@ def test_tiny_runs_write_experiment_metrics_and_plots(tiny_runs):
 @pytest.mark.slow  # shares the tiny runs above
 def test_report_regenerates_from_run_dirs(tiny_runs, tmp_path):
     root, runs = tiny_runs
-    spec = importlib.util.spec_from_file_location("report", REPORT)
-    report = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(report)
+    report = rep
     out = tmp_path / "rep"
     s = report.build([str(root)], str(out))
     md = open(out / "report.md").read()
@@ -316,7 +324,7 @@ def test_reduced_vs_full_targets_claim():
                                             "val_l1": 0.3}},
                 "aggregate": {"falls": falls, "robots": 4}}
 
-    rows = {r["experiment"]: r for r in ex.claims(
+    rows = {r["experiment"]: r for r in rep.claims(
         {"learning_ablations": [run("full", 21.0, 4), run("velocity", 7.0, 3)]})}
     row = rows["8 reduced vs full targets (full Hessian)"]
     assert row["reproduced"] == "yes (offline QP forces)"

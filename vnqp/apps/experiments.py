@@ -1,44 +1,28 @@
-"""The paper's experiments (issue 7): per-run analysis for ``vnqp-eval experiment=<name>``
-and the cross-run summaries that ``experiments/report.py`` turns into the report.
+"""The paper's experiments (issue 7), one run at a time: the analysis of
+``vnqp-eval experiment=<name>``.
 
-Per run, :func:`analyze` (called by :func:`vnqp.apps.evaluate.run` when ``eval.experiment`` is
-set) returns ``metrics["experiment"]`` — a dict with at least ``name`` — and writes the
-experiment's extra PNGs into the run directory. It reads only the run's result: per-robot
-rows (``metrics["robots"]``) and the full-rate logs of the plotted robots (presets that
-need logs set ``eval.plot_robots`` and ``eval.log_every=1``).
-
-Across runs, :func:`load_runs` reads run directories (``metrics.json`` written by
-``vnqp-eval`` or by the main job / ``vnqp-train``) and the ``summarize_*`` functions
-compute the numbers that the report sets beside the paper's claims. No Hydra here.
+:func:`analyze` (called by :func:`vnqp.apps.evaluate.run` when ``eval.experiment`` is set)
+returns ``metrics["experiment"]`` — a dict with at least ``name`` — and writes the
+experiment's figures (:mod:`vnqp.apps.plots`) into the run directory. It reads only the
+run's result: per-robot rows (``metrics["robots"]``) and the full-rate logs of the plotted
+robots (presets that need logs set ``eval.plot_robots`` and ``eval.log_every=1``). The
+summaries across runs, the paper's claims and the criteria they are judged by are
+``experiments/report.py``'s.
 """
 
-import glob
 import json
 import os
 
 import numpy as np
 
+from vnqp.apps import plots
 from vnqp.robot import FOOT_NAMES
 
 ANALYSES = ("tracking", "push", "obstacles", "force_smoothness", "constraints",
             "prediction_rate", "vs_boxddp", "learning_ablations", "noise_latency")
-MU = 0.6  # friction coefficient of the QP's pyramid (vnqp.qp.ForceQPParams.mu)
 
 
-# ----------------------------------------------------------------------------- per run
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def force_stats(forces, contact, dt: float, seconds: float | None = None,
-                mu: float = MU) -> dict:
+def force_stats(forces, contact, dt: float, mu: float, seconds: float | None = None) -> dict:
     """Force-profile statistics of logged robots over their first ``seconds`` (None: all).
 
     forces [b, T, 12] commanded (FL FR HL HR × xyz), contact [b, T, 4] scheduled, at the
@@ -47,8 +31,8 @@ def force_stats(forces, contact, dt: float, seconds: float | None = None,
     the same over steps where no foot's scheduled contact changes (a lift-off or
     touch-down is a jump by design); ``mean_abs_F``: mean |F| over steps. Per stance
     foot-step: ``min_fz``, ``neg_fz_fraction`` (F_z < -tol) and ``cone_violation_fraction``
-    (outside the QP's friction pyramid: max(|F_x|, |F_y|) > μ F_z + tol), ``tol`` = 0.01 N
-    (the QP solver's residuals are far below it).
+    (outside the QP's friction pyramid of coefficient ``mu``: max(|F_x|, |F_y|) >
+    μ F_z + tol), ``tol`` = 0.01 N (the QP solver's residuals are far below it).
     """
     tol = 0.01
     f = np.asarray(forces, np.float64)
@@ -139,18 +123,9 @@ def _tracking(res, cfg, rows):
         bias = np.linalg.norm(mv - np.asarray(res.log.v_cmd)[:, k:].mean(axis=1), axis=-1)
         out["mean_velocity"] = mv.tolist() + [None] * (len(rows) - n)
         out["mean_velocity_error"] = bias.tolist() + [None] * (len(rows) - n)
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 3))
-    lab = [f"({c[0]:+.1f},{c[1]:+.1f})" if not isinstance(c[0], list) else "sched"
-           for c in out["commands"]]
-    v = [np.nan if x is None else x for x in out["velocity_rmse"]]
-    ax.bar(range(len(v)), v, color=["C3" if f else "C0" for f in out["fell"]])
-    ax.set_xticks(range(len(v)), lab, rotation=30, fontsize=7)
-    ax.set_ylabel("velocity RMSE [m/s]")
-    ax.set_title(f"{cfg.gait.name} on {ev.sim}: RMSE per command (red: fell)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(os.path.join(cfg.out_dir, "tracking_rmse.png"), dpi=100)
-    plt.close(fig)
+    plots.tracking_rmse(out["commands"], out["velocity_rmse"], out["fell"],
+                        f"{cfg.gait.name} on {ev.sim}: RMSE per command (red: fell)",
+                        os.path.join(cfg.out_dir, "tracking_rmse.png"))
     return out, {"tracking_plot": "tracking_rmse.png"}
 
 
@@ -163,17 +138,9 @@ def _push(res, cfg, rows):
     if res.log.x.shape[0] >= len(rows):
         err = velocity_error(res.log, 1.0 / ev.controller.control_hz, ev.log_every)
     out = push_table(rows, pg.impulses, pg.directions, err)
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(5, 3))
-    ax.plot(out["impulses"], out["success_rate"], "o-")
-    ax.set_xlabel("impulse [N s]")
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_title(f"{cfg.gait.name}: pushes from {pg.directions} directions "
-                 f"({pg.duration:g} s)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(os.path.join(cfg.out_dir, "push_success.png"), dpi=100)
-    plt.close(fig)
+    plots.push_success(out["impulses"], out["success_rate"],
+                       f"{cfg.gait.name}: pushes from {pg.directions} directions "
+                       f"({pg.duration:g} s)", os.path.join(cfg.out_dir, "push_success.png"))
     return out, {"push_plot": "push_success.png"}
 
 
@@ -182,26 +149,15 @@ def _force_smoothness(res, cfg, rows):
     if ev.log_every != 1 or res.log.forces.shape[0] == 0:
         return {"note": "needs eval.log_every=1 and eval.plot_robots >= 1"}, {}
     dt = 1.0 / ev.controller.control_hz
-    out = {"first_second": force_stats(res.log.forces[:1], res.log.contact[:1], dt, 1.0),
-           "whole_run": force_stats(res.log.forces[:1], res.log.contact[:1], dt)}
-    plt = _plt()
+    mu = ev.controller.mu
+    out = {"first_second": force_stats(res.log.forces[:1], res.log.contact[:1], dt, mu, 1.0),
+           "whole_run": force_stats(res.log.forces[:1], res.log.contact[:1], dt, mu)}
     n = min(res.log.forces.shape[1], int(round(1.0 / dt)))
-    t = (np.arange(n) + 1) * dt
-    f = res.log.forces[0, :n].reshape(n, 4, 3)
-    fig, ax = plt.subplots(4, 1, figsize=(7, 7), sharex=True)
-    for k, foot in enumerate(FOOT_NAMES):
-        for j, lab in enumerate("xyz"):
-            ax[k].plot(t, f[:, k, j], lw=0.9, label=f"$F_{lab}$")
-        ax[k].set_ylabel(f"{foot} [N]")
-    ax[0].legend(ncol=3, fontsize=7)
-    ax[-1].set_xlabel("time [s]")
     fs = out["first_second"]
-    fig.suptitle(f"{cfg.gait.name}, v_cmd {rows[0]['v_cmd']}: first second; mean |ΔF| "
-                 f"{fs['mean_abs_dF']:.2f} N/step ({fs['mean_abs_dF_no_switch']:.2f} off "
-                 "contact switches)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(os.path.join(cfg.out_dir, "force_profile.png"), dpi=100)
-    plt.close(fig)
+    plots.force_profile(res.log.forces[0, :n], dt,
+                        f"{cfg.gait.name}, v_cmd {rows[0]['v_cmd']}: first second; mean |ΔF| "
+                        f"{fs['mean_abs_dF']:.2f} N/step ({fs['mean_abs_dF_no_switch']:.2f} off "
+                        "contact switches)", os.path.join(cfg.out_dir, "force_profile.png"))
     return out, {"force_profile_plot": "force_profile.png"}
 
 
@@ -214,7 +170,7 @@ def _constraints(res, cfg, rows):
            "slip": [r["slip"] for r in rows]}
     if ev.log_every == 1 and res.log.forces.shape[0]:
         out["forces"] = force_stats(res.log.forces, res.log.contact,
-                                    1.0 / ev.controller.control_hz)
+                                    1.0 / ev.controller.control_hz, ev.controller.mu)
     return out, {}
 
 
@@ -298,313 +254,3 @@ def analyze(name: str, res, cfg, rows: list[dict]) -> tuple[dict, dict]:
         raise ValueError(f"eval.experiment={name!r} is not one of {ANALYSES}")
     out, files = _ANALYZE[name](res, cfg, rows)
     return {"name": name, **out}, files
-
-
-# ----------------------------------------------------------------------------- across runs
-
-
-def load_runs(roots) -> list[dict]:
-    """Every ``metrics.json`` under the directories ``roots`` (recursively), each as the
-    parsed dict plus ``_dir`` (its run directory) and ``_overrides`` (Hydra's
-    ``.hydra/overrides.yaml`` when present), sorted by directory."""
-    import yaml
-
-    runs = []
-    for root in roots:
-        for path in sorted(glob.glob(os.path.join(root, "**", "metrics.json"), recursive=True)):
-            with open(path) as f:
-                m = json.load(f)
-            d = os.path.dirname(path)
-            ov = os.path.join(d, ".hydra", "overrides.yaml")
-            m["_dir"] = d
-            m["_overrides"] = yaml.safe_load(open(ov)) if os.path.exists(ov) else []
-            runs.append(m)
-    return runs
-
-
-def experiment_of(run: dict) -> str | None:
-    """The experiment a run belongs to: ``vnqp-eval``'s ``experiment.name``, or
-    ``learning_ablations`` for a training run made with that preset."""
-    e = run.get("experiment")
-    if isinstance(e, dict) and e.get("name"):
-        return e["name"]
-    if any(str(o).startswith("experiment=learning_ablations") for o in run["_overrides"]):
-        return "learning_ablations"
-    return None
-
-
-def by_experiment(runs: list[dict]) -> dict[str, list[dict]]:
-    out: dict[str, list[dict]] = {}
-    for r in runs:
-        name = experiment_of(r)
-        if name:
-            out.setdefault(name, []).append(r)
-    return out
-
-
-def lowest_stable_rate(runs: list[dict]) -> dict[str, dict]:
-    """Per gait, from ``prediction_rate`` runs: the value rates [Hz] tried, which were
-    stable (no robot fell), and the lowest rate at and above which every rate tried was
-    stable (None if the fastest already failed)."""
-    out: dict[str, dict] = {}
-    for r in runs:
-        e = r["experiment"]
-        g = out.setdefault(r["gait"], {"rates": {}})
-        g["rates"][e["value_hz"]] = e["falls"] == 0
-    for g in out.values():
-        rates = sorted(g["rates"], reverse=True)
-        lowest = None
-        for hz in rates:
-            if not g["rates"][hz]:
-                break
-            lowest = hz
-        g["lowest_stable_hz"] = lowest
-        g["rates"] = {str(k): g["rates"][k] for k in rates}
-    return out
-
-
-# ----------------------------------------------------------------------------- claims
-
-TRACK_TOL = 0.05  # [m/s] |mean velocity - command| below which a command is "tracked well"
-PUSH_TEST_IMPULSE = 1.0  # [N s] pushes up to this (~0.4 m/s on Solo12) must all be survived
-SMOOTH_TOL = 0.05  # mean |ΔF| per step off contact switches, relative to mean |F|
-OBSTACLE_CLAIM_HEIGHT = 0.025  # [m] the paper's obstacle height
-
-
-def _gait_runs(runs, gait):
-    return [r for r in runs if r["gait"] == gait]
-
-
-def _fmt(v, f=".3f"):
-    return "-" if v is None else format(v, f)
-
-
-def tracking_summary(runs: list[dict]) -> dict[str, dict]:
-    """Per gait: commands, falls, RMSE mean/max over robots that stayed up, and the
-    per-command rows, from ``tracking`` runs (the last run of each gait)."""
-    out = {}
-    for r in runs:
-        rows, e = r["robots"], r["experiment"]
-        mv = e.get("mean_velocity") or [None] * len(rows)
-        bias = e.get("mean_velocity_error") or [None] * len(rows)
-        up = [x["velocity_rmse"] for x in rows if not x["fell"] and x["velocity_rmse"] is not None]
-        ok = [not x["fell"] and b is not None and b < TRACK_TOL
-              for x, b in zip(rows, bias, strict=True)]
-        bu = [b for x, b in zip(rows, bias, strict=True) if not x["fell"] and b is not None]
-        out[r["gait"]] = {"commands": len(rows), "falls": sum(bool(x["fell"]) for x in rows),
-                          "rmse_mean_standing": float(np.mean(up)) if up else None,
-                          "rmse_max_standing": float(np.max(up)) if up else None,
-                          "mean_error_max_standing": float(np.max(bu)) if bu else None,
-                          "tracked": int(sum(ok)),
-                          "rows": [(x["v_cmd"], v, b, x["velocity_rmse"], x["fell"])
-                                   for x, v, b in zip(rows, mv, bias, strict=True)],
-                          "seconds": r["seconds"], "sim": r["sim"], "dir": r["_dir"]}
-    return out
-
-
-def push_summary(runs: list[dict]) -> dict[str, dict]:
-    """Per gait: the success table and the largest impulse up to which every push of
-    every smaller-or-equal impulse was survived (``max_full_success``; None: not even the
-    smallest)."""
-    out = {}
-    for r in runs:
-        e = r["experiment"]
-        if "impulses" not in e:
-            continue
-        best = None
-        for imp, sr in zip(e["impulses"], e["success_rate"], strict=True):
-            if sr < 1.0:
-                break
-            best = imp
-        out[r["gait"]] = {**{k: e[k] for k in ("impulses", "success_rate", "fall_rate",
-                                                "directions", "criterion")},
-                          "max_full_success": best, "dir": r["_dir"], "sim": r["sim"],
-                          "push_duration": r["config"]["eval"]["push_grid"]["duration"]}
-    return out
-
-
-def obstacles_summary(runs: list[dict]) -> dict[str, dict]:
-    """Per gait: obstacle heights [m] (sorted) with robots, falls, success rate (no fall) and
-    the standing robots' velocity RMSE."""
-    out: dict[str, dict] = {}
-    for r in runs:
-        a = r["aggregate"]
-        out.setdefault(r["gait"], {"rows": [], "sim": r["sim"], "seconds": r["seconds"]})
-        out[r["gait"]]["rows"].append({
-            "height": float(r["config"]["eval"]["obstacle_height"]), "robots": a["robots"],
-            "falls": a["falls"], "success_rate": 1.0 - a["fall_rate"],
-            "rmse_standing": a["velocity_rmse_mean_standing"],
-            "speeds": sorted({round(float(np.hypot(*c)), 3)
-                              for c in r["config"]["eval"]["commands"]})})
-    for s in out.values():
-        s["rows"].sort(key=lambda row: row["height"])
-    return out
-
-
-def constraints_summary(runs: list[dict]) -> dict[str, dict]:
-    """Per gait and ``constrained`` (True/False): falls, min Fz, negative-Fz and cone
-    violation fractions, mean slip (MJX)."""
-    out: dict[str, dict] = {}
-    for r in runs:
-        e = r["experiment"]
-        f = e.get("forces", {})
-        slips = [s for s in e.get("slip", []) if s is not None]
-        out.setdefault(r["gait"], {})[bool(e["constrained"])] = {
-            "falls": e["falls"], "robots": e["robots"], "min_fz": e["min_fz"],
-            "neg_fz_fraction": f.get("neg_fz_fraction"),
-            "cone_violation_fraction": f.get("cone_violation_fraction"),
-            "slip_mean": float(np.mean(slips)) if slips else None,
-            "rmse_mean": r["aggregate"]["velocity_rmse_mean"], "sim": r["sim"]}
-    return out
-
-
-def claims(groups: dict[str, list[dict]]) -> list[dict]:
-    """Rows ``{experiment, paper, ours, reproduced}`` setting our numbers beside the
-    paper's statements (criteria in the module constants, stated in the rows)."""
-    rows = []
-    add = lambda exp, paper, ours, rep: rows.append(  # noqa: E731
-        {"experiment": exp, "paper": paper, "ours": ours, "reproduced": rep})
-    tr = tracking_summary(groups.get("tracking", []))
-    for g, s in sorted(tr.items()):
-        ok = s["tracked"] == s["commands"]
-        add(f"1 tracking ({g})", f"{g}: commanded velocity 'tracked very well' (fwd/back, "
-            "several speeds, sim and robot)",
-            f"{s['tracked']}/{s['commands']} commands (up to 0.6 m/s) tracked, falls "
-            f"{s['falls']}; robots that stayed up: max |mean v − cmd| "
-            f"{_fmt(s['mean_error_max_standing'])} m/s, RMSE mean "
-            f"{_fmt(s['rmse_mean_standing'])}, max {_fmt(s['rmse_max_standing'])} m/s",
-            "yes" if ok else ("partly" if s["tracked"] else "no"))
-    ps = push_summary(groups.get("push", []))
-    for g, s in sorted(ps.items()):
-        small = [sr for imp, sr in zip(s["impulses"], s["success_rate"], strict=True)
-                 if imp <= PUSH_TEST_IMPULSE + 1e-9]
-        ok = bool(small) and min(small) == 1.0
-        nofall = None
-        for imp, fr in zip(s["impulses"], s["fall_rate"], strict=True):
-            if fr > 0:
-                break
-            nofall = imp
-        add(f"2 push ({g})", "robot stays stable under random manual pushes (real robot, "
-            "qualitative)", f"no fall in any of {s['directions']} directions up to "
-            f"{_fmt(nofall, 'g')} N s; success (recovered) up to "
-            f"{_fmt(s['max_full_success'], 'g')} N s; success at "
-            + ", ".join(f"{i:g}: {sr:.0%}" for i, sr in zip(s["impulses"], s["success_rate"],
-                                                              strict=True)),
-            ("yes" if ok else "no") + f" (criterion: every push <= {PUSH_TEST_IMPULSE:g} N s "
-            "survived and recovered)")
-    obs = obstacles_summary(groups.get("obstacles", []))
-    for g, s in sorted(obs.items()):
-        at = [row for row in s["rows"] if abs(row["height"] - OBSTACLE_CLAIM_HEIGHT) < 1e-9]
-        sr = at[0]["success_rate"] if at else None
-        add(f"3 obstacles ({g})", f"stable over {100 * OBSTACLE_CLAIM_HEIGHT:g} cm obstacles "
-            "(real robot, trot and bound)",
-            f"walking at {', '.join(f'{v:g}' for v in s['rows'][0]['speeds'])} m/s over a "
-            "box across the path (" + s["sim"] + "), no fall: " + ", ".join(
-                f"{100 * row['height']:g} cm {row['robots'] - row['falls']}/{row['robots']}"
-                for row in s["rows"]),
-            "not run at that height" if sr is None else
-            "yes" if sr == 1.0 else "partly" if sr > 0 else "no")
-    if not obs:
-        add("3 obstacles", "stable over 2.5 cm obstacles (real robot)",
-            "not run (vnqp-eval -m experiment=obstacles, MJX)", "not run")
-    for r in groups.get("force_smoothness", []):
-        fs = r["experiment"].get("first_second")
-        if not fs:
-            continue
-        rel = fs["mean_abs_dF_no_switch"] / fs["mean_abs_F"]
-        add(f"4 force smoothness ({r['gait']})", "force profile of the first second of "
-            "bounding 'quite smooth' in simulation",
-            f"mean |ΔF| {fs['mean_abs_dF_no_switch']:.3f} N/step off contact switches "
-            f"({fs['mean_abs_dF']:.3f} with them; max {fs['max_abs_dF_no_switch']:.2f}) vs "
-            f"mean |F| {fs['mean_abs_F']:.1f} N: {rel:.1%}",
-            ("yes" if rel < SMOOTH_TOL else "no") + f" (criterion: < {SMOOTH_TOL:.0%})"
-            if r["gait"] == "bound" else "(trot: no claim)")
-    cs = constraints_summary(groups.get("constraints", []))
-    for g, s in sorted(cs.items()):
-        on, off = s.get(True), s.get(False)
-        if not (on and off):
-            continue
-        ours = (f"unconstrained: min Fz {_fmt(off['min_fz'], '.2f')} N, Fz<0 in "
-                f"{_fmt(off['neg_fz_fraction'], '.1%')} of stance foot-steps, cone violated in "
-                f"{_fmt(off['cone_violation_fraction'], '.1%')}, slip {_fmt(off['slip_mean'])}, "
-                f"falls {off['falls']}/{off['robots']}; constrained: min Fz "
-                f"{_fmt(on['min_fz'], '.2f')} N, falls {on['falls']}/{on['robots']}")
-        if g == "trot":
-            rep = "yes" if (off["min_fz"] or 0) < 0 and off["falls"] == 0 else "no"
-            paper = "trot without QP bounds: negative Fz applied, motion stays robust"
-        else:
-            rep = "yes" if off["falls"] > on["falls"] else "no"
-            paper = "bound without QP bounds: legs slip, motion becomes unstable"
-            if rep == "no" and off["sim"] == "centroidal":
-                rep = "no (the centroidal model cannot slip; needs MJX)"
-        add(f"5 constraints ({g})", paper, ours, rep)
-    lr = lowest_stable_rate(groups.get("prediction_rate", []))
-    for g, s in sorted(lr.items()):
-        tried = ", ".join(f"{float(k):g} Hz {'ok' if v else 'fell'}" for k, v in
-                          s["rates"].items())
-        low = s["lowest_stable_hz"]
-        if g == "bound":
-            rep = ("yes" if low == 62.5 else
-                   "no (stable at lower rates too)" if low is not None and low < 62.5 else "no")
-            paper = "bound stable with the value at 500 → 62.5 Hz, unstable below"
-        else:
-            rep, paper = "(no claim for trot)", "-"
-        add(f"6 prediction rate ({g})", paper, f"lowest stable {_fmt(low, 'g')} Hz ({tried})",
-            rep)
-    for r in groups.get("vs_boxddp", []):
-        t = r["experiment"].get("timing", {})
-        add(f"7 vs BoxDDP ({r['gait']}, {r['source']})", "(beyond the paper)",
-            f"RMSE mean {_fmt(r['aggregate']['velocity_rmse_mean'])} m/s, falls "
-            f"{r['aggregate']['falls']}/{r['aggregate']['robots']}, "
-            f"{_fmt(t.get('ms_per_control_step'), '.2f')} ms per control step "
-            f"({t.get('robots')} robots batched)", "-")
-    abl = groups.get("learning_ablations", [])
-    for hess in sorted({str(r["experiment"].get("training", {}).get("hessian")) for r in abl}):
-        by = {}
-        for r in abl:
-            t = r["experiment"].get("training", {})
-            m = t.get("model") or {}
-            if str(t.get("hessian")) == hess and not m.get("drop_foot_positions"):
-                by[bool(m.get("normalize_targets", True))] = (t.get("qp_force_mean_abs_N"),
-                                                              r["aggregate"]["falls"],
-                                                              r["aggregate"]["robots"])
-        if True in by and False in by and by[True][0] is not None and by[False][0] is not None:
-            (e1, f1, n1), (e0, f0, n0) = by[True], by[False]
-            add(f"8 target normalisation ({hess} Hessian)", "normalising the predicted "
-                "gradient and Hessian (zero mean, unit variance) mediates the QP's "
-                "sensitivity to small prediction errors",
-                f"QP force error vs true targets {e1:.2f} N normalised vs {e0:.2f} N not; "
-                f"closed loop falls {f1}/{n1} vs {f0}/{n0}",
-                ("yes (offline QP forces)" if e1 < e0 else "no")
-                + ("; closed loop inconclusive (both fail at this data scale)"
-                   if f1 == n1 and f0 == n0 else ""))
-    kinds = {}
-    for r in abl:
-        t = r["experiment"].get("training", {})
-        m = t.get("model") or {}
-        if m.get("normalize_targets", True) and not m.get("drop_foot_positions"):
-            kinds[(str(t.get("hessian")), m.get("targets", "g"))] = (
-                t.get("qp_force_mean_abs_N"), r["aggregate"]["falls"], r["aggregate"]["robots"])
-    for (hess, kind), (e_full, f_full, n_full) in sorted(kinds.items()):
-        red = kinds.get((hess, "velocity")) or kinds.get((hess, "g"))
-        if kind != "full" or red is None or e_full is None or red[0] is None:
-            continue
-        add(f"8 reduced vs full targets ({hess} Hessian)", "learning the reduced "
-            "(g, V^vv) instead of the full (V^x, V^xx) is 'very important to yield good "
-            "results'", f"QP force error vs true targets {red[0]:.2f} N reduced vs "
-            f"{e_full:.2f} N full; closed loop falls {red[1]}/{red[2]} vs {f_full}/{n_full}",
-            ("yes (offline QP forces)" if red[0] < e_full else "no")
-            + ("; closed loop inconclusive (both fail at this data scale)"
-               if red[1] == red[2] and f_full == n_full else ""))
-    for r in abl:
-        t = r["experiment"].get("training", {})
-        m = t.get("model") or {}
-        if m.get("normalize_targets", True):
-            add(f"8 ablation ({t.get('hessian')} Hessian, foot positions "
-                f"{'dropped' if m.get('drop_foot_positions') else 'kept'}, "
-                f"{m.get('targets', 'g')} targets)",
-                "(beyond the paper)", f"QP force error {_fmt(t.get('qp_force_mean_abs_N'), '.2f')}"
-                f" N, val L1 {_fmt(t.get('val_l1'))}, closed-loop falls "
-                f"{r['aggregate']['falls']}/{r['aggregate']['robots']} ({t.get('samples')} "
-                "training samples)", "-")
-    return rows

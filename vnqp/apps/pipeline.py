@@ -25,8 +25,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from vnqp.apps.config import Config
+from vnqp.apps.plots import plot_solution
 from vnqp.ocp import make_problem, solve
-from vnqp.robot import FOOT_NAMES
 from vnqp.valuenet.committed import committed_checkpoint
 
 
@@ -44,37 +44,6 @@ def solve_commands(cfg: Config):
                           hessian=o.hessian)
 
     return jax.jit(jax.vmap(one))(cmds)
-
-
-def plot_solution(ocp, sol, v_cmd, path: str, title: str) -> None:
-    """CoM velocity vs command, CoM height and per-foot forces of one solution."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    dt = float(ocp.dt)
-    xs, us = np.asarray(sol.xs), np.asarray(sol.us).reshape(-1, 4, 3)
-    t_x = np.arange(xs.shape[0]) * dt
-    t_u = np.arange(us.shape[0]) * dt
-    fig, ax = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
-    for i, (lab, col) in enumerate((("x", "C0"), ("y", "C1"))):
-        ax[0].plot(t_x, xs[:, 6 + i], col, label=f"$\\dot c_{lab}$")
-        ax[0].axhline(v_cmd[i], color=col, ls="--", lw=0.8, label=f"command {lab}")
-    ax[0].set_ylabel("CoM velocity [m/s]")
-    ax[0].legend(ncol=4, fontsize=8)
-    ax[1].plot(t_x, xs[:, 2], "k")
-    ax[1].axhline(float(ocp.x_ref[0, 2]), color="k", ls="--", lw=0.8)
-    ax[1].set_ylabel("CoM height [m]")
-    for i, name in enumerate(FOOT_NAMES):
-        ax[2].plot(t_u, us[:, i, 2], label=f"{name} $F_z$")
-    ax[2].set_ylabel("vertical force [N]")
-    ax[2].set_xlabel("time [s]")
-    ax[2].legend(ncol=4, fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def run(cfg: Config) -> dict:
@@ -222,9 +191,9 @@ def qp_force_metric(cfg: Config, params, dataset, index) -> dict:
     """One-step QP forces with predicted vs true (g, Vvv) on the samples ``index``.
 
     The QP is the controller's: the sample's velocity, CoM, footholds and contacts at knot 0,
-    the OCP's force weight and the model's knot interval. Reported: the mean and 95th
-    percentile of |F_pred − F_true| (norm over the 12 forces, N) and the mean relative to
-    |F_true|.
+    the OCP's force bound, force weight and knot interval, the controller's μ. Reported: the
+    mean and 95th percentile of |F_pred − F_true| (norm over the 12 forces, N) and the mean
+    relative to |F_true|.
     """
     from vnqp.qp import ForceQPParams, solve_force_qp
     from vnqp.robot import robot_constants
@@ -234,7 +203,8 @@ def qp_force_metric(cfg: Config, params, dataset, index) -> dict:
         return {}
     robot = robot_constants(cfg.ocp.robot)
     qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(robot.inertia, jnp.float32),
-                       dt=cfg.ocp.dt, fz_max=cfg.ocp.fz_max, r=cfg.ocp.r)
+                       dt=cfg.ocp.dt, mu=cfg.eval.controller.mu, fz_max=cfg.ocp.fz_max,
+                       r=cfg.ocp.r)
     f32 = lambda a: jnp.asarray(np.asarray(a)[index], jnp.float32)  # noqa: E731
     x0, feet, contact = f32(dataset.x0), f32(dataset.foot_pos), jnp.asarray(
         dataset.contact[index])
