@@ -7,18 +7,18 @@ import os
 
 __version__ = "0.1.0"
 
-# Work around an XLA CPU deadlock (jaxlib 0.10.2): the vmapped force QP at batch >= 2048
-# hangs on its second call, all threads waiting, under the concurrency-optimized scheduler
-# (reproduced with experiments/bench_qp.py --batch 4096). Set before JAX creates its CPU
-# backend; it only affects CPU compilation. Opt out with VNQP_KEEP_XLA_FLAGS=1.
+# Work around an XLA CPU deadlock: the vmapped force QP at large batches can hang on its
+# second call, all threads waiting, under the concurrency-optimized scheduler (history in
+# docs/deviations.md, "XLA CPU flags"). Set before JAX creates its CPU backend; it only
+# affects CPU compilation. Opt out with VNQP_KEEP_XLA_FLAGS=1.
 _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if not os.environ.get("VNQP_KEEP_XLA_FLAGS") and _FLAG.split("=")[0] not in os.environ.get(
         "XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
 # Let XLA:CPU compile small while loops (up to 1 MiB of data) into one kernel each instead of
-# one thunk per op (default limit 1 kB). The force QP is written for this (vnqp/qp/linalg.py):
-# a single CPU solve took ~200 µs without it and ~125 µs with it (experiments/bench_qp.py).
-# Skipped when XLA_FLAGS already sets backend extra options (they would clash).
+# one thunk per op (default limit 1 kB). The force QP is written for this (vnqp/qp/linalg.py;
+# what it gains: docs/deviations.md, "XLA CPU flags"). Skipped when XLA_FLAGS already sets
+# backend extra options (they would clash).
 _EXTRA = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1048576"
 if not os.environ.get("VNQP_KEEP_XLA_FLAGS") and "xla_backend_extra_options" not in \
         os.environ.get("XLA_FLAGS", ""):

@@ -39,8 +39,9 @@ def bound(cycle: float = 0.2, stance_fraction: float = 0.5) -> Gait:
     The default cycle is 0.2 s, not the trot's 0.4 s: with one pair in stance the ground
     force can only pass through the CoM by braking/accelerating it, and over a 0.2 s stance
     (0.4 s cycle) the optimal trajectory lets the CoM sink to 0.14 m and pitch by 0.36 rad
-    at rest (measured with DESIGN's weights; README). A 0.1 s stance keeps it within 1-2 cm
-    of 0.21 m. The bound preset (``vnqp/conf/gait/bound.yaml``) also sets its own OCP weights.
+    at rest with DESIGN's weights, while a 0.1 s stance keeps it within 1-2 cm of 0.21 m
+    (docs/data.md). The bound preset (``vnqp/conf/gait/bound.yaml``) also sets its own OCP
+    weights.
     """
     return Gait(cycle, stance_fraction, (0.0, 0.0, 0.5, 0.5))
 

@@ -205,5 +205,5 @@ def make_predict(params: ValueNetParams):
     """``predict`` with ``params`` bound, jitted: φ [..., F] → (g [..., 6], V^vv [..., 6, 6]).
 
     The weights are constants of the compiled function: a call dispatches one array, not
-    the parameter pytree (about 40 µs less per call on a CPU, for a controller's step)."""
+    the parameter pytree (less dispatch work per call, for a controller's step)."""
     return jax.jit(functools.partial(predict, params))
