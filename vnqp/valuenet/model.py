@@ -25,7 +25,7 @@ from flax import struct
 
 from vnqp.data.features import PHI
 from vnqp.ocp.config import OCPConfig
-from vnqp.valuenet.config import ValueNetConfig
+from vnqp.valuenet.config import ACTIVATION_NAMES, ValueNetConfig
 from vnqp.valuenet.normalizer import Normalizer
 
 N_G = 6
@@ -71,14 +71,7 @@ def reduce_full(phi, y):
     g = a[..., 6:] + jnp.einsum("...ij,...j->...i", m[..., 6:, :6], s1)
     return g, m[..., 6:, 6:]
 
-ACTIVATIONS = {
-    "tanh": jnp.tanh,
-    "relu": jax.nn.relu,
-    "gelu": jax.nn.gelu,
-    "silu": jax.nn.silu,
-    "elu": jax.nn.elu,
-    "softplus": jax.nn.softplus,
-}
+ACTIVATIONS = {name: getattr(jax.nn, name) for name in ACTIVATION_NAMES}  # jax.nn.tanh is jnp.tanh
 
 
 class ValueNetModel(nn.Module):
