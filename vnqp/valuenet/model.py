@@ -12,9 +12,7 @@ The first six outputs ``a`` depend on ``ValueNetConfig.targets``:
   next velocity the value prefers, and :func:`predict` returns ``g = −V^vv (v + Δv)``. The
   same information, but ``g ≈ −V^vv v̂₁`` is dominated by a large term the controller does
   not need to learn (``|V^vv|`` ~ 1e2–1e4, so an error of 1 in g moves the QP's velocity
-  target by ~1e-3 m/s, i.e. about 0.6 N of force at dt = 4 ms). On a 9600-sample trot
-  dataset the QP forces from predicted targets were 3× closer to those from the true ones
-  with ``"velocity"`` (mean |ΔF| 4.7 N vs 14.9 N, same net and schedule; README).
+  target by ~1e-3 m/s). docs/deviations.md compares the two.
 """
 
 import functools
@@ -27,7 +25,7 @@ from flax import struct
 
 from vnqp.data.features import PHI
 from vnqp.ocp.config import OCPConfig
-from vnqp.valuenet.config import ValueNetConfig
+from vnqp.valuenet.config import ACTIVATION_NAMES, ValueNetConfig
 from vnqp.valuenet.normalizer import Normalizer
 
 N_G = 6
@@ -37,7 +35,7 @@ N_X = 12
 N_FULL = N_X + N_X * N_X  # 156
 FULL_LAYOUT = "V^x - V^xx x_hat [12] + V^xx[12,12] row-major (156), CoM x/y relative to x0"
 # [s] the OCP knot interval the "full" reduction assumes (s_1 = s_0 + dt v_0): the default
-# one; training refuses a dataset of another (vnqp.valuenet.training).
+# one; training refuses a dataset of another (vnqp.valuenet.data).
 FULL_DT = OCPConfig().dt
 
 
@@ -73,14 +71,7 @@ def reduce_full(phi, y):
     g = a[..., 6:] + jnp.einsum("...ij,...j->...i", m[..., 6:, :6], s1)
     return g, m[..., 6:, 6:]
 
-ACTIVATIONS = {
-    "tanh": jnp.tanh,
-    "relu": jax.nn.relu,
-    "gelu": jax.nn.gelu,
-    "silu": jax.nn.silu,
-    "elu": jax.nn.elu,
-    "softplus": jax.nn.softplus,
-}
+ACTIVATIONS = {name: getattr(jax.nn, name) for name in ACTIVATION_NAMES}  # jax.nn.tanh is jnp.tanh
 
 
 class ValueNetModel(nn.Module):
@@ -106,9 +97,9 @@ class ValueNetModel(nn.Module):
 class ValueNetParams:
     """Everything :func:`predict` needs: network variables, both normalisers, architecture.
 
-    ``net``: Flax variables ``{"params": ...}``; ``features``: Normalizer [F] (identity when
-    ``config.normalize_features`` is off); ``targets``: Normalizer [42]; ``config`` is a
-    static (non-pytree) field, so a ValueNetParams passes through jit/vmap as one argument.
+    ``net``: Flax variables ``{"params": ...}``; ``features``: Normalizer [F]; ``targets``:
+    Normalizer [42] (or [156]); ``config`` is a static (non-pytree) field, so a
+    ValueNetParams passes through jit/vmap as one argument.
     """
 
     net: dict
@@ -207,5 +198,5 @@ def make_predict(params: ValueNetParams):
     """``predict`` with ``params`` bound, jitted: φ [..., F] → (g [..., 6], V^vv [..., 6, 6]).
 
     The weights are constants of the compiled function: a call dispatches one array, not
-    the parameter pytree (about 40 µs less per call on a CPU, for a controller's step)."""
+    the parameter pytree (less dispatch work per call, for a controller's step)."""
     return jax.jit(functools.partial(predict, params))
