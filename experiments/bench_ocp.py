@@ -12,6 +12,9 @@ Gauss-Newton and/or the full value Hessian. Reported per run:
   (a count of the algorithm as built) against a large matrix product timed in the same run;
 - kernels per knot step: instructions in the compiled time-scan bodies (thunks on XLA:CPU,
   kernels on a GPU), from the optimised HLO;
+- ``--linalg library unrolled``: XLA's products and factorisations batched by ``vmap``
+  (the default), and the same algebra unrolled into scalar arithmetic, one problem after
+  another by ``lax.map`` (``BoxDDPOptions.linalg``);
 - on CPU, Crocoddyl's native BoxDDP (``--crocoddyl``, the ``bench`` extra) in the same
   process on LQR models of the same size (each knot's linearisation at vnqp's solution,
   same bounds): its cheapest model, so its per-knot cost is its solver's alone.
@@ -149,6 +152,9 @@ def main():
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64])
     ap.add_argument("--hessian", nargs="+", default=["gauss_newton", "full"])
     ap.add_argument("--float32", action="store_true", help="float32 (default float64)")
+    ap.add_argument("--linalg", nargs="+", default=["library"], choices=["library", "unrolled"],
+                    help="BoxDDPOptions.linalg; library batches by vmap, unrolled by lax.map "
+                         "(one problem after another, each to its own convergence)")
     ap.add_argument("--max-iterations", type=int, default=200)
     ap.add_argument("--pin", type=int, default=None,
                     help="run on this one CPU core (set before JAX starts)")
@@ -166,7 +172,7 @@ def main():
     import jax.numpy as jnp
 
     from vnqp.benchmarking import environment, write_json
-    from vnqp.ocp import gravity_compensation, solve
+    from vnqp.ocp import BoxDDPOptions, gravity_compensation, solve
 
     dtype = jnp.float32 if args.float32 else jnp.float64
     T = args.horizon
@@ -181,9 +187,13 @@ def main():
               "peak_matmul_size": size, "results": []}
     print({k: record[k] for k in ("device", "cpu", "flops_per_knot_iteration")},
           {k: f"{v / 1e9:.1f} GFLOP/s" for k, v in peaks.items() if v}, flush=True)
-    for hessian in args.hessian:
-        solve_batch = jax.jit(jax.vmap(lambda o, x, u, h=hessian: solve(
-            o, x, u, max_iterations=args.max_iterations, hessian=h)))
+    for linalg, hessian in [(la, h) for la in args.linalg for h in args.hessian]:
+        def one(o, x, u, h=hessian, la=linalg):
+            return solve(o, x, u, max_iterations=args.max_iterations, hessian=h,
+                         options=BoxDDPOptions(linalg=la))
+
+        solve_batch = jax.jit(jax.vmap(one) if linalg == "library" else
+                              lambda o, x, u: jax.lax.map(lambda a: one(*a), (o, x, u)))
         for n in args.batch:
             ocps, x0 = random_batch(n, T, seed=1000 + n, dtype=dtype)
             us0 = jax.vmap(gravity_compensation)(ocps.contact, ocps.mass).astype(dtype)
@@ -202,12 +212,17 @@ def main():
             for mode, (t, sol) in runs.items():
                 it = np.asarray(sol.iterations)
                 useful = T * it.sum() / t
-                r = {"hessian": hessian, "mode": mode, "batch": n, "seconds": t,
+                r = {"hessian": hessian, "linalg": linalg,
+                     "loop": "vmap" if linalg == "library" else "lax.map",
+                     "mode": mode, "batch": n, "seconds": t,
                      "compile_seconds": compile_s, "problems_per_s": n / t,
                      "mean_iterations": float(it.mean()), "max_iterations": int(it.max()),
                      "useful_knot_iterations_per_s": useful,
-                     "run_knot_iterations_per_s": T * n * max(int(it.max()), 1) / t,
-                     "tail_efficiency": float(it.sum() / max(n * it.max(), 1)),
+                     # lax.map runs each problem only to its own convergence: no tail.
+                     "run_knot_iterations_per_s": T * n * max(int(it.max()), 1) / t
+                     if linalg == "library" else useful,
+                     "tail_efficiency": float(it.sum() / max(n * it.max(), 1))
+                     if linalg == "library" else 1.0,
                      "converged_fraction": float(np.mean(sol.converged)),
                      "fraction_of_float64_peak": useful * flops / peaks["float64"]
                      if peaks["float64"] else None,
@@ -216,7 +231,7 @@ def main():
                 record["results"].append(r)
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()},
                       flush=True)
-            if args.crocoddyl and cpu and hessian == args.hessian[0] and n == args.batch[0]:
+            if args.crocoddyl and cpu and "crocoddyl" not in record and n == args.batch[0]:
                 c = crocoddyl_rate(ocps, x0, cold, min(args.crocoddyl, n) if n > 1 else 1)
                 if n < args.crocoddyl:  # more problems than the batch: a batch of its own
                     ocps_c, x0_c = random_batch(args.crocoddyl, T, seed=7, dtype=dtype)
@@ -233,7 +248,7 @@ def main():
                        key=lambda r: r["useful_knot_iterations_per_s"], default=None)
             if best:
                 record[f"best_{hessian}_vs_crocoddyl"] = {
-                    "batch": best["batch"], "mode": best["mode"],
+                    "batch": best["batch"], "mode": best["mode"], "linalg": best["linalg"],
                     "useful_ratio": best["useful_knot_iterations_per_s"] / croc,
                     "run_ratio": best["run_knot_iterations_per_s"] / croc}
                 print(hessian, record[f"best_{hessian}_vs_crocoddyl"])

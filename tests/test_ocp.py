@@ -529,3 +529,26 @@ def test_planned_start_reaches_the_same_optimum_in_few_iterations(x64, gait_name
         int(warm.iterations), int(cold.iterations))
     with pytest.raises(ValueError, match="xs_guess must have shape"):
         solve(ocp, x0, xs_guess=state_guess(plan, x0, OCP.com_height)[1:])
+
+
+def test_unrolled_linear_algebra_gives_the_library_solution(x64):
+    """BoxDDPOptions(linalg="unrolled") (scalar arithmetic instead of XLA's products and
+    factorisations) solves a bound problem with clamped controls to the same solution as the
+    default: the same iterations, controls, cost and full value expansion to round-off."""
+    from vnqp.ocp import BoxDDPOptions
+
+    x0 = _x0(jnp.float64, 5)
+    ocp = make_problem(bound(), x0, jnp.array([0.4, 0.2]), OCPConfig(fz_max=20.0),
+                       horizon=20)
+    ref = solve(ocp, x0, max_iterations=60, hessian="full")
+    un = solve(ocp, x0, max_iterations=60, hessian="full",
+               options=BoxDDPOptions(linalg="unrolled"))
+    assert bool(ref.converged) and bool(un.converged)
+    assert int(un.iterations) == int(ref.iterations)
+    np.testing.assert_allclose(un.us, ref.us, rtol=0, atol=1e-9 * np.abs(ref.us).max())
+    np.testing.assert_allclose(un.cost, ref.cost, rtol=1e-12)
+    np.testing.assert_allclose(un.Vxx, ref.Vxx, rtol=0, atol=1e-8 * np.abs(ref.Vxx).max())
+    np.testing.assert_array_equal(un.free, ref.free)
+    assert not bool(np.all(ref.free)), "the case should clamp some controls"
+    with pytest.raises(ValueError, match="linalg must be"):
+        solve(ocp, x0, options=BoxDDPOptions(linalg="lapack"))

@@ -77,6 +77,10 @@ class BoxDDPOptions(NamedTuple):
     # time scan), CPUs sequential + while (no wasted work).
     line_search: str | None = None
     box_qp_unroll: bool | None = None
+    # The passes' small dense algebra: "library" (XLA's products and factorisations) or
+    # "unrolled" (scalar arithmetic XLA fuses: ~3x faster for one problem at a time on a
+    # CPU, slower under vmap, longer to compile; docs/results.md).
+    linalg: str = "library"
 
     def resolved(self) -> "BoxDDPOptions":
         """Fill the per-backend defaults (call at trace time)."""
@@ -118,8 +122,55 @@ def default_tolerance(dtype) -> float:
 # --- box QP -------------------------------------------------------------------------------
 
 
+# The small dense algebra of the passes, two ways (``BoxDDPOptions.linalg``): "library",
+# XLA's products, Cholesky and triangular solves (library calls on a CPU, each with a fixed
+# cost that dominates at 12 x 12), or "unrolled" into scalar arithmetic that XLA fuses into
+# a few loops (fast for one problem at a time; under vmap it vectorises poorly).
+# Trace-time switch, set by boxddp for the duration of its trace.
+_UNROLL = False
+
+
+def _mm(A, B):
+    """``A @ B`` for a vector or matrix A and B."""
+    if not _UNROLL:
+        return A @ B
+    if B.ndim == 1:
+        return jnp.sum(A * B[None, :], axis=-1)
+    if A.ndim == 1:
+        return jnp.sum(A[:, None] * B, axis=0)
+    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+
+
+def _chol(H):
+    """Lower Cholesky factor of H (NaN where H is not positive definite)."""
+    if not _UNROLL:
+        return jnp.linalg.cholesky(H)
+    n = H.shape[0]
+    L = [[None] * n for _ in range(n)]
+    for j in range(n):
+        d = jnp.sqrt(H[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+        L[j][j] = d
+        for i in range(j + 1, n):
+            L[i][j] = (H[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
+    z = jnp.zeros((), H.dtype)
+    return jnp.stack([jnp.stack([L[i][j] if j <= i else z for j in range(n)]) for i in range(n)])
+
+
 def _cho_solve(L, B):
-    return jax.scipy.linalg.cho_solve((L, True), B)
+    """``H⁻¹ B`` from the lower Cholesky factor L of H; B a vector or matrix."""
+    if not _UNROLL:
+        return jax.scipy.linalg.cho_solve((L, True), B)
+    n = L.shape[0]
+    vec = B.ndim == 1
+    R = B[:, None] if vec else B
+    y = []
+    for i in range(n):
+        y.append((R[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i])
+    x = [None] * n
+    for i in reversed(range(n)):
+        x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
+    X = jnp.stack(x)
+    return X[:, 0] if vec else X
 
 
 def _masked_solve(H, b, free):
@@ -131,7 +182,7 @@ def _masked_solve(H, b, free):
     """
     both = free[:, None] & free[None, :]
     Hm = jnp.where(both, H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0).astype(H.dtype))
-    L = jnp.linalg.cholesky(Hm)
+    L = _chol(Hm)
     ok = jnp.all(jnp.isfinite(L))
     L = jnp.where(ok, L, jnp.eye(H.shape[0], dtype=H.dtype))
     y = _cho_solve(L, jnp.where(free, b, 0.0))
@@ -167,20 +218,20 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False) -
     pinned = upper <= lower
 
     def free_set(x, blocked):
-        grad = q + H @ x
+        grad = q + _mm(H, x)
         out = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
         return ~(out | pinned | blocked)
 
     def body(state):
         x, free, _, _, it, done, ok = state
-        grad = q + H @ x
+        grad = q + _mm(H, x)
         step, ok_i, L = _masked_solve(H, -grad, free)
         full = x + step  # the minimiser on the face of ``free``
         inside = jnp.all((full >= lower) & (full <= upper))
         # Projected Armijo search over a fixed set of step lengths (α = 1 first).
         cands = jnp.clip(x[None] + alphas[:, None] * step[None], lower, upper)
-        f = 0.5 * jnp.sum(cands * (cands @ H), axis=-1) + cands @ q
-        f0 = 0.5 * x @ (H @ x) + q @ x
+        f = 0.5 * jnp.sum(cands * _mm(cands, H), axis=-1) + jnp.sum(cands * q, axis=-1)
+        f0 = 0.5 * jnp.sum(x * _mm(H, x)) + jnp.sum(q * x)
         armijo = f0 - f >= 0.1 * jnp.sum(grad * (x[None] - cands), axis=-1)
         found = jnp.any(armijo)
         # Where no projected step decreases enough (the projection bent the Newton step
@@ -337,9 +388,9 @@ def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, para
         Vx, Vxx, ok = carry
         x, u, lb, ub, kw, t = inp
         fx, fu, lx, lu, lxx, luu, lux = derivatives.knot(x, u, t, params)
-        fxT_V, fuT_V = fx.T @ Vxx, fu.T @ Vxx
-        Qx, Qu = lx + fx.T @ Vx, lu + fu.T @ Vx
-        Qxx, Qux, Quu = lxx + fxT_V @ fx, lux + fuT_V @ fx, luu + fuT_V @ fu
+        fxT_V, fuT_V = _mm(fx.T, Vxx), _mm(fu.T, Vxx)
+        Qx, Qu = lx + _mm(fx.T, Vx), lu + _mm(fu.T, Vx)
+        Qxx, Qux, Quu = lxx + _mm(fxT_V, fx), lux + _mm(fuT_V, fx), luu + _mm(fuT_V, fu)
         if second_order:
             hxx, hux, huu = derivatives.contract(Vx, x, u, t, params)
             Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
@@ -350,12 +401,12 @@ def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, para
         K = jnp.where(qp.free[:, None], K, 0.0)
         # V = Q + Kᵀ Quu K + Kᵀ Qux + Quxᵀ K (and its gradient), with M = Quu K + Qux.
         KT, QuxT = K.T, Qux.T
-        M = Quu @ K + Qux
-        Vx_new = Qx + KT @ (Quu @ k + Qu) + QuxT @ k
-        Vxx_new = Qxx + KT @ M + QuxT @ K
+        M = _mm(Quu, K) + Qux
+        Vx_new = Qx + _mm(KT, _mm(Quu, k) + Qu) + _mm(QuxT, k)
+        Vxx_new = Qxx + _mm(KT, M) + _mm(QuxT, K)
         Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
         ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
-        dv = jnp.stack([k @ Qu, 0.5 * k @ (Quu @ k)])
+        dv = jnp.stack([jnp.sum(k * Qu), 0.5 * jnp.sum(k * _mm(Quu, k))])
         out = (k, K, qp.free, dv) + ((Vx_new, Vxx_new) if value else ())
         return (Vx_new, Vxx_new, ok), out
 
@@ -379,7 +430,7 @@ def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params, x0=None):
 
     def step(x, inp):
         x_bar, u_bar, k_t, K_t, lb, ub, t = inp
-        u = jnp.clip(u_bar + alpha * k_t + K_t @ (x - x_bar), lb, ub)
+        u = jnp.clip(u_bar + alpha * k_t + _mm(K_t, x - x_bar), lb, ub)
         x_next = dynamics(x, u, t, params)
         return x_next, (x_next, u)
 
@@ -447,6 +498,19 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
       solve is reported through ``converged``/``status``.
     """
     options = (options or BoxDDPOptions()).resolved()
+    if options.linalg not in ("library", "unrolled"):
+        raise ValueError(f"linalg must be 'library' or 'unrolled', got {options.linalg!r}")
+    global _UNROLL
+    outer, _UNROLL = _UNROLL, options.linalg == "unrolled"
+    try:
+        return _boxddp(dynamics, cost, terminal_cost, x0, us_init, params, u_lb, u_ub,
+                       options, feedback, xs_guess, derivatives)
+    finally:
+        _UNROLL = outer
+
+
+def _boxddp(dynamics, cost, terminal_cost, x0, us_init, params, u_lb, u_ub, options,
+            feedback, xs_guess, derivatives) -> BoxDDPSolution:
     derivatives = derivatives or auto_derivatives(dynamics, cost, terminal_cost)
     if options.line_search not in ("parallel", "sequential"):
         raise ValueError(f"line_search must be 'parallel' or 'sequential', got "
