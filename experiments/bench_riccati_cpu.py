@@ -97,7 +97,7 @@ def main():
     for B in args.batch:
         rng = np.random.default_rng(0)
 
-        def spd(*s):
+        def spd(*s, rng=rng):
             a = rng.normal(size=s + (N, N))
             return a @ np.swapaxes(a, -1, -2) + N * np.eye(N)
 
