@@ -231,14 +231,18 @@ def main():
                 record["results"].append(r)
                 print({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()},
                       flush=True)
-            if args.crocoddyl and cpu and "crocoddyl" not in record and n == args.batch[0]:
+            # Crocoddyl once per (linalg, Hessian) group, at its first batch: the ratios use
+            # the median of these runs (a shared host's speed drifts over a run).
+            if args.crocoddyl and cpu and n == args.batch[0]:
                 c = crocoddyl_rate(ocps, x0, cold, min(args.crocoddyl, n) if n > 1 else 1)
                 if n < args.crocoddyl:  # more problems than the batch: a batch of its own
                     ocps_c, x0_c = random_batch(args.crocoddyl, T, seed=7, dtype=dtype)
                     us_c = jax.vmap(gravity_compensation)(ocps_c.contact, ocps_c.mass)
                     sol_c = jax.block_until_ready(solve_batch(ocps_c, x0_c, us_c.astype(dtype)))
                     c = crocoddyl_rate(ocps_c, x0_c, sol_c, args.crocoddyl)
-                record["crocoddyl"] = c
+                record.setdefault("crocoddyl_runs", []).append(c)
+                runs_c = sorted(record["crocoddyl_runs"], key=lambda r: r["knot_iterations_per_s"])
+                record["crocoddyl"] = runs_c[len(runs_c) // 2]
                 print(c, flush=True)
             write_json(args.out, record)
     if "crocoddyl" in record:
