@@ -36,6 +36,7 @@ from vnqp.data.config import DataConfig, config_hash
 from vnqp.data.features import features, value_targets
 from vnqp.gait import FootPlan, GaitConfig, plan_footholds
 from vnqp.ocp import (
+    BoxDDPOptions,
     OCPConfig,
     Status,
     configs_from_record,
@@ -94,9 +95,24 @@ def device_map(fn: Callable, batched, replicated=(), pad_to: int = 0, idle=None)
     return jax.tree.map(lambda a: np.asarray(a)[:n], out)
 
 
+def _sequential() -> bool:
+    """On a CPU the batch's problems run one after another (``lax.map``), each with the
+    passes' algebra unrolled (``BoxDDPOptions.linalg``): about 3x the vmapped library calls
+    per problem, and no member waits for another (docs/results.md)."""
+    return jax.default_backend() == "cpu"
+
+
+def _solver_options() -> BoxDDPOptions:
+    return BoxDDPOptions(linalg="unrolled" if _sequential() else "library")
+
+
 @functools.cache
 def _device_map_jit(fn, ndev):
-    inner = jax.vmap(fn, in_axes=(0, None))
+    if _sequential():
+        def inner(batched, replicated):
+            return jax.lax.map(lambda b: fn(b, replicated), batched)
+    else:
+        inner = jax.vmap(fn, in_axes=(0, None))
 
     def call(batched, replicated):
         return inner(batched, replicated)
@@ -271,7 +287,7 @@ def _long_fn(st: Setup):
                         gravity_compensation(problem.contact, problem.mass).astype(x0.dtype))
         guess = state_guess(plan, x0, st.ocp.com_height) if from_plan else None
         sol = solve(problem, x0, us0, max_iterations=budget, tolerance=d.tolerance,
-                    xs_guess=guess)
+                    xs_guess=guess, options=_solver_options())
         out = {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
                "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
                "contact": plan.contact, "time_to_switch": plan.time_to_switch}
@@ -360,8 +376,8 @@ def _short_fn(st: Setup):
         cold = gravity_compensation(problem.contact, problem.mass).astype(x0.dtype)
         us_init = jnp.where(start == Start.WARM, us_warm,
                             jnp.where(start == Start.COLD, cold, us_given))
-        sol = solve(problem, x0, us_init, max_iterations=budget,
-                    tolerance=d.tolerance, hessian=d.hessian, feedback=feedback)
+        sol = solve(problem, x0, us_init, max_iterations=budget, tolerance=d.tolerance,
+                    hessian=d.hessian, feedback=feedback, options=_solver_options())
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         v_cmd = long["v_cmd"][j]
         phi = features(x0, problem.foot_pos[0], problem.contact[0], v_cmd,
