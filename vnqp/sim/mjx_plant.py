@@ -32,6 +32,9 @@ class MJXPlant:
         sign) of every contact between that foot and the terrain (the floor, and any
         obstacle boxes); sign +1 where the foot is the contact's geom2 (MuJoCo's force acts
         on geom2), −1 where it is geom1. foot_radius: foot sphere radius [m].
+      known: the model the state estimate uses where ``mx`` is one robot's randomised
+        plant (:meth:`with_fields`): the robot's own, so that the estimate knows only what
+        the robot knows (its kinematics and nominal masses, not the payload); None: ``mx``.
     """
 
     mx: mjx.Model
@@ -41,6 +44,7 @@ class MJXPlant:
     foot_sites: tuple = struct.field(pytree_node=False)
     foot_contacts: tuple = struct.field(pytree_node=False)
     foot_radius: float = struct.field(pytree_node=False)
+    known: mjx.Model | None = None
 
     @property
     def timestep(self) -> float:
@@ -62,8 +66,9 @@ class MJXPlant:
         return refresh(self, mjx.make_data(self.mx).replace(qpos=qpos, qvel=qvel))
 
     def observe(self, d: mjx.Data):
-        d = refresh(self, d)
-        return d, estimate(self, d)
+        own = self if self.known is None else self.replace(mx=self.known)
+        d = refresh(own, d)
+        return d, estimate(own, d)
 
     def step(self, d: mjx.Data, out: Output, push, dt: float) -> mjx.Data:
         substeps = self.substeps(dt)
@@ -79,6 +84,20 @@ class MJXPlant:
 
     def qpos(self, d: mjx.Data):
         return d.qpos
+
+    # --- per-robot plants (vnqp.sim.scenario.ScenarioConfig) ---------------------------
+
+    def randomized(self, draw: dict) -> dict:
+        """{``mjx.Model`` field: [N, ...] numpy} of a randomised scenario's draw ({factor:
+        [N]}, :meth:`vnqp.sim.scenario.ScenarioConfig.draw`); only the fields a drawn
+        factor changes. ``with_fields`` applies one robot's row, :func:`randomized_model`
+        the same to a ``mujoco.MjModel`` (MuJoCo C)."""
+        return plant_fields(self.mj, self.base_body, draw)
+
+    def with_fields(self, fields: dict) -> "MJXPlant":
+        """This plant with one robot's model fields ({name: array}) for the physics; the
+        estimate keeps the robot's own model (``known``)."""
+        return self.replace(mx=self.mx.replace(**fields), known=self.mx)
 
     def substeps(self, dt: float) -> int:
         ratio = dt / self.timestep
@@ -132,6 +151,78 @@ def load_mjx_model(mj: mujoco.MjModel | None = None, *, robot: str = DEFAULT_ROB
         foot_bodies=tuple(int(mj.site_bodyid[s]) for s in sites), foot_sites=sites,
         foot_contacts=tuple(contacts),
         foot_radius=robot_constants(robot).foot_radius if foot_radius is None else foot_radius)
+
+
+def plant_fields(mj: mujoco.MjModel, base_body: int, draw: dict) -> dict:
+    """The model fields of a draw ({factor: [N]}, :class:`vnqp.sim.scenario.ScenarioConfig`)
+    on model ``mj`` (numpy, [N, ...] each):
+
+    - friction: every geom's sliding friction (``geom_friction[:, 0]``);
+    - payload (fraction of the total mass) at (payload_x, payload_y) from the base's CoM:
+      the base's ``body_mass``, its CoM (``body_ipos``) moved to the combined CoM, its
+      inertia scaled with its mass plus the two-mass parallel-axis term (in the base's
+      inertia frame, taken as the body frame: the models' bases have ``body_iquat`` = 1);
+    - strength: a factor on every actuator's gain (``actuator_gainprm[:, 0]``);
+    - contact_softness, contact_timeconst: every geom's ``solimp[:3]`` from the model's
+      towards :data:`vnqp.sim.scenario.SOFT_SOLIMP`, its ``solref[0]``;
+    - damping, armature: the leg joints' ``dof_damping``, a factor on their ``dof_armature``.
+    """
+    from vnqp.sim.scenario import SOFT_SOLIMP
+
+    n = len(next(iter(draw.values())))
+    rep = lambda a: np.repeat(np.asarray(a, np.float64)[None], n, 0)  # noqa: E731
+    out = {}
+    if "friction" in draw:
+        f = rep(mj.geom_friction)
+        f[:, :, 0] = draw["friction"][:, None]
+        out["geom_friction"] = f
+    if "payload" in draw:
+        b = base_body
+        mb = float(mj.body_mass[b])
+        m = draw["payload"] * float(np.sum(mj.body_mass))
+        if np.any(mb + m <= 0.1 * mb):
+            raise ValueError(f"payload {draw['payload'].min():.3f} of the mass leaves the base "
+                             f"({mb:.3f} kg) without mass")
+        off = np.stack([draw.get("payload_x", np.zeros(n)), draw.get("payload_y", np.zeros(n)),
+                        np.zeros(n)], -1)
+        mass, ipos, inertia = rep(mj.body_mass), rep(mj.body_ipos), rep(mj.body_inertia)
+        mass[:, b] = mb + m
+        ipos[:, b] += off * (m / (mb + m))[:, None]
+        mu = mb * m / (mb + m)  # reduced mass of base + payload (negative for a lighter base)
+        sq = np.sum(off ** 2, -1, keepdims=True) - off ** 2
+        inertia[:, b] = inertia[:, b] * ((mb + m) / mb)[:, None] + mu[:, None] * sq
+        out.update(body_mass=mass, body_ipos=ipos, body_inertia=np.maximum(inertia, 1e-9))
+    if "strength" in draw:
+        g = rep(mj.actuator_gainprm)
+        g[:, :, 0] *= draw["strength"][:, None]
+        out["actuator_gainprm"] = g
+    if "contact_softness" in draw:
+        imp = rep(mj.geom_solimp)
+        s = draw["contact_softness"][:, None, None]
+        imp[:, :, :3] = (1 - s) * imp[:, :, :3] + s * np.asarray(SOFT_SOLIMP)
+        out["geom_solimp"] = imp
+    if "contact_timeconst" in draw:
+        ref = rep(mj.geom_solref)
+        ref[:, :, 0] = draw["contact_timeconst"][:, None]
+        out["geom_solref"] = ref
+    if "damping" in draw:
+        dmp = rep(mj.dof_damping)
+        dmp[:, 6:] = draw["damping"][:, None]
+        out["dof_damping"] = dmp
+    if "armature" in draw:
+        arm = rep(mj.dof_armature)
+        arm[:, 6:] *= draw["armature"][:, None]
+        out["dof_armature"] = arm
+    return out
+
+
+def randomized_model(mj: mujoco.MjModel, fields: dict, i: int) -> mujoco.MjModel:
+    """A copy of ``mj`` (MuJoCo C) with robot ``i``'s row of ``fields``
+    (:meth:`MJXPlant.randomized`)."""
+    m = copy.copy(mj)
+    for name, value in fields.items():
+        getattr(m, name)[...] = np.asarray(value[i])
+    return m
 
 
 def refresh(plant: MJXPlant, d: mjx.Data) -> mjx.Data:

@@ -117,7 +117,11 @@ def rollout(plant, params: ControllerParams, source: ValueSource, scenario: Scen
     standing = jax.tree.map(lambda a: a[0], plant.standing(1, dtype))
     groups = set(config.log)
 
+    def plant_of(sc: Scenario):  # one robot's plant: its own model fields, if it has any
+        return plant if sc.plant is None else plant.with_fields(sc.plant)
+
     def init_robot(start, sc: Scenario, aux):
+        plant = plant_of(sc)
         finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in jax.tree.leaves(start)]))
         start = _where(finite, start, standing)
         p, est = plant.observe(plant.init(start))
@@ -129,6 +133,7 @@ def rollout(plant, params: ControllerParams, source: ValueSource, scenario: Scen
         return p, cs, acc, failed
 
     def robot_step(p, cs, acc, failed, sc: Scenario, k):
+        plant = plant_of(sc)
         t = k.astype(dtype) * dt
         p, est = plant.observe(p)
         v_cmd = command_at(sc.cmd_time, sc.cmd, t, eps)
