@@ -20,11 +20,12 @@ from vnqp.data.config import DataConfig, check_speed
 from vnqp.gait.config import GaitConfig
 from vnqp.ocp.config import OCPConfig
 from vnqp.sim.controller import ControllerConfig
+from vnqp.sim.scenario import ScenarioConfig
 from vnqp.valuenet.committed import committed_valuenets
 from vnqp.valuenet.config import TrainConfig
 
 __all__ = ["Config", "ControllerConfig", "EvalConfig", "GaitConfig", "OCPConfig", "PushConfig",
-           "PushGridConfig"]
+           "PushGridConfig", "ScenarioConfig"]
 
 # Rows of numbers ([vx, vy], [t, vx, vy]) are typed list[list[Any]], not list[list[float]]:
 # OmegaConf's merge rejects an int inside a nested float list (`commands=[[0.3,0]]`).
@@ -114,6 +115,11 @@ class EvalConfig:
     ``num_robots`` is 0). ``experiment``: the experiment whose metrics and plots are added
     (:data:`vnqp.apps.experiments.ANALYSES`; empty: none). ``timing_repeats``: rerun the compiled
     rollout that many times and record its time per control step (0: not measured).
+    ``scenario``: a randomised scenario (:class:`vnqp.sim.scenario.ScenarioConfig`; a config
+    group, ``vnqp/conf/eval/scenario/``): with ``scenario.robots`` > 0 every robot draws its
+    own plant, latency, push and command from its ranges (its commands, where it draws
+    none, are ``commands``; ``noise_std`` applies; ``pushes``, ``push_grid`` and
+    ``latency`` must be unset).
     """
 
     checkpoint: str | None = None
@@ -142,10 +148,11 @@ class EvalConfig:
     push_grid: PushGridConfig = field(default_factory=PushGridConfig)
     experiment: str = ""
     timing_repeats: int = 0
+    scenario: ScenarioConfig = field(default_factory=ScenarioConfig)
 
     def robots(self) -> int:
         """Robots in the batch."""
-        return self.num_robots or self.push_grid.robots() or (
+        return self.num_robots or self.scenario.robots or self.push_grid.robots() or (
             1 if self.command_schedule else len(self.commands))
 
     def steps(self) -> int:
@@ -208,6 +215,21 @@ class EvalConfig:
                              f"angle, velocity, angular velocity], got {self.noise_std}")
         if self.latency < 0:
             raise ValueError(f"eval.latency must be >= 0, got {self.latency}")
+        self.scenario.validate("eval.scenario.")
+        if self.scenario.enabled:
+            for name, on in (("pushes", bool(self.pushes)),
+                             ("push_grid", bool(self.push_grid.impulses)),
+                             ("latency", self.latency > 0), ("command_schedule",
+                                                             bool(self.command_schedule))):
+                if on:
+                    raise ValueError(f"eval.{name} is set, but eval.scenario draws its own "
+                                     f"(eval.scenario.robots={self.scenario.robots}): unset one")
+            if self.num_robots and self.num_robots != self.scenario.robots:
+                raise ValueError(f"eval.num_robots={self.num_robots} but eval.scenario.robots="
+                                 f"{self.scenario.robots} (set num_robots=0)")
+            if self.scenario.varies_plant() and self.sim != "mjx":
+                raise ValueError("eval.scenario randomises the plant's model: it needs "
+                                 f"eval.sim=mjx, got eval.sim={self.sim!r}")
         if self.obstacle_height < 0 or self.obstacle_height > 0.1:
             raise ValueError(f"eval.obstacle_height must be in [0, 0.1] m, got "
                              f"{self.obstacle_height}")

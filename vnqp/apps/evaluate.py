@@ -27,9 +27,12 @@ from vnqp.apps.checkpoints import EvalSetupError, load_valuenet, resolve_checkpo
 from vnqp.apps.config import Config, EvalConfig
 from vnqp.robot import FOOT_NAMES, robot_constants
 from vnqp.sim.controller import ControllerConfig, controller_params
-from vnqp.sim.metrics import finalize, tabulate
-from vnqp.sim.rollout import RolloutConfig, rollout
-from vnqp.sim.scenario import obstacles, robot_commands, scenario_from_config
+from vnqp.sim.evaluation import evaluate as evaluate_scenario
+from vnqp.sim.evaluation import results
+from vnqp.sim.metrics import tabulate
+from vnqp.sim.rollout import RolloutConfig
+from vnqp.sim.scenario import (max_latency_steps, obstacles, robot_commands,
+                               scenario_from_config)
 from vnqp.sim.sources import ddp_source, held, valuenet_source
 
 __all__ = ["EvalResult", "EvalSetupError", "checked", "controller_config", "evaluate", "make_plant",
@@ -40,12 +43,15 @@ class EvalResult(NamedTuple):
     """What :func:`evaluate` returns: per-robot metrics [B] (numpy,
     :func:`vnqp.sim.metrics.finalize`), the logs of the first ``eval.plot_robots`` robots
     (numpy, [b, T, ...]: :class:`vnqp.sim.rollout.Log` with ``forces`` as [b, T, 12]), the
-    scenario, and the warm rollout timing (``eval.timing_repeats``; empty when off)."""
+    scenario, the warm rollout timing (``eval.timing_repeats``; empty when off) and, for a
+    randomised scenario (``eval.scenario``), its draw ({factor: [B]} numpy,
+    :meth:`vnqp.sim.scenario.ScenarioConfig.draw`)."""
 
     metrics: dict
     log: object
     scenario: object
     timing: dict = {}
+    draw: dict = {}
 
 
 def controller_config(cfg: Config) -> ControllerConfig:
@@ -53,7 +59,24 @@ def controller_config(cfg: Config) -> ControllerConfig:
     latency."""
     ev = cfg.eval
     return dataclasses.replace(ev.controller, latency_buffer=max(
-        ev.latency_steps(), ev.controller.latency_buffer))
+        ev.latency_steps(), max_latency_steps(ev.scenario, ev.controller.control_dt),
+        ev.controller.latency_buffer))
+
+
+def make_scenario(cfg: Config, plant, dtype):
+    """(the :class:`vnqp.sim.scenario.Scenario` of ``cfg.eval``, its draw or {}): the
+    randomised scenario of ``eval.scenario`` when it has robots, else the commands, pushes,
+    noise and latency of ``eval``."""
+    ev = cfg.eval
+    if not ev.scenario.enabled:
+        return scenario_from_config(ev, plant, dtype), {}
+    noise = np.repeat(np.asarray(ev.noise_std, np.float64), 3)
+    draw = ev.scenario.draw(cfg.gait.max_speed())
+    from vnqp.sim.scenario import scenario_of_draw
+
+    sc = scenario_of_draw(ev.scenario, draw, plant, control_dt=ev.controller.control_dt,
+                          commands=ev.commands, noise_std=noise, dtype=dtype)
+    return sc, draw
 
 
 def make_plant(cfg: Config):
@@ -136,7 +159,7 @@ def evaluate(cfg: Config, params=None) -> EvalResult:
         plant = make_plant(cfg)
         ctrl = controller_params(controller_config(cfg), cfg.gait_model(), cfg.ocp,
                                  robot_constants(cfg.ocp.robot))
-        sc = scenario_from_config(ev, plant, dtype)
+        sc, draw = make_scenario(cfg, plant, dtype)
         groups = ("measured", "feet", "tau") + (("qpos",) if ev.render else ())
         rc = RolloutConfig(steps=ev.steps(), log_every=ev.log_every, settle=ev.settle,
                            log=groups)
@@ -145,16 +168,15 @@ def evaluate(cfg: Config, params=None) -> EvalResult:
         def run(scenario, net):
             source, warm = make_source(cfg, net, ctrl)
             aux0 = None if warm is None else jax.vmap(warm)(scenario.cmd[:, 0])
-            res = rollout(plant, ctrl, source, scenario, rc, aux0)
-            log = jax.tree.map(lambda a: a[:n_plot], res.log._replace(t=None))
-            return res.acc, log._replace(t=res.log.t)
+            return evaluate_scenario(plant, ctrl, source, scenario, rc, aux0=aux0,
+                                     log_robots=n_plot)
 
         fn = jax.jit(run)
-        acc, log = jax.block_until_ready(fn(sc, params))
+        out = jax.block_until_ready(fn(sc, params))
         timing = _time_repeats(lambda: fn(sc, params), ev)
-        log = jax.tree.map(np.asarray, log)
+        metrics, log = results(out)
         log = log._replace(forces=log.forces.reshape(*log.forces.shape[:2], 12))
-    return EvalResult(finalize(acc), log, sc, timing)
+    return EvalResult(metrics, log, sc, timing, draw)
 
 
 def _time_repeats(call, ev: EvalConfig) -> dict:
@@ -211,7 +233,11 @@ def run(cfg: Config) -> dict:
     jax.block_until_ready(res.metrics)
     timings["rollout_s_incl_compile"] = (time.perf_counter() - t0
                                          - res.timing.get("repeat_total_s", 0.0))
-    cmd_time, cmd = robot_commands(ev)
+    if ev.scenario.enabled:  # the drawn commands (float32 arrays, rounded for the table)
+        cmd_time, cmd = (np.round(np.asarray(a, np.float64), 6)
+                         for a in (res.scenario.cmd_time, res.scenario.cmd))
+    else:
+        cmd_time, cmd = robot_commands(ev)
     rows, agg = tabulate(res.metrics, cmd_time, cmd, ev.steps())
     plots = plot_eval(res, cfg, cfg.out_dir)
     files = dict(plots)
@@ -339,4 +365,14 @@ def summary(metrics: dict) -> str:
                  f"{fmt(a['velocity_rmse_mean_standing'])}), min Fz {fmt(a['min_fz'], '.2f')} N,"
                  f" QP failures {a['qp_failures']} ({a['qp_failure_rate']:.2%} of steps)")
     lines += [f"  {line}" for line in TABLE_LEGEND]
+    ex = metrics.get("experiment") or {}
+    if ex.get("name") == "robustness" and "totals" in ex:
+        from vnqp.apps.experiments import robustness_table
+
+        t = ex["totals"]
+        lines.append(f"robustness: walked {t['walked']:.1%} of {t['robots']} randomised "
+                     f"robots, tracked (RMSE <= {t['rmse_tol']} m/s) {t['tracked']:.1%}; "
+                     f"RMSE median {fmt(t['rmse_median'])}, p95 {fmt(t['rmse_p95'])}. "
+                     "Per bin of each factor, tracked (walked):")
+        lines.append(robustness_table(ex))
     return "\n".join(lines)

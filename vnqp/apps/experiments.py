@@ -21,7 +21,8 @@ import numpy as np
 from vnqp.robot import FOOT_NAMES
 
 ANALYSES = ("tracking", "push", "obstacles", "force_smoothness", "constraints",
-            "prediction_rate", "vs_boxddp", "learning_ablations", "noise_latency")
+            "prediction_rate", "vs_boxddp", "learning_ablations", "noise_latency",
+            "robustness")
 MU = 0.6  # friction coefficient of the QP's pyramid (vnqp.qp.ForceQPParams.mu)
 
 
@@ -242,6 +243,80 @@ def _noise_latency(res, cfg, rows):
             "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows)}, {}
 
 
+ROBUSTNESS_BINS = 5
+ROBUSTNESS_RMSE = 0.1  # [m/s] a robot "tracked" when it walked with at most this RMSE
+
+
+def _robustness(res, cfg, rows):
+    """Randomised plants (``eval.scenario``): totals, success per bin of every drawn factor
+    (:func:`vnqp.sim.metrics.by_factor`), the per-robot draw beside its fall and RMSE
+    (``robustness.csv``), and plots of success and RMSE against each factor."""
+    from vnqp.sim.metrics import by_factor, success
+
+    if not res.draw:
+        return {"note": "no eval.scenario (robots 0)"}, {}
+    fell = np.asarray(res.metrics["fell"], bool)
+    rmse = np.where(np.asarray(res.metrics["failed"]), np.nan, res.metrics["velocity_rmse"])
+    ranges = cfg.eval.scenario.ranges(cfg.gait.max_speed())
+    table = by_factor(res.draw, fell, rmse, bins=ROBUSTNESS_BINS, rmse_tol=ROBUSTNESS_RMSE,
+                      ranges=ranges)
+    out = {"robot": cfg.ocp.robot, "gait": cfg.gait.name,
+           "totals": success(fell, rmse, ROBUSTNESS_RMSE), "by_factor": table,
+           "ranges": {k: list(v) for k, v in ranges.items()}}
+    names = list(res.draw)
+    with open(os.path.join(cfg.out_dir, "robustness.csv"), "w") as f:
+        f.write(",".join(["robot", *names, "fell", "fall_time", "velocity_rmse"]) + "\n")
+        for i in range(fell.size):
+            vals = [f"{res.draw[k][i]:.6g}" for k in names]
+            f.write(",".join([str(i), *vals, str(int(fell[i])),
+                              f"{res.metrics['fall_time'][i]:.4g}", f"{rmse[i]:.5g}"]) + "\n")
+    plt = _plt()
+    cols = 4
+    nrow = -(-len(names) // cols)
+    fig, ax = plt.subplots(nrow, cols, figsize=(3.2 * cols, 2.4 * nrow), squeeze=False)
+    for a, name in zip(ax.flat, names, strict=False):
+        v = np.asarray(res.draw[name])
+        a.scatter(v[~fell], rmse[~fell], s=4, c="C0", label="walked")
+        if fell.any():
+            a.scatter(v[fell], np.full(fell.sum(), 0.0), s=8, c="C3", marker="x", label="fell")
+        a.axhline(ROBUSTNESS_RMSE, color="0.6", lw=0.6)
+        a.set_xlabel(name, fontsize=8)
+        a.set_ylabel("RMSE [m/s]", fontsize=8)
+        t = table[name]
+        mid = 0.5 * (np.asarray(t["edges"][:-1]) + np.asarray(t["edges"][1:]))
+        b = a.twinx()
+        b.plot(mid, [np.nan if w is None else w for w in t["tracked"]], "k.-", lw=1)
+        b.set_ylim(-0.05, 1.05)
+        b.tick_params(labelsize=7)
+        a.tick_params(labelsize=7)
+    for a in list(ax.flat)[len(names):]:
+        a.axis("off")
+    ax[0, 0].legend(fontsize=6)
+    tot = out["totals"]
+    fig.suptitle(f"{cfg.ocp.robot} {cfg.gait.name}: {tot['robots']} randomised robots, walked "
+                 f"{tot['walked']:.1%}, tracked (RMSE ≤ {ROBUSTNESS_RMSE}) {tot['tracked']:.1%}"
+                 " — dots: RMSE per robot (x: fell), line: tracked rate per bin (right axis)",
+                 fontsize=8)
+    fig.tight_layout()
+    fig.savefig(os.path.join(cfg.out_dir, "robustness.png"), dpi=100)
+    plt.close(fig)
+    return out, {"robustness_plot": "robustness.png", "robustness_csv": "robustness.csv"}
+
+
+def robustness_table(out: dict) -> str:
+    """A text table of one robustness run's ``metrics["experiment"]``: per factor, the
+    tracked rate (walked rate) per bin."""
+    lines = []
+    for name, t in out["by_factor"].items():
+        e = t["edges"]
+        cells = [f"[{e[i]:.3g},{e[i + 1]:.3g}) n={t['robots'][i]}: "
+                 + ("-" if t["tracked"][i] is None else
+                    f"{t['tracked'][i]:.0%} ({t['walked'][i]:.0%})")
+                 for i in range(len(t["robots"]))]
+        lines.append(f"{name:>18}  " + " | ".join(cells))
+    return "\n".join(lines)
+
+
 def training_run_info(checkpoint: str | None) -> dict:
     """What a checkpoint's training run (the directory holding ``checkpoints/``) records:
     its Hydra overrides, ``train_data`` and ValueNet model config (``.hydra/config.yaml``),
@@ -287,7 +362,8 @@ def _generic(res, cfg, rows):
 _ANALYZE = {"tracking": _tracking, "push": _push, "obstacles": _generic,
             "force_smoothness": _force_smoothness, "constraints": _constraints,
             "prediction_rate": _prediction_rate, "vs_boxddp": _vs_boxddp,
-            "learning_ablations": _learning_ablations, "noise_latency": _noise_latency}
+            "learning_ablations": _learning_ablations, "noise_latency": _noise_latency,
+            "robustness": _robustness}
 
 
 def analyze(name: str, res, cfg, rows: list[dict]) -> tuple[dict, dict]:

@@ -13,6 +13,8 @@ defaults:
   - sampling: null
   - valuenet: default
   - eval: default
+  # a randomised scenario (vnqp/conf/eval/scenario/: eval/scenario=robustness)
+  - eval/scenario: null
   - experiment: null
 
 # Top-level settings (seed, commands, x64, train_data, eval_seconds, ...) and every group's

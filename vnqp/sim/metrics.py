@@ -196,3 +196,52 @@ def summarize(m: dict) -> dict:
             out[f"{k}_max"] = float(np.max(f)) if f.size else None
             out[f"{k}_min"] = float(np.min(f)) if f.size else None
     return out
+
+
+def by_factor(factors: dict, fell, rmse, *, bins: int = 5, rmse_tol: float = 0.1,
+              ranges: dict | None = None) -> dict:
+    """Success per bin of every factor of a randomised batch.
+
+    ``factors``: {name: [N]} (the draw, :meth:`vnqp.sim.scenario.ScenarioConfig.draw`);
+    ``fell`` [N] bool, ``rmse`` [N] velocity RMSE. Each factor's range (``ranges[name]``
+    (lo, hi), else the drawn min and max) is cut into ``bins`` equal bins; per bin: robots, ``walked`` (the rate that did not fall),
+    ``tracked`` (did not fall and RMSE ≤ ``rmse_tol``), the median RMSE of those that
+    walked. Returns {name: {edges, robots, walked, tracked, rmse_median}} (JSON-safe lists).
+    """
+    fell = np.asarray(fell, bool)
+    rmse = np.asarray(rmse, np.float64)
+    ok = ~fell & (np.nan_to_num(rmse, nan=np.inf) <= rmse_tol)
+    out = {}
+    for name, v in factors.items():
+        v = np.asarray(v, np.float64)
+        lo, hi = (ranges or {}).get(name, (float(v.min()), float(v.max())))
+        edges = np.linspace(lo, hi if hi > lo else lo + 1e-12, bins + 1)
+        idx = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
+        rows = {"edges": edges.tolist(), "robots": [], "walked": [], "tracked": [],
+                "rmse_median": []}
+        for b in range(bins):
+            sel = idx == b
+            n = int(sel.sum())
+            rows["robots"].append(n)
+            rows["walked"].append(_num(np.mean(~fell[sel])) if n else None)
+            rows["tracked"].append(_num(np.mean(ok[sel])) if n else None)
+            up = sel & ~fell
+            rows["rmse_median"].append(_finite(np.median, rmse[up]) if up.any() else None)
+        out[name] = rows
+    return out
+
+
+def success(fell, rmse, rmse_tol: float = 0.1) -> dict:
+    """Batch totals of a randomised run: robots, falls, the rates that walked the whole run
+    and that tracked (walked with RMSE ≤ ``rmse_tol``), RMSE median and 95th percentile of
+    the robots that walked."""
+    fell = np.asarray(fell, bool)
+    rmse = np.asarray(rmse, np.float64)
+    up = ~fell & np.isfinite(rmse)
+    return {"robots": int(fell.size), "falls": int(fell.sum()),
+            "walked": _num(np.mean(~fell)),
+            "tracked": _num(np.mean(up & (rmse <= rmse_tol))),
+            "tracked_of_walked": _num(np.mean(rmse[up] <= rmse_tol)) if up.any() else None,
+            "rmse_tol": rmse_tol,
+            "rmse_median": _finite(np.median, rmse[up]) if up.any() else None,
+            "rmse_p95": _finite(lambda a: np.percentile(a, 95), rmse[up]) if up.any() else None}

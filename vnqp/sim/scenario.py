@@ -12,7 +12,6 @@ armature), latency, one push and one command from seeded uniform ranges;
 the per-robot model fields (the plant's :meth:`randomized` maps the draw onto them).
 """
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -179,6 +178,21 @@ class ScenarioConfig:
         if "command_speed" in out:
             out["command_speed"] = out["command_speed"] * max_speed
             out["command_angle"] = 2 * np.pi * u["command_angle"]
+        return out
+
+    def ranges(self, max_speed: float = 0.0) -> dict:
+        """{factor: (lo, hi)} of every factor :meth:`draw` returns (angles: (0, 2π))."""
+        out = {n: tuple(getattr(self, n)) for n in RANGES if getattr(self, n)}
+        if self.payload_offset or "payload" in out:
+            out["payload_x"] = out["payload_y"] = (-self.payload_offset, self.payload_offset)
+        if "push_impulse" in out:
+            out["push_angle"] = (0.0, 2 * np.pi)
+        else:
+            out.pop("push_time", None)
+        if "command_speed" in out:
+            lo, hi = out["command_speed"]
+            out["command_speed"] = (lo * max_speed, hi * max_speed)
+            out["command_angle"] = (0.0, 2 * np.pi)
         return out
 
     @staticmethod

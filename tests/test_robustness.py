@@ -1,0 +1,232 @@
+"""Randomised plants (vnqp.sim.scenario.ScenarioConfig, issue 34) against independent
+references: the draw against its ranges; each model field against a closed form or a
+physical effect in MJX (a robot on friction 0.2 slides under a side force that one on 1.0
+holds; a payload adds its weight to the measured foot forces; a soft contact sinks; the
+actuators, damping and armature scale as drawn); MJX under vmap against MuJoCo C for the
+same drawn fields."""
+
+from types import SimpleNamespace
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from vnqp.robot import load_model, solo12_constants
+from vnqp.sim.mjx_plant import load_mjx_model, randomized_model
+from vnqp.sim.scenario import FACTORS, ScenarioConfig
+
+ROBOT = solo12_constants()
+G = 9.81
+FULL = dict(friction=[0.3, 1.2], payload=[-0.1, 0.4], payload_offset=0.02, strength=[0.7, 1.1],
+            contact_softness=[0.0, 1.0], contact_timeconst=[0.02, 0.05], damping=[0.0, 2.0],
+            armature=[0.5, 2.0], latency=[0.0, 0.01], push_impulse=[0.0, 3.0],
+            push_time=[1.0, 8.0], command_speed=[0.0, 1.0])
+
+
+# --- the draw ----------------------------------------------------------------------------
+
+def test_draw_is_seeded_within_its_ranges_and_one_range_leaves_the_others():
+    sc = ScenarioConfig(robots=500, seed=3, **FULL)
+    d = sc.draw(max_speed=0.6)
+    assert set(d) == set(FACTORS)
+    for name in ("friction", "payload", "strength", "contact_softness", "contact_timeconst",
+                 "damping", "armature", "latency", "push_impulse", "push_time"):
+        lo, hi = FULL[name]
+        assert lo <= d[name].min() and d[name].max() <= hi, name
+        # uniform: 500 draws cover the range to within 2 % at both ends
+        assert d[name].min() < lo + 0.02 * (hi - lo) and d[name].max() > hi - 0.02 * (hi - lo)
+    assert np.abs(d["payload_x"]).max() <= 0.02 and np.abs(d["payload_y"]).max() <= 0.02
+    assert d["command_speed"].max() <= 0.6
+    again = ScenarioConfig(robots=500, seed=3, **FULL).draw(0.6)
+    assert all(np.array_equal(d[k], again[k]) for k in d)
+    # without a friction range the other factors' draws are the same numbers
+    fewer = ScenarioConfig(robots=500, seed=3, **{**FULL, "friction": []}).draw(0.6)
+    assert "friction" not in fewer
+    assert all(np.array_equal(d[k], fewer[k]) for k in fewer)
+
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("friction", [0.0, 1.0], "eval.scenario.friction"),
+    ("contact_softness", [0.0, 1.5], "eval.scenario.contact_softness"),
+    ("payload", [0.4, 0.1], "eval.scenario.payload"),
+    ("latency", [0.01], "eval.scenario.latency"),
+    ("push_duration", 0.0, "eval.scenario.push_duration"),
+    ("robots", -1, "eval.scenario.robots")])
+def test_validate_names_the_bad_field(field, value, needle):
+    with pytest.raises(ValueError, match=needle.replace(".", r"\.")):
+        ScenarioConfig(**{field: value}).validate()
+
+
+def test_payload_fields_move_the_robots_mass_and_com_as_a_point_mass():
+    """MuJoCo C's whole-robot mass and CoM (subtree_com of the world) of the randomised
+    model equal the nominal robot plus a point mass m_p at the base's CoM + offset."""
+    model = load_model("solo12")
+    plant = load_mjx_model(model)
+    draw = {"payload": np.array([0.4, -0.1]), "payload_x": np.array([0.02, -0.015]),
+            "payload_y": np.array([-0.01, 0.02])}
+    fields = plant.randomized(draw)
+    assert set(fields) == {"body_mass", "body_ipos", "body_inertia"}
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.key("standing").qpos
+    mujoco.mj_forward(model, data)
+    M, c0 = ROBOT.mass, data.subtree_com[0].copy()
+    base_com = data.xipos[plant.base_body].copy()
+    R = data.xmat[plant.base_body].reshape(3, 3)
+    for i in range(2):
+        m = randomized_model(model, fields, i)
+        d = mujoco.MjData(m)
+        d.qpos[:] = data.qpos
+        mujoco.mj_forward(m, d)
+        mp = draw["payload"][i] * M
+        off = R @ np.array([draw["payload_x"][i], draw["payload_y"][i], 0.0])
+        np.testing.assert_allclose(np.sum(m.body_mass), M + mp, rtol=1e-12)
+        np.testing.assert_allclose(d.subtree_com[0], (M * c0 + mp * (base_com + off)) / (M + mp),
+                                   atol=1e-12)
+
+
+# --- each field in MJX -------------------------------------------------------------------
+
+# Robots of one batch: (draw overrides, side force on the base [N] as a fraction of the
+# robot's weight). Every factor is given for every robot (nominal where not varied).
+NOMINAL = dict(friction=0.6, payload=0.0, payload_x=0.0, payload_y=0.0, strength=1.0,
+               contact_softness=0.0, contact_timeconst=0.02, damping=0.0, armature=1.0)
+CASES = [({}, 0.0),
+         ({"friction": 0.2}, 0.35),
+         ({"friction": 1.0}, 0.35),
+         ({"payload": 0.4, "payload_x": 0.02, "payload_y": -0.02}, 0.0),
+         ({"contact_softness": 1.0, "contact_timeconst": 0.05}, 0.0),
+         ({"strength": 0.7, "damping": 2.0, "armature": 2.0}, 0.0)]
+STEPS = 300  # 0.3 s at 1 kHz
+KP, KD = 20.0, 0.5  # joint PD holding the standing pose [N m/rad], [N m s/rad]
+
+
+def _pd(q0, qpos, qvel, xp):
+    return xp.clip(KP * (q0 - qpos[7:]) - KD * qvel[6:], -ROBOT.torque_limit, ROBOT.torque_limit)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    """The CASES on the MJX plant under the rollout's per-robot fields (``with_fields``), the
+    joints held by a PD, for STEPS physics steps: foot positions, measured foot forces,
+    actuator forces and controls, passive forces and joint velocities, the mass matrix."""
+    plant = load_mjx_model()
+    draw = {k: np.array([{**NOMINAL, **c}[k] for c, _ in CASES]) for k in NOMINAL}
+    fields = {k: jnp.asarray(v, jnp.float32) for k, v in plant.randomized(draw).items()}
+    side = jnp.asarray([[0.0, f * ROBOT.mass * G, 0.0] for _, f in CASES], jnp.float32)
+    q0 = jnp.asarray(plant.mj.key("standing").qpos[7:], jnp.float32)
+
+    def one(f, push):
+        p = plant.with_fields(f)
+        d = p.init(tuple(a[0] for a in plant.standing(1)))
+
+        def step(d, _):
+            tau = _pd(q0, d.qpos, d.qvel, jnp)
+            d = p.step(d, SimpleNamespace(tau=tau), push, p.timestep)
+            return d, None
+
+        d, _ = jax.lax.scan(step, d, None, length=STEPS)
+        d = mjx.forward(p.mx, d)
+        return dict(feet=d.site_xpos[jnp.asarray(p.foot_sites)],
+                    forces=p.contact_forces(d), act=d.actuator_force, ctrl=d.ctrl,
+                    passive=d.qfrc_passive, qvel=d.qvel, qM=mjx.full_m(p.mx, d),
+                    mass=jnp.sum(p.mx.body_mass))
+
+    out = jax.jit(jax.vmap(one))(fields, side)
+    start = plant.mj.key("standing").qpos
+    m = mujoco.MjData(plant.mj)
+    m.qpos[:] = start
+    mujoco.mj_forward(plant.mj, m)
+    feet0 = np.array([m.site_xpos[s] for s in plant.foot_sites])
+    return jax.tree.map(np.asarray, out), feet0, draw, fields, plant
+
+
+def test_low_friction_slides_where_high_friction_holds(batch):
+    """A side force of 0.35 m g on the base: on friction 0.2 the feet must slide (the floor
+    can hold at most 0.2 m g), on 1.0 they hold. Measured mean foot travel over 0.3 s: ~5 cm
+    against < 2 mm."""
+    out, feet0, *_ = batch
+    travel = np.linalg.norm(out["feet"][:, :, :2] - feet0[None, :, :2], axis=-1).mean(-1)
+    assert travel[1] > 0.02, travel
+    assert travel[2] < 0.005, travel
+    assert travel[0] < 0.005, travel
+
+
+def test_payload_adds_its_weight_to_the_measured_foot_forces(batch):
+    """Standing still after 0.3 s, the feet carry the robot's weight: (M + m_p) g within 2 %
+    (the nominal robot: M g)."""
+    out, _, draw, *_ = batch
+    weight = out["forces"][:, :, 2].sum(-1)
+    np.testing.assert_allclose(weight[0], ROBOT.mass * G, rtol=0.02)
+    np.testing.assert_allclose(weight[3], ROBOT.mass * (1 + draw["payload"][3]) * G, rtol=0.02)
+    np.testing.assert_allclose(out["mass"][3], ROBOT.mass * 1.4, rtol=1e-5)
+
+
+def test_soft_contact_sinks_the_feet(batch):
+    """Foot sphere centres under the robot's weight: the model's contact sinks them < 1 mm
+    below their radius, the softest drawn contact (SOFT_SOLIMP, solref 0.05 s) > 8 mm."""
+    out, *_ = batch
+    sink = ROBOT.foot_radius - out["feet"][:, :, 2].mean(-1)
+    assert sink[0] < 1e-3, sink
+    assert sink[4] > 8e-3, sink
+
+
+def test_strength_damping_and_armature_are_the_drawn_ones(batch):
+    """Actuator force = strength × ctrl (exact up to float32); passive joint force = −damping ×
+    joint velocity; the mass matrix's leg diagonal = the nominal's + (factor − 1) × armature."""
+    out, _, draw, _, plant = batch
+    np.testing.assert_allclose(out["act"][5], 0.7 * out["ctrl"][5], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out["act"][0], out["ctrl"][0], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out["passive"][5, 6:], -2.0 * out["qvel"][5, 6:], rtol=1e-4,
+                               atol=1e-6)
+    arm = plant.mj.dof_armature[6:]
+    assert arm.max() > 0
+    # same pose at rest: compare the diagonal of robot 5 with the nominal's at robot 5's pose
+    m = mujoco.MjData(plant.mj)
+    full = np.zeros((plant.mj.nv, plant.mj.nv))
+    m.qpos[:] = plant.mj.key("standing").qpos
+    mujoco.mj_forward(plant.mj, m)
+    mujoco.mj_fullM(plant.mj, full, m.qM)
+    d5 = np.diag(out["qM"][5])[6:] - np.diag(out["qM"][0])[6:]
+    np.testing.assert_allclose(d5, arm, rtol=0.05, atol=2e-5)
+
+
+def test_mjx_matches_mujoco_c_for_the_same_drawn_fields(batch):
+    """Every factor drawn for 3 robots (ScenarioConfig, the issue's ranges): 100 MJX steps
+    (float32, the per-robot fields under vmap) vs mj_step (float64) on the C model with the
+    same fields (``randomized_model``), the joints under the same PD: qpos within 1e-3."""
+    *_, plant = batch
+    model = plant.mj
+    draw = ScenarioConfig(robots=3, seed=1, **FULL).draw(0.6)
+    fields = plant.randomized({k: draw[k] for k in (*NOMINAL,)})
+    q0 = model.key("standing").qpos[7:].copy()
+    steps = 100
+
+    def one(f):
+        p = plant.with_fields(f)
+        d = p.init(tuple(a[0] for a in plant.standing(1)))
+
+        def step(d, _):
+            d = p.step(d, SimpleNamespace(tau=_pd(jnp.asarray(q0, jnp.float32), d.qpos,
+                                                  d.qvel, jnp)), jnp.zeros(3), p.timestep)
+            return d, d.qpos
+
+        return jax.lax.scan(step, d, None, length=steps)[1]
+
+    qpos_mjx = np.asarray(jax.jit(jax.vmap(one))(
+        {k: jnp.asarray(v, jnp.float32) for k, v in fields.items()}))
+    for i in range(3):
+        m = randomized_model(model, fields, i)
+        d = mujoco.MjData(m)
+        d.qpos[:] = model.key("standing").qpos
+        qs = []
+        for _ in range(steps):
+            d.ctrl[:] = _pd(q0, d.qpos, d.qvel, np)
+            mujoco.mj_step(m, d)
+            qs.append(d.qpos.copy())
+        assert d.ncon > 0
+        np.testing.assert_allclose(qpos_mjx[i], np.array(qs), atol=1e-3, err_msg=f"robot {i}")
+    # the draws differ from the nominal model enough to matter: robots' final heights differ
+    assert np.ptp(qpos_mjx[:, -1, 2]) > 1e-3
