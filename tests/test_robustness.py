@@ -68,7 +68,7 @@ def test_payload_fields_move_the_robots_mass_and_com_as_a_point_mass():
     draw = {"payload": np.array([0.4, -0.1]), "payload_x": np.array([0.02, -0.015]),
             "payload_y": np.array([-0.01, 0.02])}
     fields = plant.randomized(draw)
-    assert set(fields) == {"body_mass", "body_ipos", "body_inertia"}
+    assert set(fields) == {"body_mass", "body_ipos", "body_inertia", "body_subtreemass"}
     data = mujoco.MjData(model)
     data.qpos[:] = model.key("standing").qpos
     mujoco.mj_forward(model, data)
@@ -121,6 +121,7 @@ def batch():
     def one(f, push):
         p = plant.with_fields(f)
         d = p.init(tuple(a[0] for a in plant.standing(1)))
+        qM0 = mjx.full_m(p.mx, mjx.forward(p.mx, d))  # at the keyframe
 
         def step(d, _):
             tau = _pd(q0, d.qpos, d.qvel, jnp)
@@ -131,7 +132,7 @@ def batch():
         d = mjx.forward(p.mx, d)
         return dict(feet=d.site_xpos[jnp.asarray(p.foot_sites)],
                     forces=p.contact_forces(d), act=d.actuator_force, ctrl=d.ctrl,
-                    passive=d.qfrc_passive, qvel=d.qvel, qM=mjx.full_m(p.mx, d),
+                    passive=d.qfrc_passive, qvel=d.qvel, qM0=qM0,
                     mass=jnp.sum(p.mx.body_mass))
 
     out = jax.jit(jax.vmap(one))(fields, side)
@@ -145,13 +146,15 @@ def batch():
 
 def test_low_friction_slides_where_high_friction_holds(batch):
     """A side force of 0.35 m g on the base: on friction 0.2 the feet must slide (the floor
-    can hold at most 0.2 m g), on 1.0 they hold. Measured mean foot travel over 0.3 s: ~5 cm
-    against < 2 mm."""
+    holds at most 0.2 m g), on 1.0 they hold (the base comes to rest as the legs' PD takes
+    the load). Measured after 0.3 s: base velocity 0.14 against 0.022 m/s, mean foot travel
+    44 against 10 mm (the nominal robot, no side force: 0.00 m/s, 4 mm of settling)."""
     out, feet0, *_ = batch
+    vy = out["qvel"][:, 1]
     travel = np.linalg.norm(out["feet"][:, :, :2] - feet0[None, :, :2], axis=-1).mean(-1)
-    assert travel[1] > 0.02, travel
-    assert travel[2] < 0.005, travel
-    assert travel[0] < 0.005, travel
+    assert vy[1] > 0.1, vy
+    assert abs(vy[2]) < 0.05 and abs(vy[0]) < 0.01, vy
+    assert travel[1] > 0.03 and travel[2] < 0.015, travel
 
 
 def test_payload_adds_its_weight_to_the_measured_foot_forces(batch):
@@ -182,21 +185,18 @@ def test_strength_damping_and_armature_are_the_drawn_ones(batch):
     np.testing.assert_allclose(out["passive"][5, 6:], -2.0 * out["qvel"][5, 6:], rtol=1e-4,
                                atol=1e-6)
     arm = plant.mj.dof_armature[6:]
-    assert arm.max() > 0
-    # same pose at rest: compare the diagonal of robot 5 with the nominal's at robot 5's pose
-    m = mujoco.MjData(plant.mj)
-    full = np.zeros((plant.mj.nv, plant.mj.nv))
-    m.qpos[:] = plant.mj.key("standing").qpos
-    mujoco.mj_forward(plant.mj, m)
-    mujoco.mj_fullM(plant.mj, full, m.qM)
-    d5 = np.diag(out["qM"][5])[6:] - np.diag(out["qM"][0])[6:]
-    np.testing.assert_allclose(d5, arm, rtol=0.05, atol=2e-5)
+    assert arm.min() > 0
+    # the same pose (the keyframe): the diagonals differ by (2 − 1) × armature, nothing else
+    d5 = np.diag(out["qM0"][5]) - np.diag(out["qM0"][0])
+    np.testing.assert_allclose(d5[6:], arm, rtol=1e-3, atol=1e-7)
+    np.testing.assert_allclose(d5[:6], 0.0, atol=1e-6)
 
 
 def test_mjx_matches_mujoco_c_for_the_same_drawn_fields(batch):
     """Every factor drawn for 3 robots (ScenarioConfig, the issue's ranges): 100 MJX steps
     (float32, the per-robot fields under vmap) vs mj_step (float64) on the C model with the
-    same fields (``randomized_model``), the joints under the same PD: qpos within 1e-3."""
+    same fields (``randomized_model``), the joints under the same PD: qpos within 1e-5
+    (measured ≤ 1e-6), where the drawn models move the robot 1.7-1.9 cm from the nominal's."""
     *_, plant = batch
     model = plant.mj
     draw = ScenarioConfig(robots=3, seed=1, **FULL).draw(0.6)
@@ -217,8 +217,7 @@ def test_mjx_matches_mujoco_c_for_the_same_drawn_fields(batch):
 
     qpos_mjx = np.asarray(jax.jit(jax.vmap(one))(
         {k: jnp.asarray(v, jnp.float32) for k, v in fields.items()}))
-    for i in range(3):
-        m = randomized_model(model, fields, i)
+    def c_run(m):
         d = mujoco.MjData(m)
         d.qpos[:] = model.key("standing").qpos
         qs = []
@@ -227,6 +226,12 @@ def test_mjx_matches_mujoco_c_for_the_same_drawn_fields(batch):
             mujoco.mj_step(m, d)
             qs.append(d.qpos.copy())
         assert d.ncon > 0
-        np.testing.assert_allclose(qpos_mjx[i], np.array(qs), atol=1e-3, err_msg=f"robot {i}")
-    # the draws differ from the nominal model enough to matter: robots' final heights differ
-    assert np.ptp(qpos_mjx[:, -1, 2]) > 1e-3
+        return np.array(qs)
+
+    nominal = c_run(model)
+    for i in range(3):
+        qs = c_run(randomized_model(model, fields, i))
+        err = np.abs(qpos_mjx[i] - qs).max()
+        np.testing.assert_allclose(qpos_mjx[i], qs, atol=1e-5, err_msg=f"robot {i}")
+        # the drawn model moves the robot far more than MJX and C differ
+        assert np.abs(qs - nominal).max() > 10 * err

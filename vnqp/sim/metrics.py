@@ -204,9 +204,10 @@ def by_factor(factors: dict, fell, rmse, *, bins: int = 5, rmse_tol: float = 0.1
 
     ``factors``: {name: [N]} (the draw, :meth:`vnqp.sim.scenario.ScenarioConfig.draw`);
     ``fell`` [N] bool, ``rmse`` [N] velocity RMSE. Each factor's range (``ranges[name]``
-    (lo, hi), else the drawn min and max) is cut into ``bins`` equal bins; per bin: robots, ``walked`` (the rate that did not fall),
-    ``tracked`` (did not fall and RMSE ≤ ``rmse_tol``), the median RMSE of those that
-    walked. Returns {name: {edges, robots, walked, tracked, rmse_median}} (JSON-safe lists).
+    (lo, hi), else the drawn min and max) is cut into ``bins`` equal bins; per bin: robots,
+    ``walked`` (the rate that did not fall), ``tracked`` (did not fall and RMSE ≤
+    ``rmse_tol``), the median RMSE of those that walked. Returns {name: {edges, robots,
+    walked, tracked, rmse_median}} (JSON-safe lists).
     """
     fell = np.asarray(fell, bool)
     rmse = np.asarray(rmse, np.float64)

@@ -161,7 +161,8 @@ def plant_fields(mj: mujoco.MjModel, base_body: int, draw: dict) -> dict:
     - payload (fraction of the total mass) at (payload_x, payload_y) from the base's CoM:
       the base's ``body_mass``, its CoM (``body_ipos``) moved to the combined CoM, its
       inertia scaled with its mass plus the two-mass parallel-axis term (in the base's
-      inertia frame, taken as the body frame: the models' bases have ``body_iquat`` = 1);
+      inertia frame, taken as the body frame: the models' bases have ``body_iquat`` = 1),
+      and ``body_subtreemass`` of the base and its ancestors (MuJoCo's derived constant);
     - strength: a factor on every actuator's gain (``actuator_gainprm[:, 0]``);
     - contact_softness, contact_timeconst: every geom's ``solimp[:3]`` from the model's
       towards :data:`vnqp.sim.scenario.SOFT_SOLIMP`, its ``solref[0]``;
@@ -191,7 +192,15 @@ def plant_fields(mj: mujoco.MjModel, base_body: int, draw: dict) -> dict:
         mu = mb * m / (mb + m)  # reduced mass of base + payload (negative for a lighter base)
         sq = np.sum(off ** 2, -1, keepdims=True) - off ** 2
         inertia[:, b] = inertia[:, b] * ((mb + m) / mb)[:, None] + mu[:, None] * sq
-        out.update(body_mass=mass, body_ipos=ipos, body_inertia=np.maximum(inertia, 1e-9))
+        sub = rep(mj.body_subtreemass)  # the base and its ancestors carry the payload
+        k = b
+        while True:
+            sub[:, k] += m
+            if k == 0:
+                break
+            k = int(mj.body_parentid[k])
+        out.update(body_mass=mass, body_ipos=ipos, body_inertia=np.maximum(inertia, 1e-9),
+                   body_subtreemass=sub)
     if "strength" in draw:
         g = rep(mj.actuator_gainprm)
         g[:, :, 0] *= draw["strength"][:, None]
