@@ -235,3 +235,61 @@ def test_mjx_matches_mujoco_c_for_the_same_drawn_fields(batch):
         np.testing.assert_allclose(qpos_mjx[i], qs, atol=1e-5, err_msg=f"robot {i}")
         # the drawn model moves the robot far more than MJX and C differ
         assert np.abs(qs - nominal).max() > 10 * err
+
+
+# --- the public controller's plant check ---------------------------------------------------
+
+def _lighter(scale: float, robot: str = "solo12"):
+    """vnqp's model of ``robot`` with every body's mass (and inertia) times ``scale``."""
+    m = load_model(robot)
+    m.body_mass[:] *= scale
+    m.body_inertia[:] *= scale
+    return m
+
+
+def test_plant_check_names_a_5_percent_lighter_plant_and_nothing_on_vnqps_own():
+    from vnqp.sim.public import plant_differences, plant_layout
+
+    for robot in ("solo12", "go2"):
+        own = load_model(robot)
+        assert plant_differences(own, plant_layout(own, robot), robot) == []
+        light = _lighter(0.95, robot)
+        found = plant_differences(light, plant_layout(light, robot), robot)
+        assert len(found) == 1 and found[0].startswith("total mass") and "-5.0 %" in found[0]
+    # another foot, other torque limits, another time step: one sentence each
+    m = load_model("solo12")
+    for g in range(m.ngeom):
+        if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE and m.geom_size[g, 0] < 0.02:
+            m.geom_size[g, 0] += 0.004
+    m.actuator_ctrlrange[:] *= 0.8
+    m.opt.timestep = 0.002
+    found = plant_differences(m, plant_layout(m, "solo12"), "solo12")
+    assert [f.split(" ")[0] for f in found] == ["foot", "actuator", "time"], found
+
+
+def test_controller_warns_once_per_quantity_and_stands_the_plants_feet_on_the_floor():
+    """Controller.load on a 5 % lighter Solo12: one PlantWarning naming the mass; on vnqp's
+    own model none, and standing_qpos is the keyframe. On a plant with 4 mm larger feet,
+    standing_qpos raises the base 4 mm (its feet on the floor, MuJoCo C)."""
+    import warnings
+
+    from vnqp.sim.public import Controller, PlantWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        c = Controller.load("trot", plant=load_model("solo12"))
+    assert not [w for w in caught if issubclass(w.category, PlantWarning)]
+    np.testing.assert_array_equal(c.standing_qpos, load_model("solo12").key("standing").qpos)
+    with pytest.warns(PlantWarning, match="total mass") as caught:
+        Controller.load("trot", plant=_lighter(0.95))
+    assert len([w for w in caught if issubclass(w.category, PlantWarning)]) == 1
+    big = load_model("solo12")
+    feet = [big.geom(f"{leg}_foot").id for leg in ("FL", "FR", "HL", "HR")]
+    big.geom_size[feet, 0] += 0.004
+    with pytest.warns(PlantWarning, match="foot radius"):
+        c = Controller.load("trot", plant=big)
+    np.testing.assert_allclose(c.standing_qpos[2] - ROBOT.qpos_standing[2], 0.004, atol=1e-9)
+    d = mujoco.MjData(big)
+    d.qpos[:] = c.standing_qpos
+    mujoco.mj_kinematics(big, d)
+    np.testing.assert_allclose(d.geom_xpos[feet, 2] - big.geom_size[feet, 0], 0.0, atol=1e-6)

@@ -181,6 +181,135 @@ def plant_layout(model: mujoco.MjModel | None = None, robot: str = DEFAULT_ROBOT
                        int(model.nu), _name(model, J, base))
 
 
+# ----------------------------------------------------------------------------- plant check
+
+
+class PlantWarning(UserWarning):
+    """The plant differs from the controller's robot (:func:`plant_differences`)."""
+
+
+# Tolerances of the plant check: relative for mass and torque limits, absolute [m] for the
+# foot radius and foot positions (relative to the base at the standing joint angles), and
+# the physics time step [s].
+PLANT_TOLERANCES = {"mass": 0.02, "foot_radius": 0.001, "feet": 0.005, "torque_limit": 0.05,
+                    "timestep": 1e-9}
+
+
+def _base_body(model: mujoco.MjModel, robot: str) -> int:
+    """The body of the plant's free joint (the base)."""
+    leg = model.joint(robot_spec(robot).joint_names[0]).id
+    return int(model.jnt_bodyid[_free_joint(model, leg)])
+
+
+def _plant_feet(model: mujoco.MjModel, layout: PlantLayout, robot: str):
+    """(radius [4], centre [4, 3] in the base frame) of each leg's foot in ``model`` at the
+    robot's standing joint angles: the sphere geom of the leg's knee subtree farthest from
+    the knee axis."""
+    data = mujoco.MjData(model)
+    q = robot_constants(robot).qpos_standing.copy()
+    q[:3], q[3:7] = 0.0, (1.0, 0.0, 0.0, 0.0)
+    data.qpos[:] = layout.to_plant_qpos(q)
+    mujoco.mj_kinematics(model, data)
+    names = robot_spec(robot).joint_names
+    radii, centres = [], []
+    base = _base_body(model, robot)
+    R, p0 = data.xmat[base].reshape(3, 3), data.xpos[base]
+    for leg in range(4):
+        knee = model.joint(names[3 * leg + 2])
+        body = int(knee.bodyid[0])
+        sub = {body}
+        for b in range(model.nbody):  # descendants of the knee's body (ids grow downwards)
+            if int(model.body_parentid[b]) in sub:
+                sub.add(b)
+        spheres = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in sub
+                   and model.geom_type[g] == mujoco.mjtGeom.mjGEOM_SPHERE]
+        if not spheres:
+            return None
+        anchor = data.xanchor[knee.id]
+        g = max(spheres, key=lambda g: np.linalg.norm(data.geom_xpos[g] - anchor))
+        radii.append(float(model.geom_size[g, 0]))
+        centres.append(R.T @ (data.geom_xpos[g] - p0))
+    return np.array(radii), np.array(centres)
+
+
+def plant_differences(model: mujoco.MjModel, layout: PlantLayout, robot: str,
+                      tolerances: dict | None = None) -> list[str]:
+    """What differs between a plant and the controller's robot (vnqp's model of it) past a
+    tolerance (:data:`PLANT_TOLERANCES`), one sentence per quantity: total mass, foot
+    radius, foot positions relative to the base at the standing joint angles, per-joint
+    torque limits (ctrlrange / forcerange through the actuator's scale) and the physics
+    time step. The controller assumes vnqp's model for all of them (its estimate, QP and
+    torques); a difference is not an error, but the controller was not tuned for it."""
+    tol = {**PLANT_TOLERANCES, **(tolerances or {})}
+    own = load_model(robot)
+    c = robot_constants(robot)
+    out = []
+    m = float(np.sum(model.body_mass))
+    if abs(m - c.mass) > tol["mass"] * c.mass:
+        out.append(f"total mass {m:.4g} kg is {100 * (m - c.mass) / c.mass:+.1f} % from the "
+                   f"controller's {robot} ({c.mass:.4g} kg; tolerance "
+                   f"{100 * tol['mass']:g} %)")
+    feet = _plant_feet(model, layout, robot)
+    mine = _plant_feet(own, plant_layout(own, robot), robot)
+    if feet is None:
+        out.append("foot geometry: no sphere geom on a leg's knee subtree (the controller "
+                   f"assumes {robot}'s sphere feet of radius {c.foot_radius:.4g} m)")
+    else:
+        dr = np.abs(feet[0] - mine[0]).max()
+        if dr > tol["foot_radius"]:
+            out.append(f"foot radius {feet[0].round(4).tolist()} m differs from the "
+                       f"controller's {mine[0][0]:.4g} m by up to {1e3 * dr:.1f} mm (tolerance "
+                       f"{1e3 * tol['foot_radius']:g} mm)")
+        dp = np.linalg.norm(feet[1] - mine[1], axis=-1).max()
+        if dp > tol["feet"]:
+            out.append(f"foot positions (relative to the base at the standing joint angles) "
+                       f"differ from the controller's by up to {1e3 * dp:.1f} mm (tolerance "
+                       f"{1e3 * tol['feet']:g} mm)")
+    limits = np.full(12, np.inf)
+    for a in range(model.nu):
+        if layout.act_scale[a] == 0:
+            continue
+        j = int(layout.act_joint[a])
+        if model.actuator_ctrllimited[a]:
+            limits[j] = min(limits[j], np.abs(model.actuator_ctrlrange[a]).min()
+                            / layout.act_scale[a])
+        if model.actuator_forcelimited[a]:
+            gear = float(model.actuator_gear[a, 0])
+            limits[j] = min(limits[j], np.abs(model.actuator_forcerange[a]).min() * abs(gear))
+    rel = np.abs(limits - c.torque_limit) / c.torque_limit
+    if np.any(rel > tol["torque_limit"]):
+        names = robot_spec(robot).joint_names
+        bad = [f"{names[j]} {limits[j]:.4g} N m" for j in np.nonzero(rel > tol["torque_limit"])[0]]
+        out.append(f"actuator torque limits differ from the controller's "
+                   f"({c.torque_limit.round(4).tolist()[:3]} N m per leg) by more than "
+                   f"{100 * tol['torque_limit']:g} %: {', '.join(bad)}")
+    dt, dt0 = float(model.opt.timestep), float(own.opt.timestep)
+    if abs(dt - dt0) > tol["timestep"]:
+        out.append(f"time step {dt:g} s differs from the controller's model ({dt0:g} s)")
+    return out
+
+
+def standing_qpos(model: mujoco.MjModel, layout: PlantLayout, robot: str,
+                  floor: float = 0.0) -> np.ndarray:
+    """[nq] the robot's standing pose in the plant's layout with the base raised or lowered
+    so that the plant's lowest foot sphere touches ``floor`` [m] (the plant's own foot
+    geometry: :func:`_plant_feet`); vnqp's keyframe as is where its feet are within 1 µm
+    of the floor (vnqp's own models)."""
+    q = robot_constants(robot).qpos_standing.copy()
+    feet = _plant_feet(model, layout, robot)
+    if feet is None:
+        return layout.to_plant_qpos(q)
+    data = mujoco.MjData(model)
+    data.qpos[:] = layout.to_plant_qpos(q)
+    mujoco.mj_kinematics(model, data)
+    base = _base_body(model, robot)
+    R, p0 = data.xmat[base].reshape(3, 3), data.xpos[base]
+    low = min(float((p0 + R @ c)[2]) - r for r, c in zip(*feet, strict=True))
+    if abs(low - floor) > 1e-6:
+        q[2] += floor - low
+    return layout.to_plant_qpos(q)
+
+
 # ----------------------------------------------------------------------------- controller
 
 
@@ -245,13 +374,18 @@ class Controller:
       params: :class:`vnqp.sim.controller.ControllerParams`. source: the value source.
       layout: :class:`PlantLayout`. model: the internal :class:`vnqp.sim.mjx_plant.MJXPlant`.
       dt: control period [s]; the caller steps the plant ``dt`` between calls.
-      standing_qpos: [nq] vnqp's ``standing`` keyframe in the plant's qpos layout (read-only).
+      standing_qpos: [nq] the robot's standing pose in the plant's qpos layout, the base at
+        the height that puts the plant's own feet on the floor (:func:`standing_qpos`;
+        read-only).
+      plant_differences: what the plant check found (:func:`plant_differences`; each one
+        also a :class:`PlantWarning` at construction; empty for vnqp's own model).
       init, step: :meth:`init_fn`, :meth:`step_fn` jitted (one robot; the compiled functions
         are ``init_jit``, ``step_jit``).
       init_batch, step_batch: the same for B robots (qpos [B, nq], qvel [B, nv], v_cmd
         [B, 2]; u [B, nu], Info fields [B, ...]); the step counter stays shared (unbatched),
         so a held value source is a real branch.
-      estimate: jitted :meth:`estimate_fn`.
+      estimate: jitted :meth:`estimate_fn`. stand: jitted :meth:`stand_fn` (the settle
+        phase before ``init``).
       step_fn, init_fn: the pure functions (jit / vmap them as you like; under a plain
         ``jax.vmap(step_fn)`` the counter is batched and a held source's branch becomes a
         select: the same numbers, both branches computed).
@@ -284,7 +418,12 @@ class Controller:
         self._qvel_index = jnp.asarray(lay.qvel_index)
         self._act_joint = jnp.asarray(lay.act_joint)
         self._act_scale = jnp.asarray(lay.act_scale, self.dtype)
-        self.standing_qpos = lay.to_plant_qpos(robot_constants(robot).qpos_standing)
+        own = plant is None
+        self.plant_differences = [] if own else plant_differences(plant, lay, robot)
+        for line in self.plant_differences:
+            warnings.warn(f"plant check: {line}", PlantWarning, stacklevel=3)
+        self.standing_qpos = (lay.to_plant_qpos(robot_constants(robot).qpos_standing) if own
+                              else standing_qpos(plant, lay, robot))
         self.standing_qpos.flags.writeable = False
         self.init_jit = jax.jit(self.init_fn)
         self.step_jit = jax.jit(self.step_fn)
@@ -293,6 +432,7 @@ class Controller:
         self.step_batch_jit = jax.jit(jax.vmap(self.step_fn, in_axes=(batched, 0, 0, 0),
                                                out_axes=(batched, 0, 0)))
         self.estimate = jax.jit(self.estimate_fn)
+        self.stand_jit = jax.jit(self.stand_fn)
 
     @classmethod
     def load(cls, gait: str, *, checkpoint: str | Path | None = None,
@@ -395,6 +535,28 @@ class Controller:
         d = mjx.make_data(mx).replace(qpos=q, qvel=v)
         d = mjx.rne(mx, refresh(self.model, d))
         return estimate(self.model, d)
+
+    STAND_KP = 8.0  # [N m/rad per kg of the robot] the settle phase's joint stiffness
+    STAND_KD = 0.025  # [s] its damping as a fraction of the stiffness
+
+    def stand_fn(self, qpos, qvel, kp=None, kd=None):
+        """The settle phase's ctrl [nu] (stand, then start the gait: docs/controller.md):
+        a joint PD to the standing joint angles plus the leg joints' bias forces (gravity
+        and Coriolis from vnqp's model at this state), clipped to the torque limits.
+        ``kp`` [N m/rad] None: :attr:`STAND_KP` × the robot's mass; ``kd`` [N m s/rad]
+        None: :attr:`STAND_KD` × kp."""
+        kp = self.STAND_KP * robot_constants(self.robot).mass if kp is None else kp
+        kd = self.STAND_KD * kp if kd is None else kd
+        q, v = self.to_vnqp(qpos, qvel)
+        q_stand = jnp.asarray(robot_constants(self.robot).qpos_standing[7:], self.dtype)
+        est = self.estimate_fn(qpos, qvel)
+        lim = self.params.torque_limit.astype(self.dtype)
+        tau = jnp.clip(kp * (q_stand - q[7:]) - kd * v[6:] + est.leg_bias, -lim, lim)
+        return self.to_ctrl(tau)
+
+    def stand(self, qpos, qvel):
+        """Jitted :meth:`stand_fn` (one robot, default gains)."""
+        return self.stand_jit(_arr(qpos), _arr(qvel))
 
     def to_ctrl(self, tau):
         """The plant's ctrl [nu] of joint torques ``tau`` [12] (joint order)."""
