@@ -10,7 +10,9 @@ A "robot-step" is one physics step (1 ms) of one robot; the controlled figure in
 controller (state estimate, foothold plan, value source, force QP, impedance law) every
 ``control_dt``. The value source is ``tracking_source`` (no trained net), or a ValueNet
 checkpoint with ``--checkpoint``. Sizes are run in order and skipped once the time limit
-would be passed.
+would be passed. ``--randomize``: every robot on its own plant drawn from the robustness
+distribution (``vnqp/conf/eval/scenario/robustness.yaml``: per-robot model fields under
+vmap, latency, one push, a command), and the bare MJX run on the same per-robot models.
 """
 
 import argparse
@@ -36,16 +38,34 @@ from vnqp.sim.sources import held, plan_from, tracking_source, valuenet_source
 
 
 def bare_mjx(sim, n: int, physics_steps: int):
-    """jitted fn(qpos [N, 19]) -> final qpos: ``physics_steps`` MJX steps of N robots, zero
-    torque (contact count is fixed in MJX, so the cost does not depend on the motion)."""
-    mx = sim.mx
+    """jitted fn(qpos [N, 19], fields) -> final qpos: ``physics_steps`` MJX steps of N robots,
+    zero torque (contact count is fixed in MJX, so the cost does not depend on the motion);
+    ``fields``: per-robot model fields ({name: [N, ...]}, ``Scenario.plant``) or None."""
 
-    def one(qpos):
+    def one(qpos, fields):
+        mx = sim.mx if fields is None else sim.mx.replace(**fields)
         d = mjx.make_data(mx).replace(qpos=qpos)
         d = jax.lax.fori_loop(0, physics_steps, lambda _, dd: mjx.step(mx, dd), d)
         return d.qpos
 
     return jax.jit(jax.vmap(one))
+
+
+def robustness_scenario(sim, n: int, control_dt: float, max_speed: float):
+    """The robustness distribution's scenario for n robots (its YAML, seed 0)."""
+    import os
+
+    import yaml
+
+    import vnqp
+    from vnqp.sim.scenario import ScenarioConfig
+
+    path = os.path.join(os.path.dirname(vnqp.__file__), "conf", "eval", "scenario",
+                        "robustness.yaml")
+    with open(path) as f:
+        fields = yaml.safe_load(f)
+    cfg = ScenarioConfig(**{**fields, "robots": n})
+    return cfg.build(sim, control_dt=control_dt, max_speed=max_speed)
 
 
 def breakdown(sim, source, params, n: int, repeats: int) -> dict:
@@ -103,12 +123,17 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--breakdown", type=int, nargs="*", default=[],
                     help="robot counts at which to time the pieces of a control step")
+    ap.add_argument("--randomize", action="store_true",
+                    help="per-robot plants of the robustness distribution")
+    ap.add_argument("--robot", default="solo12")
     ap.add_argument("--out", default="experiments/results/bench_closed_loop_cpu.json")
     a = ap.parse_args()
     start = time.perf_counter()
 
-    robot = solo12_constants()
-    sim = load_mjx_model(iterations=a.iterations, ls_iterations=a.ls_iterations)
+    from vnqp.robot import robot_constants
+
+    robot = robot_constants(a.robot)
+    sim = load_mjx_model(iterations=a.iterations, ls_iterations=a.ls_iterations, robot=a.robot)
     gait = get_gait(a.gait)
     if a.checkpoint:
         from vnqp.valuenet import load_checkpoint
@@ -117,9 +142,22 @@ def main():
     else:
         source = tracking_source(robot)
     source = held(source, a.value_every)
+    latency = 5 if a.randomize else 0  # the distribution's 10 ms at 500 Hz
+    ocp = OCPConfig(robot=a.robot)
+    if a.robot != "solo12":  # the robot preset's force bounds (vnqp/conf/robot/<robot>.yaml)
+        import os
+
+        import yaml
+
+        import vnqp
+
+        with open(os.path.join(os.path.dirname(vnqp.__file__), "conf", "robot",
+                               f"{a.robot}.yaml")) as f:
+            ocp = OCPConfig(**yaml.safe_load(f)["ocp"])
     params = controller_params(ControllerConfig(constrained=not a.unconstrained,
-                                                command_accel=0.0, value_divisor=a.value_every),
-                               gait, OCPConfig(), robot)
+                                                command_accel=0.0, value_divisor=a.value_every,
+                                                latency_buffer=latency),
+                               gait, ocp, robot)
     control_steps = int(round(a.duration / params.control_dt))
     physics_steps = int(round(a.duration / sim.timestep))
     cfg = RolloutConfig(steps=control_steps, log_every=control_steps, settle=0.0, log=())
@@ -130,7 +168,8 @@ def main():
               "solver": {"iterations": int(sim.mj.opt.iterations),
                          "ls_iterations": int(sim.mj.opt.ls_iterations)},
               "value_every": a.value_every, "constrained": not a.unconstrained,
-              "source": a.checkpoint or "tracking_source", "sizes": []}
+              "source": a.checkpoint or "tracking_source", "robot": a.robot,
+              "randomized": a.randomize, "sizes": []}
     last = None
     for n in a.robots:
         elapsed = time.perf_counter() - start
@@ -138,7 +177,8 @@ def main():
             print(f"skip N={n}: time limit")
             record["sizes"].append({"robots": n, "skipped": "time limit"})
             continue
-        sc = make_scenario(sim, n, v_cmd=(a.v, 0.0))
+        sc = (robustness_scenario(sim, n, params.control_dt, 0.6) if a.randomize
+              else make_scenario(sim, n, v_cmd=(a.v, 0.0)))
         t0 = time.perf_counter()
         jax.block_until_ready(controlled(sc))
         compile_ctl = time.perf_counter() - t0
@@ -146,9 +186,9 @@ def main():
         bare = bare_mjx(sim, n, physics_steps)
         q = sc.start[0]
         t0 = time.perf_counter()
-        jax.block_until_ready(bare(q))
+        jax.block_until_ready(bare(q, sc.plant))
         compile_bare = time.perf_counter() - t0
-        t_bare, _ = time_call(bare, q, repeats=a.repeats)
+        t_bare, _ = time_call(bare, q, sc.plant, repeats=a.repeats)
         row = {
             "robots": n,
             "controlled_steps_per_s": n * physics_steps / t_ctl,
