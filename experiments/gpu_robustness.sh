@@ -35,8 +35,10 @@ eval_job() {  # name, limit [s], overrides...
 }
 for robot in solo12 go2; do
   for gait in trot bound; do
+    damping=[0.0,0.2]  # Solo12's (vnqp/conf/eval/scenario/robustness.yaml); Go2: the issue's
+    [ $robot = go2 ] && damping=[0.0,2.0]
     eval_job "robustness_${robot}_${gait}" 330 experiment=robustness robot=$robot gait=$gait \
-      eval.scenario.robots="$robots" &
+      eval.scenario.robots="$robots" eval.scenario.damping=$damping &
   done
 done
 for gait in trot bound; do

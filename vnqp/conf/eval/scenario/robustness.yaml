@@ -11,7 +11,10 @@ payload_offset: 0.02            # its horizontal offset from the base's CoM, U(-
 strength: [0.7, 1.1]            # factor on every actuator's torque (and its limit)
 contact_softness: [0.0, 1.0]    # 0: the model's solimp, 1: soft (solimp 0.015 1 0.022)
 contact_timeconst: [0.02, 0.05] # solref time constant [s] (the model's: 0.02)
-damping: [0.0, 2.0]             # leg-joint damping [N m s/rad]
+damping: [0.0, 0.2]             # leg-joint damping [N m s/rad], sized for Solo12 (2.7 N m
+                                #   motors); Go2 (23.7-45 N m): eval.scenario.damping=[0,2]
+                                #   (docs/robustness.md: explicit damping is unstable on
+                                #   Solo12's light joints above ~0.5 at 1 ms)
 armature: [0.5, 2.0]            # factor on the leg joints' armature
 latency: [0.0, 0.01]            # state-estimate latency [s]
 push_impulse: [0.0, 3.0]        # one push per robot [N s], random horizontal direction,
