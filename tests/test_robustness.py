@@ -21,7 +21,7 @@ from vnqp.sim.scenario import FACTORS, ScenarioConfig
 ROBOT = solo12_constants()
 G = 9.81
 FULL = dict(friction=[0.3, 1.2], payload=[-0.1, 0.4], payload_offset=0.02, strength=[0.7, 1.1],
-            contact_softness=[0.0, 1.0], contact_timeconst=[0.02, 0.05], damping=[0.0, 2.0],
+            contact_softness=[0.0, 1.0], contact_timeconst=[0.02, 0.05], damping=[0.0, 0.2],
             armature=[0.5, 2.0], latency=[0.0, 0.01], push_impulse=[0.0, 3.0],
             push_time=[1.0, 8.0], command_speed=[0.0, 1.0])
 
@@ -87,6 +87,15 @@ def test_payload_fields_move_the_robots_mass_and_com_as_a_point_mass():
                                    atol=1e-12)
 
 
+def test_unstable_damping_is_refused_naming_the_field():
+    """Solo12's knee (~6e-4 kg m²) at 1 ms: damping 2 N m s/rad (the issue's Go2-sized
+    range) is beyond MuJoCo's explicit-damping limit; Go2 takes it."""
+    with pytest.raises(ValueError, match="eval.scenario.damping"):
+        load_mjx_model().randomized({"damping": np.array([0.1, 2.0])})
+    go2 = load_mjx_model(robot="go2").randomized({"damping": np.array([2.0])})
+    assert go2["dof_damping"][0, 6:].tolist() == [2.0] * 12
+
+
 # --- each field in MJX -------------------------------------------------------------------
 
 # Robots of one batch: (draw overrides, side force on the base [N] as a fraction of the
@@ -98,7 +107,7 @@ CASES = [({}, 0.0),
          ({"friction": 1.0}, 0.35),
          ({"payload": 0.4, "payload_x": 0.02, "payload_y": -0.02}, 0.0),
          ({"contact_softness": 1.0, "contact_timeconst": 0.05}, 0.0),
-         ({"strength": 0.7, "damping": 2.0, "armature": 2.0}, 0.0)]
+         ({"strength": 0.7, "damping": 0.2, "armature": 2.0}, 0.0)]
 STEPS = 300  # 0.3 s at 1 kHz
 KP, KD = 20.0, 0.5  # joint PD holding the standing pose [N m/rad], [N m s/rad]
 
@@ -182,8 +191,9 @@ def test_strength_damping_and_armature_are_the_drawn_ones(batch):
     out, _, draw, _, plant = batch
     np.testing.assert_allclose(out["act"][5], 0.7 * out["ctrl"][5], rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(out["act"][0], out["ctrl"][0], rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(out["passive"][5, 6:], -2.0 * out["qvel"][5, 6:], rtol=1e-4,
-                               atol=1e-6)
+    np.testing.assert_allclose(out["passive"][5, 6:], -0.2 * out["qvel"][5, 6:], rtol=1e-4,
+                               atol=1e-7)
+    assert np.abs(out["passive"][5, 6:]).max() > 1e-5  # the joints moved
     arm = plant.mj.dof_armature[6:]
     assert arm.min() > 0
     # the same pose (the keyframe): the diagonals differ by (2 − 1) × armature, nothing else
@@ -293,3 +303,27 @@ def test_controller_warns_once_per_quantity_and_stands_the_plants_feet_on_the_fl
     d.qpos[:] = c.standing_qpos
     mujoco.mj_kinematics(big, d)
     np.testing.assert_allclose(d.geom_xpos[feet, 2] - big.geom_size[feet, 0], 0.0, atol=1e-6)
+
+
+def test_settle_phase_holds_the_standing_pose_on_a_soft_floor():
+    """ctrl.stand for 0.5 s in MuJoCo C on Solo12 with the softest drawn contact
+    (contact_softness 1, solref 0.05 s): the joints stay within 0.05 rad of the standing
+    angles, the base within 2.5 cm of its start (the soft floor sinks it ~1-2 cm) and at
+    rest (|v| < 0.05 m/s)."""
+    from vnqp.sim.public import Controller
+
+    model = load_model("solo12")
+    plant = load_mjx_model(model)
+    fields = plant.randomized({"contact_softness": np.array([1.0]),
+                               "contact_timeconst": np.array([0.05])})
+    soft = randomized_model(model, fields, 0)
+    ctrl = Controller.load("trot", plant=soft)
+    d = mujoco.MjData(soft)
+    d.qpos[:] = ctrl.standing_qpos
+    for _ in range(round(0.5 / ctrl.dt)):
+        d.ctrl[:] = np.asarray(ctrl.stand(d.qpos, d.qvel))
+        for _ in range(round(ctrl.dt / soft.opt.timestep)):
+            mujoco.mj_step(soft, d)
+    np.testing.assert_allclose(d.qpos[7:], ROBOT.qpos_standing[7:], atol=0.05)
+    assert abs(d.qpos[2] - ctrl.standing_qpos[2]) < 0.025
+    assert np.abs(d.qvel[:3]).max() < 0.05

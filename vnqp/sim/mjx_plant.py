@@ -222,6 +222,21 @@ def plant_fields(mj: mujoco.MjModel, base_body: int, draw: dict) -> dict:
         arm = rep(mj.dof_armature)
         arm[:, 6:] *= draw["armature"][:, None]
         out["dof_armature"] = arm
+    if "damping" in draw and mj.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP):
+        # Explicit damping (vnqp's models disable MuJoCo's implicit Euler damping): stable
+        # while damping · dt / inertia < 2; the joint's inertia from dof_invweight0 (at
+        # qpos0) with the drawn armature. Kept below 1.
+        inertia = 1.0 / mj.dof_invweight0[None, 6:] + (
+            out.get("dof_armature", rep(mj.dof_armature)) - mj.dof_armature)[:, 6:]
+        ratio = out["dof_damping"][:, 6:] * mj.opt.timestep / inertia
+        if ratio.max() >= 1.0:
+            i, j = np.unravel_index(np.argmax(ratio), ratio.shape)
+            raise ValueError(
+                f"damping {draw['damping'][i]:.3g} N m s/rad on a joint of inertia "
+                f"{inertia[i, j]:.3g} kg m² at time step {mj.opt.timestep:g} s: damping · dt "
+                f"/ inertia = {ratio[i, j]:.2f} >= 1, where MuJoCo's explicit damping goes "
+                f"unstable (at 2); lower eval.scenario.damping (at most "
+                f"{np.min(inertia / mj.opt.timestep):.3g} for this model)")
     return out
 
 
