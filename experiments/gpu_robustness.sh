@@ -21,9 +21,9 @@ robots=${2:-4096}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1 VNQP_JAX_CACHE=/tmp/vnqp_jax_cache XLA_PYTHON_CLIENT_PREALLOCATE=false
 exec > >(tee "$out/log.txt") 2>&1
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 t_start=$(date +%s)
-runs=runs_robustness
+runs=runs/robustness  # runs/ is ignored by git
 mkdir -p "$runs"
 eval_job() {  # name, limit [s], overrides...
   local name=$1 t=$2
@@ -76,6 +76,6 @@ for name, row in summary.items():
     elif "experiment" in row:
         print(name, json.dumps({k: row["experiment"].get(k) for k in ("impulses", "success_rate")}))
 EOF
-tar czf "$out/runs.tar.gz" "$runs"
+tar czf "$out/runs.tar.gz" -C "$(dirname "$runs")" "$(basename "$runs")"
 echo "=== all done after $(( $(date +%s) - t_start )) s"
 ls -la "$out"

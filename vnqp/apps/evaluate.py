@@ -7,8 +7,9 @@ CentroidalPlant`, or the robot, ``ocp.robot``, in MJX with the scenario's obstac
 the controller (:func:`controller_config` → :func:`vnqp.sim.controller.controller_params`),
 the value source (``eval.source``: the ValueNet, or receding-horizon BoxDDP with the OCP
 settings whole; held for ``eval.controller.value_divisor`` steps), the scenario's runtime arrays
-(:func:`vnqp.sim.scenario.scenario_from_config`) and one jitted
-:func:`vnqp.sim.rollout.rollout`. Metrics are :mod:`vnqp.sim.metrics`' (the same names on
+(:func:`make_scenario`: ``eval``'s commands, pushes, noise and latency, or the randomised
+``eval.scenario``, :class:`vnqp.sim.scenario.ScenarioConfig`) and one jitted
+:func:`vnqp.sim.evaluation.evaluate` (the one rollout). Metrics are :mod:`vnqp.sim.metrics`' (the same names on
 both plants). :func:`run` writes ``metrics.json``, ``velocity.png``, ``forces.png`` (and
 ``rollout.gif``) into ``cfg.out_dir``. This module never imports Hydra.
 """
@@ -31,8 +32,7 @@ from vnqp.sim.evaluation import evaluate as evaluate_scenario
 from vnqp.sim.evaluation import results
 from vnqp.sim.metrics import tabulate
 from vnqp.sim.rollout import RolloutConfig
-from vnqp.sim.scenario import (max_latency_steps, obstacles, robot_commands,
-                               scenario_from_config)
+from vnqp.sim.scenario import max_latency_steps, obstacles, robot_commands, scenario_from_config
 from vnqp.sim.sources import ddp_source, held, valuenet_source
 
 __all__ = ["EvalResult", "EvalSetupError", "checked", "controller_config", "evaluate", "make_plant",
