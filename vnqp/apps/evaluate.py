@@ -10,8 +10,9 @@ settings whole; held for ``eval.controller.value_divisor`` steps), the scenario'
 (:func:`make_scenario`: ``eval``'s commands, pushes, noise and latency, or the randomised
 ``eval.scenario``, :class:`vnqp.sim.scenario.ScenarioConfig`) and one jitted
 :func:`vnqp.sim.evaluation.evaluate` (the one rollout). Metrics are
-:mod:`vnqp.sim.metrics`' (the same names on both plants). :func:`run` writes ``metrics.json``, ``velocity.png``, ``forces.png`` (and
-``rollout.gif``) into ``cfg.out_dir``. This module never imports Hydra.
+:mod:`vnqp.sim.metrics`' (the same names on both plants). :func:`run` writes
+``metrics.json``, ``velocity.png``, ``forces.png`` (and ``rollout.gif``) into
+``cfg.out_dir``. This module never imports Hydra.
 """
 
 import dataclasses
