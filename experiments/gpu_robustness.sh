@@ -25,6 +25,7 @@ nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
 t_start=$(date +%s)
 runs=runs/robustness  # runs/ is ignored by git
 mkdir -p "$runs"
+pids=()  # the jobs to wait for (a bare `wait` would also wait for the log's tee)
 eval_job() {  # name, limit [s], overrides...
   local name=$1 t=$2
   shift 2
@@ -35,17 +36,20 @@ eval_job() {  # name, limit [s], overrides...
 }
 for robot in solo12 go2; do
   for gait in trot bound; do
-    damping=[0.0,0.2]  # Solo12's (vnqp/conf/eval/scenario/robustness.yaml); Go2: the issue's
-    [ $robot = go2 ] && damping=[0.0,2.0]
+    damping='[0.0,0.2]'  # Solo12's (vnqp/conf/eval/scenario/robustness.yaml); Go2: the issue's
+    [ $robot = go2 ] && damping='[0.0,2.0]'
+
     eval_job "robustness_${robot}_${gait}" 330 experiment=robustness robot=$robot gait=$gait \
-      eval.scenario.robots="$robots" eval.scenario.damping=$damping &
+      eval.scenario.robots="$robots" "eval.scenario.damping=$damping" &
+    pids+=($!)
   done
 done
 for gait in trot bound; do
   eval_job "push_solo12_${gait}" 330 experiment=push gait=$gait eval.sim=mjx \
     'eval.push_grid.impulses=[0.0,1.0,2.0,3.0]' &
+  pids+=($!)
 done
-wait
+wait "${pids[@]}"
 echo "=== evaluation jobs done after $(( $(date +%s) - t_start )) s"
 # shellcheck disable=SC2086
 timeout 210 python3 experiments/bench_closed_loop.py --randomize --robots ${BENCH_ROBOTS:-4096 32768} \
