@@ -4,7 +4,7 @@
 # Copy this file to vnqp/conf/eval/scenario/<name>.yaml (or override eval.scenario.<field>)
 # for another distribution; [] leaves a quantity as the plant's model has it.
 robots: 16                      # CPU size; a GPU run: eval.scenario.robots=4096
-seed: 0
+# seed: the schema's 0 (eval.scenario.seed=1 draws another batch)
 friction: [0.3, 1.2]            # ground/foot sliding friction (the QP assumes eval.controller.mu)
 payload: [-0.1, 0.4]            # mass added on the base, fraction of the robot's mass
 payload_offset: 0.02            # its horizontal offset from the base's CoM, U(-a, a) in x, y [m]
@@ -19,5 +19,5 @@ armature: [0.5, 2.0]            # factor on the leg joints' armature
 latency: [0.0, 0.01]            # state-estimate latency [s]
 push_impulse: [0.0, 3.0]        # one push per robot [N s], random horizontal direction,
 push_time: [1.5, 8.0]           #   starting in this window [s],
-push_duration: 0.1              #   lasting this long [s]
+#                                 lasting eval.scenario.push_duration (0.1 s)
 command_speed: [0.0, 1.0]       # |v_cmd| as a fraction of the gait's largest, random direction
