@@ -332,7 +332,11 @@ class State(NamedTuple):
 
 
 class Info(NamedTuple):
-    """What one step computed (one robot).
+    """What one step computed (one robot). Measured: only the plant's qpos / qvel (base pose
+    and velocity, joint angles and rates); ``x``, ``foot_pos`` and ``leg_bias`` are the
+    model's estimate from them (vnqp's model of the robot: its masses, inertia and feet,
+    not the plant's); ``forces`` assume the model's mass and friction (``ControllerConfig.
+    mu``) and rigid ground.
 
     x [12] the estimate [c, rpy ZYX, ċ, ω world]; contact [4] bool planned stance flags
     (FL, FR, HL, HR); forces [4, 3] the QP's ground-reaction forces (world, ground on
