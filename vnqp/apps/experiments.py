@@ -19,7 +19,8 @@ from vnqp.apps import plots
 from vnqp.robot import FOOT_NAMES
 
 ANALYSES = ("tracking", "push", "obstacles", "force_smoothness", "constraints",
-            "prediction_rate", "vs_boxddp", "learning_ablations", "noise_latency")
+            "prediction_rate", "vs_boxddp", "learning_ablations", "noise_latency",
+            "robustness")
 
 
 def force_stats(forces, contact, dt: float, mu: float, seconds: float | None = None) -> dict:
@@ -198,6 +199,56 @@ def _noise_latency(res, cfg, rows):
             "falls": int(sum(bool(r["fell"]) for r in rows)), "robots": len(rows)}, {}
 
 
+ROBUSTNESS_BINS = 5
+ROBUSTNESS_RMSE = 0.1  # [m/s] a robot "tracked" when it walked with at most this RMSE
+
+
+def _robustness(res, cfg, rows):
+    """Randomised plants (``eval.scenario``): totals, success per bin of every drawn factor
+    (:func:`vnqp.sim.metrics.by_factor`), the per-robot draw beside its fall and RMSE
+    (``robustness.csv``), and plots of success and RMSE against each factor."""
+    from vnqp.sim.metrics import by_factor, success
+
+    if not res.draw:
+        return {"note": "no eval.scenario (robots 0)"}, {}
+    fell = np.asarray(res.metrics["fell"], bool)
+    rmse = np.where(np.asarray(res.metrics["failed"]), np.nan, res.metrics["velocity_rmse"])
+    ranges = cfg.eval.scenario.ranges(cfg.gait.max_speed())
+    table = by_factor(res.draw, fell, rmse, bins=ROBUSTNESS_BINS, rmse_tol=ROBUSTNESS_RMSE,
+                      ranges=ranges)
+    out = {"robot": cfg.ocp.robot, "gait": cfg.gait.name,
+           "totals": success(fell, rmse, ROBUSTNESS_RMSE), "by_factor": table,
+           "ranges": {k: list(v) for k, v in ranges.items()}}
+    names = list(res.draw)
+    with open(os.path.join(cfg.out_dir, "robustness.csv"), "w") as f:
+        f.write(",".join(["robot", *names, "fell", "fall_time", "velocity_rmse"]) + "\n")
+        for i in range(fell.size):
+            vals = [f"{res.draw[k][i]:.6g}" for k in names]
+            f.write(",".join([str(i), *vals, str(int(fell[i])),
+                              f"{res.metrics['fall_time'][i]:.4g}", f"{rmse[i]:.5g}"]) + "\n")
+    tot = out["totals"]
+    plots.robustness(res.draw, fell, rmse, table, ROBUSTNESS_RMSE,
+                     f"{cfg.ocp.robot} {cfg.gait.name}: {tot['robots']} randomised robots, "
+                     f"walked {tot['walked']:.1%}, tracked (RMSE ≤ {ROBUSTNESS_RMSE}) "
+                     f"{tot['tracked']:.1%} — dots: RMSE per robot (x: fell), line: tracked "
+                     "rate per bin (right axis)", os.path.join(cfg.out_dir, "robustness.png"))
+    return out, {"robustness_plot": "robustness.png", "robustness_csv": "robustness.csv"}
+
+
+def robustness_table(out: dict) -> str:
+    """A text table of one robustness run's ``metrics["experiment"]``: per factor, the
+    tracked rate (walked rate) per bin."""
+    lines = []
+    for name, t in out["by_factor"].items():
+        e = t["edges"]
+        cells = [f"[{e[i]:.3g},{e[i + 1]:.3g}) n={t['robots'][i]}: "
+                 + ("-" if t["tracked"][i] is None else
+                    f"{t['tracked'][i]:.0%} ({t['walked'][i]:.0%})")
+                 for i in range(len(t["robots"]))]
+        lines.append(f"{name:>18}  " + " | ".join(cells))
+    return "\n".join(lines)
+
+
 def training_run_info(checkpoint: str | None) -> dict:
     """What a checkpoint's training run (the directory holding ``checkpoints/``) records:
     its Hydra overrides, ``train_data`` and ValueNet model config (``.hydra/config.yaml``),
@@ -243,7 +294,8 @@ def _generic(res, cfg, rows):
 _ANALYZE = {"tracking": _tracking, "push": _push, "obstacles": _generic,
             "force_smoothness": _force_smoothness, "constraints": _constraints,
             "prediction_rate": _prediction_rate, "vs_boxddp": _vs_boxddp,
-            "learning_ablations": _learning_ablations, "noise_latency": _noise_latency}
+            "learning_ablations": _learning_ablations, "noise_latency": _noise_latency,
+            "robustness": _robustness}
 
 
 def analyze(name: str, res, cfg, rows: list[dict]) -> tuple[dict, dict]:

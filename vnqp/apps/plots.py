@@ -97,3 +97,37 @@ def force_profile(forces, dt: float, title: str, path: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def robustness(draw: dict, fell, rmse, table: dict, rmse_tol: float, title: str,
+               path: str) -> None:
+    """Randomised plants: per factor, each robot's RMSE against its drawn value (x: fell)
+    and the tracked rate per bin (right axis; ``table`` from
+    :func:`vnqp.sim.metrics.by_factor`)."""
+    plt = pyplot()
+    names = list(draw)
+    cols = 4
+    nrow = -(-len(names) // cols)
+    fig, ax = plt.subplots(nrow, cols, figsize=(3.2 * cols, 2.4 * nrow), squeeze=False)
+    for a, name in zip(ax.flat, names, strict=False):
+        v = np.asarray(draw[name])
+        a.scatter(v[~fell], rmse[~fell], s=4, c="C0", label="walked")
+        if fell.any():
+            a.scatter(v[fell], np.full(fell.sum(), 0.0), s=8, c="C3", marker="x", label="fell")
+        a.axhline(rmse_tol, color="0.6", lw=0.6)
+        a.set_xlabel(name, fontsize=8)
+        a.set_ylabel("RMSE [m/s]", fontsize=8)
+        t = table[name]
+        mid = 0.5 * (np.asarray(t["edges"][:-1]) + np.asarray(t["edges"][1:]))
+        b = a.twinx()
+        b.plot(mid, [np.nan if w is None else w for w in t["tracked"]], "k.-", lw=1)
+        b.set_ylim(-0.05, 1.05)
+        b.tick_params(labelsize=7)
+        a.tick_params(labelsize=7)
+    for a in list(ax.flat)[len(names):]:
+        a.axis("off")
+    ax[0, 0].legend(fontsize=6)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
