@@ -13,8 +13,9 @@ import pytest
 from vnqp.dynamics import velocity_input_matrix
 from vnqp.qp import ForceQPParams, QPStatus, project_psd, solve_force_qp
 from vnqp.qp import active_set as AS
+from vnqp.qp import linalg as LA
 from vnqp.qp import testing as T
-from vnqp.qp.force_qp import _input_matrix
+from vnqp.qp.problem import input_matrix as _input_matrix
 from vnqp.qp.psd import project_psd_jacobi
 
 
@@ -99,14 +100,14 @@ def test_linear_algebra_blocks():
         for _ in range(5):
             q_, _ = np.linalg.qr(rng.normal(size=(12, 12)))
             a = (q_ * 10.0 ** rng.uniform(-2, 2, 12)) @ q_.T  # cond 1e4
-            inv = np.asarray(jax.jit(AS.sweep_inverse)(jnp.asarray(a)))
+            inv = np.asarray(jax.jit(LA.sweep_inverse)(jnp.asarray(a)))
             np.testing.assert_allclose(inv @ a, np.eye(12), atol=1e-10)
         for _ in range(50):
             q_, _ = np.linalg.qr(rng.normal(size=(6, 6)))
             lam = rng.choice([-1.0, 1.0], 6, p=[0.3, 0.7]) * 10.0 ** rng.uniform(-4, 3, 6)
             a = (q_ * lam) @ q_.T
             for floor in (1e-6, 1e-3):
-                pd = bool(AS.positive_definite(jnp.asarray(a), floor))
+                pd = bool(LA.positive_definite(jnp.asarray(a), floor))
                 assert pd == (np.linalg.eigvalsh(a).min() > floor)
         # Jacobi projection (the kernel's) against the eigh one, repeated eigenvalues included
         for lam in ([-1, -1, 1e-3, 2, 2, 5], [1.0] * 6, [-3, -2, -1, 0, 0, 0],

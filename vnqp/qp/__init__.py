@@ -1,18 +1,20 @@
-"""One-step force QP (DESIGN §6): PSD projection, problem build, solvers, and a re-usable
-single-robot solver object (:class:`ForceQPSolver`)."""
+"""One-step force QP (DESIGN §6): the problem and its row layout (:mod:`vnqp.qp.problem`),
+solvers behind one signature (active set, interior point, jaxopt), one implicit-derivative
+layer, and a re-usable single-robot solver object (:class:`ForceQPSolver`)."""
 
-from vnqp.qp.force_qp import (
-    SOLVERS,
+from vnqp.qp.force_qp import SOLVERS, solve_force_qp
+from vnqp.qp.problem import (
     ForceQP,
     ForceQPParams,
     ForceQPResult,
+    QPSolution,
+    QPStatus,
     build_force_qp,
-    qp_objective,
-    solve_force_qp,
+    constraint_rows,
+    foot_rows,
 )
 from vnqp.qp.psd import project_psd
 from vnqp.qp.single import ForceQPSolver
-from vnqp.qp.solvers import QPStatus, constraint_rows, solve_ipm, solve_jaxopt
 
 __all__ = [
     "SOLVERS",
@@ -20,12 +22,11 @@ __all__ = [
     "ForceQPParams",
     "ForceQPResult",
     "ForceQPSolver",
+    "QPSolution",
     "QPStatus",
     "build_force_qp",
     "constraint_rows",
+    "foot_rows",
     "project_psd",
-    "qp_objective",
     "solve_force_qp",
-    "solve_ipm",
-    "solve_jaxopt",
 ]

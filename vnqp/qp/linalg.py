@@ -1,10 +1,16 @@
-"""Small dense linear algebra for the force QP, written as ``fori_loop``s of slices.
+"""Small dense linear algebra for the force QP, in the one style every solver uses.
 
-Why not ``jnp.linalg``: on CPU each LAPACK routine is an XLA custom call, a separate thunk of
-a few µs for a 12×12 matrix, and a custom call inside a ``while_loop`` stops XLA:CPU from
-compiling that loop into one kernel (its small-while-loop pass, see ``vnqp/__init__.py``).
-These loops contain only slices, elementwise ops and short reductions, so a solver built from
-them compiles to a handful of kernels. On GPU they are ordinary fused loops.
+On XLA:CPU each LAPACK routine is a custom call (a separate thunk for a 12×12 matrix), an
+XLA ``reduce`` keeps its reducer's scalars as buffers that are wrapped anew on every call,
+and a custom call inside a ``while_loop`` stops the small-while-loop pass from compiling the
+loop into one kernel (see ``vnqp/__init__.py``). The routines here use only slices,
+elementwise ops, matrix–vector products and loops, so a solver built from them compiles into
+one kernel (:func:`as_one_loop`); on a GPU they are ordinary fused loops. Measurements:
+docs/results.md ("Heap allocations per call", "Force-QP latency on one CPU core").
+
+Block-row products: the force QP's constraint matrix is block diagonal, one block ``Gf``
+[R, 3] per foot (:mod:`vnqp.qp.problem`); :func:`rows_apply` and friends multiply by it
+without forming the [4R, 12] matrix.
 
 All functions work on one matrix (``vmap`` for batches) and keep LAPACK's failure mode: a
 non-positive pivot gives NaN (callers test ``isfinite``).
@@ -107,12 +113,8 @@ def _halving(x: jax.Array, op, axis: int | None) -> jax.Array:
     return jnp.squeeze(x, axis)
 
 
-# Short reductions without an XLA ``reduce``: in an XLA:CPU executable each ``reduce`` keeps
-# its reducer's scalars as buffer allocations, which PjRt wraps anew (a heap allocation and
-# its free) on every call, far more than the arithmetic on 4–24 entries costs. The halving
-# forms fuse into their neighbours and allocate nothing (measurements: docs/results.md,
-# "Heap allocations per call"). Pairwise summation: round-off no worse than a sequential
-# sum's.
+# Short reductions without an XLA ``reduce`` (module docstring). Pairwise summation:
+# round-off no worse than a sequential sum's.
 
 
 def vsum(x: jax.Array, axis: int | None = None) -> jax.Array:
@@ -128,6 +130,11 @@ def vany(x: jax.Array, axis: int | None = None) -> jax.Array:
 def vall(x: jax.Array, axis: int | None = None) -> jax.Array:
     """``jnp.all(x, axis)`` of a bool array by halving."""
     return _halving(x, jnp.logical_and, axis)
+
+
+def vmax(x: jax.Array, axis: int | None = None) -> jax.Array:
+    """``jnp.max(x, axis)`` by halving."""
+    return _halving(x, jnp.maximum, axis)
 
 
 def vdot(a: jax.Array, b: jax.Array) -> jax.Array:
@@ -178,3 +185,88 @@ def as_one_loop(fn, *args):
 
     args = lax.optimization_barrier(args)
     return lax.while_loop(lambda c: ~c[0], body, (never, args, zeros))[2]
+
+
+def argmax(v: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(first index of the maximum, maximum) of v [n] as an unrolled chain of selects
+    (``jnp.argmax`` is a variadic reduction, slow on XLA:CPU inside a loop body)."""
+    best, idx = v[0], jnp.zeros((), jnp.int32)
+    for j in range(1, v.shape[0]):
+        better = v[j] > best
+        best = jnp.where(better, v[j], best)
+        idx = jnp.where(better, j, idx)
+    return idx, best
+
+
+def sweep_inverse(A: jax.Array) -> jax.Array:
+    """A⁻¹ of a symmetric positive-definite A [n, n] by the symmetric sweep operator (Gauss–
+    Jordan with diagonal pivots) in a ``fori_loop`` of rank-one updates. NaN/inf where a
+    pivot vanishes."""
+    n = A.shape[-1]
+    idx = jnp.arange(n)
+
+    def step(k, A):
+        on = idx == k
+        c = A @ on.astype(A.dtype)
+        d = vdot(on.astype(A.dtype), c)
+        cd = c / d
+        return jnp.where(on[:, None] | on[None, :],
+                         jnp.where(on[:, None] & on[None, :], -1.0 / d,
+                                   jnp.where(on[:, None], cd[None, :], cd[:, None])),
+                         A - c[:, None] * cd[None, :])
+
+    return -lax.fori_loop(0, n, step, A)
+
+
+def positive_definite(A: jax.Array, floor) -> jax.Array:
+    """True when the symmetric A [n, n] − floor·I is positive definite: every pivot of its
+    symmetric Gaussian elimination is positive (unrolled; the same as λ_min(A) > floor)."""
+    n = A.shape[-1]
+    A = A - floor * jnp.eye(n, dtype=A.dtype)
+    ok = jnp.ones((), bool)
+    for k in range(n):
+        c = A[:, k]
+        d = c[k]
+        ok &= d > 0
+        A = A - c[:, None] * (c / jnp.where(d > 0, d, 1.0))[None, :]
+    return ok
+
+
+# ------------------------------------------------------------- block-diagonal row products
+def rows_apply(Gf: jax.Array, x: jax.Array) -> jax.Array:
+    """G x [F·R] for G = blockdiag(Gf, …) (Gf [R, 3]) and x [3F] (unrolled over 3)."""
+    x3 = x.reshape(-1, 3)
+    return sum(x3[:, c, None] * Gf[None, :, c] for c in range(3)).ravel()
+
+
+def rows_apply_t(Gf: jax.Array, lam: jax.Array) -> jax.Array:
+    """Gᵀ λ [3F] for λ [F·R] (unrolled over R)."""
+    n_rows = Gf.shape[0]
+    lr = lam.reshape(-1, n_rows)
+    return sum(lr[:, j, None] * Gf[None, j, :] for j in range(n_rows)).ravel()
+
+
+def rows_pi_gt(Gf: jax.Array, Pi: jax.Array) -> jax.Array:
+    """Π Gᵀ [3F, F·R] for Π [3F, 3F]."""
+    n, n_rows = Pi.shape[0], Gf.shape[0]
+    return sum(Pi.reshape(n, n // 3, 1, 3)[..., c] * Gf[None, None, :, c]
+               for c in range(3)).reshape(n, n // 3 * n_rows)
+
+
+def rows_g_pi_gt(Gf: jax.Array, Pi: jax.Array) -> jax.Array:
+    """G Π Gᵀ [F·R, F·R] (symmetrised)."""
+    Y = rows_pi_gt(Gf, Pi)
+    feet, n_rows, m = Pi.shape[0] // 3, Gf.shape[0], Y.shape[1]
+    Q = sum(Gf[None, :, c, None] * Y.reshape(feet, 1, 3, m)[:, :, c]
+            for c in range(3)).reshape(m, m)
+    return 0.5 * (Q + Q.T)
+
+
+def rows_gram(Gf: jax.Array, w: jax.Array) -> jax.Array:
+    """Gᵀ diag(w) G [3F, 3F] for w [F·R] (block diagonal, elementwise)."""
+    n_rows = Gf.shape[0]
+    w = w.reshape(-1, n_rows)
+    blocks = sum(w[:, j, None, None] * Gf[None, j, :, None] * Gf[None, j, None, :]
+                 for j in range(n_rows))  # [F, 3, 3]
+    eye = jnp.eye(w.shape[0], dtype=blocks.dtype)
+    return (blocks[:, :, None, :] * eye[:, None, :, None]).reshape(3 * w.shape[0], -1)

@@ -29,8 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from vnqp.qp import active_set
-from vnqp.qp.force_qp import ForceQPParams, ForceQPResult, _as_core, _as_static, _ASStatic
+from vnqp.qp.implicit import Spec, _core
 from vnqp.qp.linalg import as_one_loop
+from vnqp.qp.problem import ForceQPParams, ForceQPResult, Inputs, SolverOptions, check_faces
 
 # The input buffer: solve()'s arguments (name, shape) in order, then the parameters,
 # written once. The output buffer: forces [12], status, violation, iterations, objective,
@@ -55,13 +56,13 @@ _IN, _N_IN = _offsets(_INPUTS)
 _PAR, _N_BUF = _offsets(_PARAMS, _N_IN)
 
 
-def _packed_core(static: _ASStatic, z):
+def _packed_core(spec: Spec, z):
     """The kernel on one buffer z [_N_BUF] -> one buffer [40]."""
     f = {k: z[s] for k, s in {**_IN, **_PAR}.items()}
     phys = (f["mass"][0], f["inertia"].reshape(3, 3), f["dt"][0], f["mu"][0], f["fz_max"][0])
-    res, _ = _as_core(static, f["g"], f["H"].reshape(6, 6), f["v"], f["com"],
-                      f["foot_pos"].reshape(4, 3), f["r"], f["contact"] > 0.5, phys,
-                      active_set.rows_from_24(f["active0"] > 0.5), f["psd_floor"][0])
+    x = Inputs(f["g"], f["H"].reshape(6, 6), f["v"], f["com"], f["foot_pos"].reshape(4, 3),
+               f["r"])
+    res, _ = _core(spec, x, f["contact"] > 0.5, phys, f["active0"] > 0.5, f["psd_floor"][0])
     d = z.dtype
     return jnp.concatenate([res.forces, jnp.stack([res.status.astype(d), res.violation,
                                                    res.iterations.astype(d), res.objective]),
@@ -69,10 +70,10 @@ def _packed_core(static: _ASStatic, z):
 
 
 @functools.cache
-def _kernel(static: _ASStatic):
+def _kernel(spec: Spec):
     """The jitted kernel for these static settings, shared by every solver that has them
     (one compilation per settings and dtype, not per object)."""
-    return jax.jit(lambda z: as_one_loop(partial(_packed_core, static), z))
+    return jax.jit(lambda z: as_one_loop(partial(_packed_core, spec), z))
 
 
 class ForceQPSolver:
@@ -89,9 +90,10 @@ class ForceQPSolver:
     def __init__(self, params: ForceQPParams | None = None, dtype=np.float32,
                  warm_start: bool = True):
         params = ForceQPParams() if params is None else params
-        if params.solver != "active_set" or not params.constrained:
-            raise ValueError("ForceQPSolver runs the constrained 'active_set' solver; got "
-                             f"solver={params.solver!r}, constrained={params.constrained}")
+        if params.solver != "active_set" or not params.constrained or params.faces != 4:
+            raise ValueError("ForceQPSolver runs the constrained 'active_set' solver on the "
+                             f"4-face pyramid; got solver={params.solver!r}, constrained="
+                             f"{params.constrained}, faces={params.faces}")
         dtype = np.dtype(dtype)
         if dtype not in (np.float32, np.float64):
             raise ValueError(f"dtype must be float32 or float64, got {dtype}")
@@ -99,7 +101,8 @@ class ForceQPSolver:
             raise ValueError("dtype float64 needs jax.config.update('jax_enable_x64', True)")
         self.params, self.dtype, self.warm_start = params, dtype, warm_start
         self._x64 = dtype == np.float64
-        self._fn = _kernel(_as_static(params, dtype))
+        opts = SolverOptions(params.max_iter, params.tol, params.fallback)
+        self._fn = _kernel(Spec(active_set.solve, opts, check_faces(params.faces)))
         self._buf = np.zeros(_N_BUF, dtype)
         values = {"r": np.broadcast_to(np.asarray(params.r, dtype), (12,)),
                   "inertia": np.ravel(np.asarray(params.inertia, dtype))}

@@ -3,7 +3,8 @@
 The reference takes an active set from OSQP (or any solver), solves the equality KKT system
 on it exactly in float64 numpy, checks primal feasibility and the multiplier signs, and
 repairs the active set (add the most violated row / drop the most negative multiplier) until
-the point is certified. Apex feet (F_i = 0) are handled as in :mod:`vnqp.qp.solvers`.
+the point is certified. Apex feet (F_i = 0) are handled as in :mod:`vnqp.qp.interior_point`. The rows are
+written out here again in numpy on purpose: the reference does not share the code it checks.
 Only numpy/scipy/osqp/proxsuite maths here; nothing on the jitted path imports this module.
 """
 
@@ -12,16 +13,17 @@ from typing import NamedTuple
 import numpy as np
 
 from vnqp.ocp.config import OCPConfig
+from vnqp.qp.problem import ForceQPParams
 from vnqp.robot import solo12_constants
 
-MASS = 2.5
+MASS = ForceQPParams.mass  # ForceQPParams' defaults (mass, μ), one home
+MU = ForceQPParams.mu
 INERTIA = np.asarray(solo12_constants().inertia)  # ForceQPParams' default
 NOMINAL_FEET = np.array([[0.19, 0.15, 0.0], [0.19, -0.15, 0.0], [-0.19, 0.15, 0.0],
                          [-0.19, -0.15, 0.0]])
 _OCP = OCPConfig()  # ForceQPParams' defaults: the OCP's knot interval, force bound, weight
 COM_HEIGHT = _OCP.com_height
 DT = _OCP.dt
-MU = 0.6
 FZ_MAX = _OCP.fz_max
 R = _OCP.r
 
