@@ -322,7 +322,8 @@ def clip_to_cone(x, qp: ForceQP):
     if qp.faces == 4:
         fxy = jnp.clip(f[:, :2], -(mu * fz)[:, None], (mu * fz)[:, None])
     else:
-        worst = vmax(linalg.rows_apply(qp.Gf[:-2, :2], f[:, :2].ravel()).reshape(NFEET, -1), 1)
+        d = qp.Gf[:-2, :2]  # [faces, 2] the faces' directions
+        worst = vmax(f[:, None, 0] * d[None, :, 0] + f[:, None, 1] * d[None, :, 1], 1)
         fxy = f[:, :2] * jnp.minimum(1.0, mu * fz / jnp.maximum(worst, 1e-30))[:, None]
     out = jnp.concatenate([fxy, fz[:, None]], axis=1)
     return jnp.where(qp.on[:, None], out, f).ravel()
