@@ -61,6 +61,7 @@ from vnqp.qp.linalg import (
 )
 from vnqp.qp.problem import NFEET, ForceQP, QPSolution, QPStatus, SolverOptions
 
+
 # ------------------------------------------------------------- the solver's view of the rows
 def _dependent_bits(bits, faces: int = 4):
     """True where a foot's row pattern (int32, bit j = row j of the solver's view) is
@@ -282,7 +283,6 @@ def _careful(c: _Ctx, st: _State, n_refine: int) -> _State:
 
 
 def _context(P, q, foot_on, Gf, hf, factors, active0, tol) -> _Ctx:
-    dtype = P.dtype
     rpf = Gf.shape[0]
     # optimization_barrier: materialise P, q and Π once; XLA would otherwise fuse their
     # elementwise producers into each consumer and recompute them there.

@@ -23,10 +23,11 @@ from vnqp.qp.problem import (
     physical,
 )
 
-#: name -> (the solver's ``solve``, fused into one loop)
-_SOLVERS = {"active_set": (active_set.solve, True), "ipm": (interior_point.solve, True),
-            "ipm_lapack": (interior_point.solve_lapack, False),
-            "jaxopt": (jaxopt_backend.solve, False)}
+#: name -> (the solver's ``solve``, fused into one loop, elementwise build)
+_SOLVERS = {"active_set": (active_set.solve, True, True),
+            "ipm": (interior_point.solve, True, False),
+            "ipm_lapack": (interior_point.solve_lapack, False, False),
+            "jaxopt": (jaxopt_backend.solve, False, False)}
 SOLVERS = tuple(_SOLVERS)
 
 
@@ -65,12 +66,12 @@ def solve_force_qp(g, H, v, com, foot_pos, contact, params: ForceQPParams,
       differentiable in g, H, v, r, com, foot_pos, mass, inertia and dt
       (:mod:`vnqp.qp.implicit`).
     """
-    fn, fused = _SOLVERS[_solver_name(params, solver)]
+    fn, fused, elementwise = _SOLVERS[_solver_name(params, solver)]
     dtype = jnp.result_type(g, H, v, com, foot_pos, jnp.float32)
     x = Inputs(*(jnp.asarray(a).astype(dtype) for a in (g, H, v, com, foot_pos)),
                jnp.broadcast_to(jnp.asarray(params.r, dtype), (NV,)))
     spec = implicit.Spec(fn, SolverOptions(params.max_iter, params.tol, params.fallback),
-                         check_faces(params.faces), params.constrained, fused)
+                         check_faces(params.faces), params.constrained, fused, elementwise)
     warm = None if active0 is None else jnp.asarray(active0, bool)
     return implicit.solve(spec, x, jnp.asarray(contact).astype(bool), physical(params, dtype),
                           warm, jnp.asarray(params.psd_floor, dtype))

@@ -15,8 +15,9 @@ change; at a point where it does, the derivative with the final set held (one-si
 NaN. ``mu`` and ``fz_max`` (the rows) carry no derivative.
 """
 
+from collections.abc import Callable
 from functools import cache, partial
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,18 +32,20 @@ from vnqp.qp.psd import project_psd_min
 
 class Spec(NamedTuple):
     """A solve's static settings: the solver's ``solve(problem, warm, opts) -> QPSolution``,
-    its options, the pyramid's faces, ``constrained``, and whether it fuses into one loop."""
+    its options, the pyramid's faces, ``constrained``, whether it fuses into one loop,
+    and the build's form."""
 
     solve: Callable
     opts: SolverOptions
     faces: int = 4
     constrained: bool = True
     fused: bool = True
+    elementwise: bool = True  # the problem's build (vnqp.qp.problem.build)
 
 
 def _core(spec: Spec, x: Inputs, contact, phys, warm, floor):
     """Raw inputs to (result, Z or None)."""
-    qp = build(x, contact, phys, floor, spec.faces, spec.constrained)
+    qp = build(x, contact, phys, floor, spec.faces, spec.constrained, spec.elementwise)
     sol = spec.solve(qp, warm, spec.opts)
     Z = None
     if spec.opts.sensitivity:

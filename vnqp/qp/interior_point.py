@@ -10,7 +10,7 @@ equations (Cholesky), at most ``max_iter`` iterations in a ``lax.while_loop``, t
 *polished*: the active set is read off the iterate (``s < λ``), a foot with two opposite
 faces (or ``fz_min``) active is put at the apex (rows face 0, face 2, ``fz_min``: three
 independent rows), and the equality-constrained QP on that set is solved exactly (Schur
-complement on the Cholesky factor of ``P``), refined with the factored ``P``. The polished
+complement on the Cholesky factor of ``P``, three slots per foot), refined with the factored ``P``. The polished
 point is accepted only if it is primal feasible and its multipliers have the right signs
 (for an apex foot: the objective gradient lies in the pyramid's dual cone,
 ``w_z ≥ μ(|w_x| + |w_y|)``); at most four repairs of the set (add the most violated row, drop
@@ -188,14 +188,38 @@ class _PolishState(NamedTuple):
     k: jax.Array
 
 
+def _slot_rows(active, mu, fz_max):
+    """A normalised active set [24] as three *slots* per foot (x face: row 0 or 1; y face: row
+    2 or 3; z: fz_min or fz_max; at most one row each after :func:`_normalise`): the slot
+    matrix Gs [12, 12] (zero rows for empty slots), its right-hand side hs [12], the slot mask
+    [12] and ``to_rows`` (slot multipliers [12] -> row multipliers [24]). The equality KKT
+    system then has a 12×12 Schur complement instead of 24×24."""
+    a = active.reshape(NFEET, 6).T.astype(jnp.result_type(mu))  # [6, 4]
+    z = jnp.zeros_like(a[0])
+    blocks = jnp.stack([jnp.stack([a[0] - a[1], z, -mu * (a[0] + a[1])], -1),
+                        jnp.stack([z, a[2] - a[3], -mu * (a[2] + a[3])], -1),
+                        jnp.stack([z, z, a[5] - a[4]], -1)], 1)  # [4 feet, 3 slots, 3]
+    eye = jnp.eye(NFEET, dtype=a.dtype)
+    Gs = (blocks[:, :, None, :] * eye[:, None, :, None]).reshape(3 * NFEET, 3 * NFEET)
+    on = jnp.stack([a[0] + a[1], a[2] + a[3], a[4] + a[5]], 1).ravel() > 0
+
+    def to_rows(lam_s):
+        ls = lam_s.reshape(NFEET, 3).T
+        return jnp.stack([a[0] * ls[0], a[1] * ls[0], a[2] * ls[1], a[3] * ls[1],
+                          a[4] * ls[2], a[5] * ls[2]], 1).ravel()
+
+    return Gs, jnp.stack([z, z, fz_max * a[5]], 1).ravel(), on, to_rows
+
+
 def _polish(qp: ForceQP, L, pmv, active0, n_refine, n_repair, tol, la) -> _PolishState:
-    """Equality-KKT solves on a repaired active set (module docstring)."""
-    G = jnp.kron(jnp.eye(NFEET, dtype=qp.P.dtype), qp.Gf)
-    h = jnp.tile(qp.hf, NFEET)
+    """Equality-KKT solves (in the slot form) on a repaired active set (module docstring)."""
+    G, h = qp.dense_rows()
 
     def solve(active):
         active, apex = _normalise(active, qp.row_mask)
-        x, lam = _eq_qp_refined(_eq_factor(L, G, active, la), pmv, qp.q, h, n_refine, la)
+        Gs, hs, on, to_rows = _slot_rows(active, qp.mu, qp.fz_max)
+        x, lam_s = _eq_qp_refined(_eq_factor(L, Gs, on, la), pmv, qp.q, hs, n_refine, la)
+        lam = to_rows(lam_s)
         rows, feet = _offences(qp, G, h, x, lam, active, apex, pmv)
         ok = (jnp.maximum(jnp.max(rows), jnp.max(feet)) <= tol) & jnp.all(jnp.isfinite(x))
         flip = active ^ (jnp.arange(G.shape[0]) == jnp.argmax(rows))

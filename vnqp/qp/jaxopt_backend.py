@@ -5,15 +5,15 @@ Any pyramid; derivatives come from :mod:`vnqp.qp.implicit` on the rows its duals
 
 import jax.numpy as jnp
 
-from vnqp.qp.problem import NFEET, ForceQP, QPSolution, QPStatus, SolverOptions
+from vnqp.qp.problem import ForceQP, QPSolution, QPStatus, SolverOptions
 
 
 def solve(qp: ForceQP, warm, opts: SolverOptions) -> QPSolution:
     """One BoxOSQP run (``warm`` is not used). Defaults: 4000 iterations, tolerance 1e-6."""
     from jaxopt import BoxOSQP
 
-    G = jnp.kron(jnp.eye(NFEET, dtype=qp.P.dtype), qp.Gf)
-    upper = jnp.where(qp.row_mask, jnp.tile(qp.hf, NFEET), jnp.inf)
+    G, h = qp.dense_rows()
+    upper = jnp.where(qp.row_mask, h, jnp.inf)
     solver = BoxOSQP(tol=1e-6 if opts.tol is None else opts.tol,
                      maxiter=4000 if opts.max_iter is None else opts.max_iter,
                      check_primal_dual_infeasability=False)

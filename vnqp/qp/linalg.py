@@ -81,11 +81,6 @@ def cho_solve(L: jax.Array, B: jax.Array) -> jax.Array:
     return solve_lower_t(L, solve_lower(L, B))
 
 
-def matvec(A: jax.Array, x: jax.Array) -> jax.Array:
-    """A x as a fused multiply-reduce (a top-level ``dot`` is its own CPU thunk)."""
-    return jnp.sum(A * x[None, :], axis=1)
-
-
 def matmul(A: jax.Array, B: jax.Array, unroll: bool = False) -> jax.Array:
     """A [n, k] @ B [k, m] as a multiply-reduce: XLA:CPU's small-loop kernels take
     matrix-vector ``dot``s but not matrix-matrix ones (those become library calls).
@@ -256,7 +251,7 @@ def rows_pi_gt(Gf: jax.Array, Pi: jax.Array) -> jax.Array:
 def rows_g_pi_gt(Gf: jax.Array, Pi: jax.Array) -> jax.Array:
     """G Π Gᵀ [F·R, F·R] (symmetrised)."""
     Y = rows_pi_gt(Gf, Pi)
-    feet, n_rows, m = Pi.shape[0] // 3, Gf.shape[0], Y.shape[1]
+    feet, m = Pi.shape[0] // 3, Y.shape[1]
     Q = sum(Gf[None, :, c, None] * Y.reshape(feet, 1, 3, m)[:, :, c]
             for c in range(3)).reshape(m, m)
     return 0.5 * (Q + Q.T)

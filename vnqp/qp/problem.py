@@ -32,6 +32,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from vnqp.dynamics import velocity_input_matrix
 from vnqp.dynamics.centroidal import GRAVITY
 from vnqp.ocp.config import OCPConfig
 from vnqp.qp import linalg
@@ -173,10 +174,6 @@ def face_directions(faces: int) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-def rows_per_foot(faces: int) -> int:
-    return faces + 2
-
-
 def foot_rows(mu, fz_max, faces: int, dtype) -> tuple[jax.Array, jax.Array]:
     """One foot's rows (module docstring): Gf [R, 3], hf [R]."""
     mu, fz_max = jnp.asarray(mu, dtype), jnp.asarray(fz_max, dtype)
@@ -231,6 +228,10 @@ class ForceQP(NamedTuple):
         """[4R] rows that hold."""
         return jnp.repeat(self.on, self.Gf.shape[0])
 
+    def dense_rows(self) -> tuple[jax.Array, jax.Array]:
+        """G [4R, 12], h [4R] of all four feet (for solvers that take G)."""
+        return jnp.kron(jnp.eye(NFEET, dtype=self.Gf.dtype), self.Gf), jnp.tile(self.hf, NFEET)
+
 
 class Inputs(NamedTuple):
     """The differentiable inputs: g [6], H [6, 6], v [6], com [3], foot_pos [4, 3], r [12]."""
@@ -272,21 +273,24 @@ def input_matrix(com, foot_pos, mass, inertia_inv, dt):
     return dt * jnp.concatenate([lin, ang], axis=0), dt * b_0
 
 
-def build(x: Inputs, contact, phys, floor, faces: int = 4, constrained: bool = True
-          ) -> ForceQP:
+def build(x: Inputs, contact, phys, floor, faces: int = 4, constrained: bool = True,
+          elementwise: bool = True) -> ForceQP:
     """The problem from raw inputs (non-finite ones sanitised; ``H`` symmetrised and, where
     ``½(H + Hᵀ) − floor·I`` is not PD, projected by Jacobi rotations): no LAPACK call, so it
-    fuses into a solver's kernel. contact [4] bool; phys from :func:`physical`."""
+    fuses into a solver's kernel. contact [4] bool; phys from :func:`physical`;
+    ``elementwise``: B^F and P from unrolled elementwise products (else from ``dot``s and
+    multiply-reduces; the same values up to round-off)."""
     finite, (g, H, v, com, foot_pos, r) = sanitise(x)
     A = 0.5 * (H + H.T)
     pd = linalg.positive_definite(A, floor)
     hp = project_psd_jacobi(A, floor, skip=pd)
     mass, inertia, dt, mu, fz_max = phys
     dtype = g.dtype
-    b_f, b_0 = input_matrix(com, foot_pos, mass, inv3(inertia), dt)
+    b_matrix = input_matrix if elementwise else velocity_input_matrix
+    b_f, b_0 = b_matrix(com, foot_pos, mass, inv3(inertia), dt)
     var_mask = jnp.repeat(contact, 3)
     b_f = b_f * var_mask[None, :].astype(dtype)
-    P = matmul(b_f.T, matmul(hp, b_f, True), True) + jnp.diag(r)
+    P = matmul(b_f.T, matmul(hp, b_f, elementwise), elementwise) + jnp.diag(r)
     P = jnp.where(var_mask[:, None] & var_mask[None, :], P, jnp.eye(NV, dtype=dtype))
     P = 0.5 * (P + P.T)
     w0 = v + b_0

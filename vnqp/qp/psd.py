@@ -70,11 +70,6 @@ def _project_psd_jvp(primals, tangents):
     return (out, lam[0]), (dout, jnp.zeros_like(lam[0]))
 
 
-def min_eigenvalue(H: jax.Array) -> jax.Array:
-    """Smallest eigenvalue of ½(H + Hᵀ); H [n, n] -> scalar (no gradient needed)."""
-    return jnp.linalg.eigvalsh(_sym(jax.lax.stop_gradient(H)))[0]
-
-
 def project_psd_jacobi(A: jax.Array, floor, skip=False, max_sweeps: int = 12) -> jax.Array:
     """``project_psd`` of a symmetric A [n, n] by cyclic Jacobi rotations (Golub & Van Loan,
     §8.5) from elementwise ops, matrix–vector products and loops: no LAPACK custom call, so it

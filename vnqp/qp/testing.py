@@ -3,8 +3,9 @@
 The reference takes an active set from OSQP (or any solver), solves the equality KKT system
 on it exactly in float64 numpy, checks primal feasibility and the multiplier signs, and
 repairs the active set (add the most violated row / drop the most negative multiplier) until
-the point is certified. Apex feet (F_i = 0) are handled as in :mod:`vnqp.qp.interior_point`. The rows are
-written out here again in numpy on purpose: the reference does not share the code it checks.
+the point is certified. Apex feet (F_i = 0) are handled as in :mod:`vnqp.qp.interior_point`.
+The rows are written out here again in numpy on purpose: the reference shares no code with
+what it checks.
 Only numpy/scipy/osqp/proxsuite maths here; nothing on the jitted path imports this module.
 """
 
