@@ -21,7 +21,8 @@ The faces come in opposite pairs, pair j at the angle ``2πj / faces`` (:func:`f
 ``faces = 4`` is the paper's pyramid ``|F_x| ≤ μF_z, |F_y| ≤ μF_z`` (rows ``+x, −x, +y, −y``),
 more faces a finer pyramid circumscribing the Coulomb cone ``‖F_xy‖ ≤ μF_z``. A solver's
 ``active`` set and warm start are masks over these rows [4R]; a foot with ``F_i = 0``
-("apex") holds ``fz_min`` and the faces 0 and 2.
+("apex") is held as faces 0, 1, 2 (the active set) or as ``fz_min`` with faces 0 and 2 (the
+interior point); either is accepted as a warm start.
 """
 
 import math
@@ -134,8 +135,8 @@ class ForceQPResult(NamedTuple):
 
 
 class QPSolution(NamedTuple):
-    """What every solver returns: x [12]; active [4R] rows of the layout held (apex feet as
-    ``fz_min`` and faces 0, 2); status int32 (``MAX_ITER`` / ``POLISH_FAILED`` bits or 0);
+    """What every solver returns: x [12]; active [4R] rows of the layout held (apex feet: module
+    docstring); status int32 (``MAX_ITER`` / ``POLISH_FAILED`` bits or 0);
     iterations int32; Z [12, 12] the reduced inverse on the final active set (None unless
     the solver forms it; :mod:`vnqp.qp.implicit` forms it otherwise)."""
 
