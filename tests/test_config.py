@@ -138,6 +138,7 @@ TINY_JOB = ["sampling=on_optimum", "ocp.horizon_cycles=0.5",
             "eval_exact_seconds=0.2", "mjx_seconds=0.1", "reference_gaits=[]"]
 
 
+@pytest.mark.slow  # ~150 s cold on 2 cores (the whole main job, with its resume)
 def test_main_job_runs_tiny(tmp_path):
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     cmd = [sys.executable, "-m", "vnqp.apps.cli", f"hydra.run.dir={tmp_path}", *TINY_JOB]
