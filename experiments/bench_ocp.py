@@ -153,8 +153,11 @@ def main():
     ap.add_argument("--hessian", nargs="+", default=["gauss_newton", "full"])
     ap.add_argument("--float32", action="store_true", help="float32 (default float64)")
     ap.add_argument("--linalg", nargs="+", default=["library"], choices=["library", "unrolled"],
-                    help="BoxDDPOptions.linalg; library batches by vmap, unrolled by lax.map "
-                         "(one problem after another, each to its own convergence)")
+                    help="BoxDDPOptions.linalg")
+    ap.add_argument("--loop", default="auto", choices=["auto", "vmap", "map"],
+                    help="how a batch runs: vmap, or lax.map (one problem after another, "
+                         "each to its own convergence); auto: vmap for library, lax.map "
+                         "for unrolled on a CPU, vmap on a GPU")
     ap.add_argument("--max-iterations", type=int, default=200)
     ap.add_argument("--pin", type=int, default=None,
                     help="run on this one CPU core (set before JAX starts)")
@@ -192,7 +195,9 @@ def main():
             return solve(o, x, u, max_iterations=args.max_iterations, hessian=h,
                          options=BoxDDPOptions(linalg=la))
 
-        solve_batch = jax.jit(jax.vmap(one) if linalg == "library" else
+        loop = args.loop if args.loop != "auto" else (
+            "map" if cpu and linalg == "unrolled" else "vmap")
+        solve_batch = jax.jit(jax.vmap(one) if loop == "vmap" else
                               lambda o, x, u: jax.lax.map(lambda a: one(*a), (o, x, u)))
         for n in args.batch:
             ocps, x0 = random_batch(n, T, seed=1000 + n, dtype=dtype)
@@ -213,16 +218,16 @@ def main():
                 it = np.asarray(sol.iterations)
                 useful = T * it.sum() / t
                 r = {"hessian": hessian, "linalg": linalg,
-                     "loop": "vmap" if linalg == "library" else "lax.map",
+                     "loop": "vmap" if loop == "vmap" else "lax.map",
                      "mode": mode, "batch": n, "seconds": t,
                      "compile_seconds": compile_s, "problems_per_s": n / t,
                      "mean_iterations": float(it.mean()), "max_iterations": int(it.max()),
                      "useful_knot_iterations_per_s": useful,
                      # lax.map runs each problem only to its own convergence: no tail.
                      "run_knot_iterations_per_s": T * n * max(int(it.max()), 1) / t
-                     if linalg == "library" else useful,
+                     if loop == "vmap" else useful,
                      "tail_efficiency": float(it.sum() / max(n * it.max(), 1))
-                     if linalg == "library" else 1.0,
+                     if loop == "vmap" else 1.0,
                      "converged_fraction": float(np.mean(sol.converged)),
                      "fraction_of_float64_peak": useful * flops / peaks["float64"]
                      if peaks["float64"] else None,

@@ -11,7 +11,7 @@ for run in base_1 new_1 base_2 new_2; do
   if [ ${run%_*} = base ]; then pp=$site:$PWD/_base; bq=_base/experiments/bench_qp.py
   else pp=$site:$PWD; bq=experiments/bench_qp.py; fi
   echo "=== $run"
-  PYTHONPATH=$pp timeout 110 python3 $bq --n 10 --reps 2 --batch 4096 65536 --batched-only \
+  PYTHONPATH=$pp timeout 110 python3 $bq --n 10 --rounds 2 --batch 4096 65536 --batched-only --batched-timeout 90 \
     --out $out/bench_qp_gpu_$run.json 2>&1 | grep -v -i warp | tail -3
 done
 ls $out

@@ -461,6 +461,12 @@ def test_closed_form_derivatives_equal_automatic_differentiation(x64):
         a, b = np.asarray(getattr(auto, name)), np.asarray(getattr(mine, name))
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(a).max()),
                                    err_msg=name)
+    # The declared sparsity (the backward pass multiplies by these entries only) holds every
+    # entry automatic differentiation finds non-zero, and no more.
+    for name, pattern in (("fx", centroidal.DERIVATIVES.fx_pattern),
+                          ("fu", centroidal.DERIVATIVES.fu_pattern)):
+        nonzero = np.any(np.asarray(getattr(auto, name)) != 0, axis=0)
+        np.testing.assert_array_equal(nonzero, pattern, err_msg=name)
     vx = jnp.asarray(np.random.default_rng(2).normal(size=12) * 100)
     t = 7
     (hxx, hxu), (_, huu) = jax.hessian(

@@ -105,7 +105,21 @@ def _contract(vx_next, x, u, t, p: _Params):
     return jnp.zeros((NX, NX), x.dtype), hux, jnp.zeros((NU, NU), x.dtype)
 
 
-DERIVATIVES = _ddp.Derivatives(knot=_knot, terminal=_terminal, contract=_contract)
+def _patterns() -> tuple[np.ndarray, np.ndarray]:
+    """Where :func:`_knot`'s ``fx`` and ``fu`` can be non-zero: ``fx`` is the identity, the
+    two ``dt I`` blocks and ``∂ω'/∂c``; ``fu`` has its six velocity rows, the linear ones
+    ``dt/m`` on each foot's own axis."""
+    fx = np.eye(NX, dtype=bool)
+    fx[0:3, 6:9] = fx[3:6, 9:12] = np.eye(3, dtype=bool)
+    fx[9:12, 0:3] = True
+    fu = np.zeros((NX, NU), bool)
+    fu[6:9] = np.tile(np.eye(3, dtype=bool), (1, 4))
+    fu[9:12] = True
+    return fx, fu
+
+
+DERIVATIVES = _ddp.Derivatives(knot=_knot, terminal=_terminal, contract=_contract,
+                               fx_pattern=_patterns()[0], fu_pattern=_patterns()[1])
 
 
 def force_bounds(contact, fz_max, f_xy_max):

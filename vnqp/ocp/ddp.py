@@ -39,6 +39,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 Dynamics = Callable[[jax.Array, jax.Array, jax.Array, Any], jax.Array]
 Cost = Callable[[jax.Array, jax.Array, jax.Array, Any], jax.Array]
@@ -119,61 +120,98 @@ def default_tolerance(dtype) -> float:
     return 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
 
 
+# --- linear algebra -----------------------------------------------------------------------
+
+
+class Algebra:
+    """The passes' small dense algebra (``BoxDDPOptions.linalg``): XLA's products, Cholesky
+    and triangular solves (``unrolled=False``: library calls on a CPU, each with a fixed cost
+    that dominates at 12 x 12), or the same unrolled into scalar arithmetic that XLA fuses
+    into a few loops (fast for one problem at a time; under vmap it vectorises poorly).
+
+    :meth:`sparse_mm` multiplies by a matrix whose structural zeros are known at trace time
+    (a problem's ``Derivatives.fx_pattern``): only the stored entries are multiplied, in
+    ELLPACK form (each row's non-zeros, padded to the longest row).
+    """
+
+    def __init__(self, unrolled: bool):
+        self.unrolled = unrolled
+
+    def mm(self, A, B):
+        """``A @ B`` for a vector or matrix A and B."""
+        if not self.unrolled:
+            return A @ B
+        if B.ndim == 1:
+            return jnp.sum(A * B[None, :], axis=-1)
+        if A.ndim == 1:
+            return jnp.sum(A[:, None] * B, axis=0)
+        return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
+
+    def sparse_mm(self, A, B, pattern_a=None, pattern_b=None):
+        """``A @ B`` where A's (or B's) non-zeros lie in the static bool ``pattern_a``
+        (``pattern_b``); dense :meth:`mm` when neither is given. B may be a vector."""
+        if pattern_a is None and pattern_b is None:
+            return self.mm(A, B)
+        if pattern_a is None:  # A @ B = (Bᵀ Aᵀ)ᵀ
+            return self.sparse_mm(B.T, A.T, pattern_b.T).T
+        idx, valid = _ellpack(pattern_a)
+        a = jnp.where(valid, A[np.arange(A.shape[0])[:, None], idx], 0.0)  # [n, w]
+        if B.ndim == 1:
+            return jnp.sum(a * B[idx], axis=1)
+        return jnp.sum(a[:, :, None] * B[idx], axis=1)  # B[idx]: [n, w, m]
+
+    def chol(self, H):
+        """Lower Cholesky factor of H (NaN where H is not positive definite)."""
+        if not self.unrolled:
+            return jnp.linalg.cholesky(H)
+        n = H.shape[0]
+        L = [[None] * n for _ in range(n)]
+        for j in range(n):
+            d = jnp.sqrt(H[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
+            L[j][j] = d
+            for i in range(j + 1, n):
+                L[i][j] = (H[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
+        z = jnp.zeros((), H.dtype)
+        return jnp.stack([jnp.stack([L[i][j] if j <= i else z for j in range(n)])
+                          for i in range(n)])
+
+    def cho_solve(self, L, B):
+        """``H⁻¹ B`` from the lower Cholesky factor L of H; B a vector or matrix."""
+        if not self.unrolled:
+            return jax.scipy.linalg.cho_solve((L, True), B)
+        n = L.shape[0]
+        vec = B.ndim == 1
+        R = B[:, None] if vec else B
+        y = []
+        for i in range(n):
+            y.append((R[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i])
+        x = [None] * n
+        for i in reversed(range(n)):
+            x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
+        X = jnp.stack(x)
+        return X[:, 0] if vec else X
+
+
+def _ellpack(pattern) -> tuple[np.ndarray, np.ndarray]:
+    """Each row's non-zero columns of a static bool pattern [n, m], padded to the longest
+    row with column 0: (idx [n, w] int, valid [n, w] bool)."""
+    pattern = np.asarray(pattern, bool)
+    rows = [np.flatnonzero(r) for r in pattern]
+    w = max(1, max(len(r) for r in rows))
+    idx = np.zeros((len(rows), w), np.int32)
+    valid = np.zeros((len(rows), w), bool)
+    for i, r in enumerate(rows):
+        idx[i, :len(r)], valid[i, :len(r)] = r, True
+    return idx, valid
+
+
+ALGEBRA = {"library": Algebra(unrolled=False), "unrolled": Algebra(unrolled=True)}
+
+
 # --- box QP -------------------------------------------------------------------------------
 
 
-# The small dense algebra of the passes, two ways (``BoxDDPOptions.linalg``): "library",
-# XLA's products, Cholesky and triangular solves (library calls on a CPU, each with a fixed
-# cost that dominates at 12 x 12), or "unrolled" into scalar arithmetic that XLA fuses into
-# a few loops (fast for one problem at a time; under vmap it vectorises poorly).
-# Trace-time switch, set by boxddp for the duration of its trace.
-_UNROLL = False
-
-
-def _mm(A, B):
-    """``A @ B`` for a vector or matrix A and B."""
-    if not _UNROLL:
-        return A @ B
-    if B.ndim == 1:
-        return jnp.sum(A * B[None, :], axis=-1)
-    if A.ndim == 1:
-        return jnp.sum(A[:, None] * B, axis=0)
-    return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
-
-
-def _chol(H):
-    """Lower Cholesky factor of H (NaN where H is not positive definite)."""
-    if not _UNROLL:
-        return jnp.linalg.cholesky(H)
-    n = H.shape[0]
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        d = jnp.sqrt(H[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
-        L[j][j] = d
-        for i in range(j + 1, n):
-            L[i][j] = (H[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
-    z = jnp.zeros((), H.dtype)
-    return jnp.stack([jnp.stack([L[i][j] if j <= i else z for j in range(n)]) for i in range(n)])
-
-
-def _cho_solve(L, B):
-    """``H⁻¹ B`` from the lower Cholesky factor L of H; B a vector or matrix."""
-    if not _UNROLL:
-        return jax.scipy.linalg.cho_solve((L, True), B)
-    n = L.shape[0]
-    vec = B.ndim == 1
-    R = B[:, None] if vec else B
-    y = []
-    for i in range(n):
-        y.append((R[i] - sum(L[i, k] * y[k] for k in range(i))) / L[i, i])
-    x = [None] * n
-    for i in reversed(range(n)):
-        x[i] = (y[i] - sum(L[k, i] * x[k] for k in range(i + 1, n))) / L[i, i]
-    X = jnp.stack(x)
-    return X[:, 0] if vec else X
-
-
-def _masked_solve(H, b, free):
+def _masked_solve(H, b, free, la: Algebra):
     """Solve H_ff y_f = b_f (y = 0 on clamped rows) with a Cholesky factor of the masked
     matrix (H on the free block, identity on the clamped rows and columns).
 
@@ -182,10 +220,10 @@ def _masked_solve(H, b, free):
     """
     both = free[:, None] & free[None, :]
     Hm = jnp.where(both, H, 0.0) + jnp.diag(jnp.where(free, 0.0, 1.0).astype(H.dtype))
-    L = _chol(Hm)
+    L = la.chol(Hm)
     ok = jnp.all(jnp.isfinite(L))
     L = jnp.where(ok, L, jnp.eye(H.shape[0], dtype=H.dtype))
-    y = _cho_solve(L, jnp.where(free, b, 0.0))
+    y = la.cho_solve(L, jnp.where(free, b, 0.0))
     return jnp.where(free, y, 0.0), ok, L
 
 
@@ -196,7 +234,8 @@ class BoxQPResult(NamedTuple):
     ok: jax.Array  # [] bool, the free block was positive definite
 
 
-def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False) -> BoxQPResult:
+def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
+           linalg: str = "library") -> BoxQPResult:
     """``min ½ xᵀHx + qᵀx`` s.t. ``lower ≤ x ≤ upper`` by projected Newton (Tassa 2014).
 
     H [n, n] (positive definite on the free subspace), q, lower, upper, x0 [n].
@@ -212,26 +251,28 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False) -
     one more factorisation at the end. Otherwise a ``while_loop`` runs until convergence
     (under ``vmap``: until every member's); a final factorisation runs only where an
     iteration stopped without converging (also a loop, empty when none did).
+    ``linalg``: ``BoxDDPOptions.linalg``.
     """
+    la = ALGEBRA[linalg]
     dtype = H.dtype
     alphas = 0.5 ** jnp.arange(10, dtype=dtype)
     pinned = upper <= lower
 
     def free_set(x, blocked):
-        grad = q + _mm(H, x)
+        grad = q + la.mm(H, x)
         out = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
         return ~(out | pinned | blocked)
 
     def body(state):
         x, free, _, _, it, done, ok = state
-        grad = q + _mm(H, x)
-        step, ok_i, L = _masked_solve(H, -grad, free)
+        grad = q + la.mm(H, x)
+        step, ok_i, L = _masked_solve(H, -grad, free, la)
         full = x + step  # the minimiser on the face of ``free``
         inside = jnp.all((full >= lower) & (full <= upper))
         # Projected Armijo search over a fixed set of step lengths (α = 1 first).
         cands = jnp.clip(x[None] + alphas[:, None] * step[None], lower, upper)
-        f = 0.5 * jnp.sum(cands * _mm(cands, H), axis=-1) + jnp.sum(cands * q, axis=-1)
-        f0 = 0.5 * jnp.sum(x * _mm(H, x)) + jnp.sum(q * x)
+        f = 0.5 * jnp.sum(cands * la.mm(cands, H), axis=-1) + jnp.sum(cands * q, axis=-1)
+        f0 = 0.5 * jnp.sum(x * la.mm(H, x)) + jnp.sum(q * x)
         armijo = f0 - f >= 0.1 * jnp.sum(grad * (x[None] - cands), axis=-1)
         found = jnp.any(armijo)
         # Where no projected step decreases enough (the projection bent the Newton step
@@ -263,14 +304,14 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False) -
         for _ in range(iterations):
             state = body(state)
         x, free, _, _, _, _, ok = state
-        _, ok_f, chol = _masked_solve(H, q, free)
+        _, ok_f, chol = _masked_solve(H, q, free, la)
         return BoxQPResult(x=x, free=free, chol=chol, ok=ok & ok_f)
     state = jax.lax.while_loop(lambda s: (s[4] < iterations) & ~s[5], body, init)
     x, free, chol, valid, _, _, ok = state
 
     def refactor(s):
         free, _, _, ok = s
-        _, ok_f, chol = _masked_solve(H, q, free)
+        _, ok_f, chol = _masked_solve(H, q, free, la)
         return free, chol, jnp.array(True), ok & ok_f
 
     free, chol, _, ok = jax.lax.while_loop(lambda s: ~s[2], refactor, (free, chol, valid, ok))
@@ -304,11 +345,16 @@ class Derivatives(NamedTuple):
     contract: ``(vx_next [nx], x, u, t, params) -> (hxx [nx, nx], hux [nu, nx],
     huu [nu, nu])``, the Hessians of ``vx_next · dynamics(x, u, t)`` (the full value
     Hessian's terms).
+    fx_pattern, fu_pattern: None (dense), or static bool arrays [nx, nx], [nx, nu] that hold
+    every entry of ``fx``, ``fu`` that can be non-zero: the backward pass then multiplies
+    by those entries only (an entry outside the pattern must be exactly zero).
     """
 
     knot: Callable
     terminal: Callable
     contract: Callable
+    fx_pattern: Any = None
+    fu_pattern: Any = None
 
 
 def auto_derivatives(dynamics, cost, terminal_cost) -> Derivatives:
@@ -374,12 +420,16 @@ class BackwardPass(NamedTuple):
 
 
 def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, params,
-                  *, second_order: bool, box_qp_iterations: int, box_qp_unroll: bool = False,
+                  options: BoxDDPOptions, *, second_order: bool,
                   value: bool = True) -> BackwardPass:
     """Riccati recursion with the box-QP control step; see the module docstring. The
-    derivatives of each knot are evaluated in the scan step. ``value``: also return the
-    value expansion at every knot (``Vx``, ``Vxx``; else they are None: an iteration needs
-    only the gains, and storing ``Vxx`` would be the pass's largest array)."""
+    derivatives of each knot are evaluated in the scan step. ``options``: resolved
+    :class:`BoxDDPOptions` (the box QP's iterations and loop, the algebra). ``value``: also
+    return the value expansion at every knot (``Vx``, ``Vxx``; else they are None: an
+    iteration needs only the gains, and storing ``Vxx`` would be the pass's largest array)."""
+    la = ALGEBRA[options.linalg]
+    px, pu = derivatives.fx_pattern, derivatives.fu_pattern
+    pxT, puT = (None if p is None else np.asarray(p).T for p in (px, pu))
     nu = us.shape[-1]
     eye_u = jnp.eye(nu, dtype=us.dtype)
     T = us.shape[0]
@@ -388,25 +438,28 @@ def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, para
         Vx, Vxx, ok = carry
         x, u, lb, ub, kw, t = inp
         fx, fu, lx, lu, lxx, luu, lux = derivatives.knot(x, u, t, params)
-        fxT_V, fuT_V = _mm(fx.T, Vxx), _mm(fu.T, Vxx)
-        Qx, Qu = lx + _mm(fx.T, Vx), lu + _mm(fu.T, Vx)
-        Qxx, Qux, Quu = lxx + _mm(fxT_V, fx), lux + _mm(fuT_V, fx), luu + _mm(fuT_V, fu)
+        fxT_V, fuT_V = la.sparse_mm(fx.T, Vxx, pxT), la.sparse_mm(fu.T, Vxx, puT)
+        Qx, Qu = lx + la.sparse_mm(fx.T, Vx, pxT), lu + la.sparse_mm(fu.T, Vx, puT)
+        Qxx = lxx + la.sparse_mm(fxT_V, fx, None, px)
+        Qux = lux + la.sparse_mm(fuT_V, fx, None, px)
+        Quu = luu + la.sparse_mm(fuT_V, fu, None, pu)
         if second_order:
             hxx, hux, huu = derivatives.contract(Vx, x, u, t, params)
             Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
         Quu = 0.5 * (Quu + Quu.T)
-        qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, box_qp_iterations, box_qp_unroll)
+        qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, options.box_qp_iterations,
+                    options.box_qp_unroll, options.linalg)
         k = qp.x
-        K = -_cho_solve(qp.chol, jnp.where(qp.free[:, None], Qux, 0.0))
+        K = -la.cho_solve(qp.chol, jnp.where(qp.free[:, None], Qux, 0.0))
         K = jnp.where(qp.free[:, None], K, 0.0)
-        # V = Q + Kᵀ Quu K + Kᵀ Qux + Quxᵀ K (and its gradient), with M = Quu K + Qux.
-        KT, QuxT = K.T, Qux.T
-        M = _mm(Quu, K) + Qux
-        Vx_new = Qx + _mm(KT, _mm(Quu, k) + Qu) + _mm(QuxT, k)
-        Vxx_new = Qxx + _mm(KT, M) + _mm(QuxT, K)
+        # V = Q + Kᵀ Quu K + Kᵀ Qux + Quxᵀ K (and its gradient). On the free rows
+        # (Quu + μI) K = −Qux, and K = 0 on the clamped ones, so Kᵀ (Quu K + Qux) = −μ Kᵀ K
+        # and V^xx = Q^xx + (Q^ux − μ K)ᵀ K: one product.
+        Vx_new = Qx + la.mm(K.T, la.mm(Quu, k) + Qu) + la.mm(Qux.T, k)
+        Vxx_new = Qxx + la.mm((Qux - mu * K).T, K)
         Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
         ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
-        dv = jnp.stack([jnp.sum(k * Qu), 0.5 * jnp.sum(k * _mm(Quu, k))])
+        dv = jnp.stack([jnp.sum(k * Qu), 0.5 * jnp.sum(k * la.mm(Quu, k))])
         out = (k, K, qp.free, dv) + ((Vx_new, Vxx_new) if value else ())
         return (Vx_new, Vxx_new, ok), out
 
@@ -424,13 +477,15 @@ def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, para
 # --- forward pass -------------------------------------------------------------------------
 
 
-def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params, x0=None):
+def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params, x0=None,
+                 linalg: str = "library"):
     """Closed-loop rollout ``u = clip(ū + α k + K (x − x̄))`` from ``x0`` (None: ``xs[0]``)
     along the reference ``x̄ = xs``, ``ū = us``; returns (xs, us)."""
+    la = ALGEBRA[linalg]
 
     def step(x, inp):
         x_bar, u_bar, k_t, K_t, lb, ub, t = inp
-        u = jnp.clip(u_bar + alpha * k_t + _mm(K_t, x - x_bar), lb, ub)
+        u = jnp.clip(u_bar + alpha * k_t + la.mm(K_t, x - x_bar), lb, ub)
         x_next = dynamics(x, u, t, params)
         return x_next, (x_next, u)
 
@@ -450,11 +505,10 @@ def _start_from_guess(dynamics, cost, terminal_cost, derivatives: Derivatives, x
     ``(xs_guess, us)`` applied with its feedback from ``x0``; the open-loop rollout
     ``open_loop = (xs, us, cost)`` where that fails or costs more."""
     bp = backward_pass(derivatives, xs_guess, us, u_lb, u_ub, jnp.zeros_like(us),
-                       jnp.asarray(0.0, us.dtype), params, second_order=False,
-                       box_qp_iterations=options.box_qp_iterations,
-                       box_qp_unroll=options.box_qp_unroll, value=False)
+                       jnp.asarray(0.0, us.dtype), params, options, second_order=False,
+                       value=False)
     xs_g, us_g = forward_pass(dynamics, xs_guess, us, bp.k, bp.K, u_lb, u_ub, 1.0, params,
-                              x0=x0)
+                              x0=x0, linalg=options.linalg)
     cost_g = trajectory_cost(cost, terminal_cost, xs_g, us_g, params)
     better = bp.ok & jnp.isfinite(cost_g) & ~(cost_g > open_loop[2])
     return jax.tree.map(lambda a, b: jnp.where(better, a, b), (xs_g, us_g, cost_g), open_loop)
@@ -498,19 +552,8 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
       solve is reported through ``converged``/``status``.
     """
     options = (options or BoxDDPOptions()).resolved()
-    if options.linalg not in ("library", "unrolled"):
+    if options.linalg not in ALGEBRA:
         raise ValueError(f"linalg must be 'library' or 'unrolled', got {options.linalg!r}")
-    global _UNROLL
-    outer, _UNROLL = _UNROLL, options.linalg == "unrolled"
-    try:
-        return _boxddp(dynamics, cost, terminal_cost, x0, us_init, params, u_lb, u_ub,
-                       options, feedback, xs_guess, derivatives)
-    finally:
-        _UNROLL = outer
-
-
-def _boxddp(dynamics, cost, terminal_cost, x0, us_init, params, u_lb, u_ub, options,
-            feedback, xs_guess, derivatives) -> BoxDDPSolution:
     derivatives = derivatives or auto_derivatives(dynamics, cost, terminal_cost)
     if options.line_search not in ("parallel", "sequential"):
         raise ValueError(f"line_search must be 'parallel' or 'sequential', got "
@@ -524,7 +567,7 @@ def _boxddp(dynamics, cost, terminal_cost, x0, us_init, params, u_lb, u_ub, opti
     if feedback is not None:
         xs_ref, K_ref = feedback
         xs0, us0 = forward_pass(dynamics, xs_ref, us0, jnp.zeros_like(us0), K_ref, u_lb, u_ub,
-                                0.0, params, x0=x0)
+                                0.0, params, x0=x0, linalg=options.linalg)
         cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
     else:
         xs0 = rollout(dynamics, x0, us0, params)
@@ -539,16 +582,16 @@ def _boxddp(dynamics, cost, terminal_cost, x0, us_init, params, u_lb, u_ub, opti
     alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
 
     def iterate(s: _LoopState) -> _LoopState:
-        bp = backward_pass(derivatives, s.xs, s.us, u_lb, u_ub, s.k, s.mu, params,
-                           second_order=False, box_qp_iterations=options.box_qp_iterations,
-                           box_qp_unroll=options.box_qp_unroll, value=False)
+        bp = backward_pass(derivatives, s.xs, s.us, u_lb, u_ub, s.k, s.mu, params, options,
+                           second_order=False, value=False)
         expected = -(bp.dV[0] + bp.dV[1])  # predicted reduction of a full step
         converged = bp.ok & (jnp.abs(bp.dV[0] + bp.dV[1]) < tol)
 
         run_ls = bp.ok & ~converged
 
         def try_step(a):
-            xs_n, us_n = forward_pass(dynamics, s.xs, s.us, bp.k, bp.K, u_lb, u_ub, a, params)
+            xs_n, us_n = forward_pass(dynamics, s.xs, s.us, bp.k, bp.K, u_lb, u_ub, a, params,
+                                      linalg=options.linalg)
             cost_n = trajectory_cost(cost, terminal_cost, xs_n, us_n, params)
             exp_a = -(a * bp.dV[0] + a * a * bp.dV[1])
             ok = jnp.isfinite(cost_n) & (s.cost - cost_n >= options.accept_ratio * exp_a) \
@@ -594,10 +637,8 @@ def _boxddp(dynamics, cost, terminal_cost, x0, us_init, params, u_lb, u_ub, opti
 
     # The value expansion at the solution: one more backward pass, μ = 0.
     bp = backward_pass(derivatives, s.xs, s.us, u_lb, u_ub, jnp.zeros_like(s.us),
-                       jnp.asarray(0.0, dtype), params,
-                       second_order=options.hessian == "full",
-                       box_qp_iterations=options.box_qp_iterations,
-                       box_qp_unroll=options.box_qp_unroll)
+                       jnp.asarray(0.0, dtype), params, options,
+                       second_order=options.hessian == "full")
     finite = (bp.ok & jnp.all(jnp.isfinite(s.xs)) & jnp.all(jnp.isfinite(s.us))
               & jnp.isfinite(s.cost))
     status = jnp.where((s.status == Status.CONVERGED) & ~finite, Status.NONFINITE, s.status)
