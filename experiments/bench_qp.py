@@ -153,6 +153,20 @@ def accuracy(inst, params, jax_solvers=JAX_SOLVERS):
 WARM = ("cold", "warm", "warm_prev")  # none; the instance's own solution; the previous step's
 
 
+def _proxqp_solver(P, q, G, h, row_mask, eps=1e-9):
+    """A dense ProxQP object, initialised (infeasibility tolerances 1e-12)."""
+    from proxsuite import proxqp
+
+    qp = proxqp.dense.QP(12, 0, 24)
+    qp.settings.eps_abs = eps
+    qp.settings.eps_rel = 0.0
+    qp.settings.eps_primal_inf = 1e-12
+    qp.settings.eps_dual_inf = 1e-12
+    qp.settings.verbose = False
+    qp.init(P, q, None, None, G, np.full(24, -1e20), np.where(row_mask, h, 1e20))
+    return qp
+
+
 def _references(inst, prev=None):
     """Re-used DAQP, ProxQP and OSQP objects: ``f(i, warm) -> x`` (P, q, bounds updated per
     call). ``warm``: "cold"; "warm" from instance i's own solution; "warm_prev" from that of
@@ -173,7 +187,7 @@ def _references(inst, prev=None):
     for w in WARM:
         dq[w] = daqp.Model()
         dq[w].setup(P, q, G, np.where(rm, h, 1e30), np.full(24, -1e30))
-        px[w] = T.proxqp_solver(P, q, G, h, rm, eps=1e-9)
+        px[w] = _proxqp_solver(P, q, G, h, rm, eps=1e-9)
         if w != "cold":
             px[w].settings.initial_guess = proxqp.InitialGuess.WARM_START
     os_ = T.osqp_solver(P, q, G, h, rm, eps=1e-9)

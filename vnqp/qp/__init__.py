@@ -9,8 +9,6 @@ from vnqp.qp.problem import (
     ForceQPResult,
     QPSolution,
     QPStatus,
-    build_force_qp,
-    constraint_rows,
     foot_rows,
 )
 from vnqp.qp.psd import project_psd
@@ -24,8 +22,6 @@ __all__ = [
     "ForceQPSolver",
     "QPSolution",
     "QPStatus",
-    "build_force_qp",
-    "constraint_rows",
     "foot_rows",
     "project_psd",
     "solve_force_qp",

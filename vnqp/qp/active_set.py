@@ -27,11 +27,11 @@ Polish: the final working set's equality KKT system is solved again (with ``Π``
 refined with residuals from the factored data (:func:`kkt_residual`) and certified from the
 accurate residual alone (stationarity, tight held rows, no row violated, no negative
 multiplier), so that a drifted ``S`` cannot certify a wrong point. Where the fast path is
-not certified (float32 with cond(P) ≳ 1e5, e.g. an untrained network's |V^vv| ~ 1e6: the
-bordering updates of ``S`` drift) GI runs again from the start in a careful mode, ``S``
-recomputed by a sweep of the masked ``Q`` and the iterate refined after every step, behind a
-``lax.cond`` (under ``vmap`` a select: the fallback then runs for the whole batch, so batched
-callers may turn it off). A solve that is still not certified says so in its status.
+not certified (ill-conditioned float32 ``P``: the bordering updates of ``S`` drift) GI runs
+again from the start in a careful mode, ``S`` recomputed by a sweep of the masked ``Q`` and
+the iterate refined after every step, behind a ``lax.cond`` (under ``vmap`` a select: the
+fallback then runs for the whole batch, so batched callers may turn it off). A solve that is
+still not certified says so in its status.
 
 Warm start: rows of ``active0`` (the previous control step's ``active``, made independent by
 :func:`_clean_bits`) are preferred when the next row is chosen. With the exact active set
@@ -129,18 +129,6 @@ def default_tol(dtype) -> float:
     return 1e-10 if jnp.dtype(dtype) == jnp.float64 else 3e-5
 
 
-class ActiveSetSolution(NamedTuple):
-    """x [12]; lam [NR] multipliers; active [NR] final working set; certified bool (KKT within
-    tolerance); iterations int32 (adds + drops); Z [12, 12] (None unless asked for)."""
-
-    x: jax.Array
-    lam: jax.Array
-    active: jax.Array
-    certified: jax.Array
-    iterations: jax.Array
-    Z: jax.Array | None
-
-
 class _State(NamedTuple):
     x: jax.Array  # [12] minimiser on the working set
     lam: jax.Array  # [NR] (λ_p of the row being added included)
@@ -154,7 +142,7 @@ class _State(NamedTuple):
 
 class _Ctx(NamedTuple):
     """What every step reads: Π, the rows, their mask and bounds, tolerances, ``x_u = −Π q``
-    and ``G x_u``, the residual's data, the warm start's preferred rows (or None)."""
+    and ``G x_u``, the residual's factored data, the warm start's preferred rows (or None)."""
 
     Pi: jax.Array
     Gf: jax.Array
@@ -164,15 +152,11 @@ class _Ctx(NamedTuple):
     dtol: jax.Array
     xu: jax.Array
     gxu: jax.Array
-    P: jax.Array
-    q: jax.Array
-    factors: tuple | None
+    factors: tuple
     prefer: jax.Array | None
 
 
 def _residual(c: _Ctx, x, lam):
-    if c.factors is None:
-        return c.P @ x + c.q + rows_apply_t(c.Gf, lam)
     return kkt_residual(c.factors, c.Gf, x, lam)
 
 
@@ -297,21 +281,22 @@ def _context(P, q, foot_on, Gf, hf, factors, active0, tol) -> _Ctx:
     ptol = tol * (1.0 + jnp.abs(hf[-1]))
     dtol = tol * (1.0 + argmax(jnp.abs(q))[1])
     return _Ctx(Pi, Gf, jnp.tile(hf, NFEET), jnp.repeat(foot_on, rpf), ptol, dtol, xu,
-                rows_apply(Gf, xu), P, q, factors, prefer)
+                rows_apply(Gf, xu), factors, prefer)
 
 
-def solve_active_set(P, q, foot_on, Gf, hf, factors=None, active0=None,
+def solve_active_set(P, q, foot_on, Gf, hf, factors, active0=None,
                      max_iter: int = 40, tol: float = 1e-10, n_refine: int = 1,
                      careful_fallback: bool = True, with_sensitivity: bool = False
-                     ) -> ActiveSetSolution:
-    """Dual active-set solve (module docstring).
+                     ) -> QPSolution:
+    """Dual active-set solve (module docstring); ``active`` of the result in this solver's
+    view of the rows [NR].
 
     Args:
       P: [12, 12] positive definite (swing feet: identity block, zero coupling); q: [12];
       foot_on: [4] bool, feet whose rows hold; Gf [faces + 1, 3], hf [faces + 1]: one foot's
         rows (:func:`solver_rows`);
-      factors: optional ``(B, H, d, g, w0)`` of :func:`kkt_residual`: the polish's residual
-        from the factored data instead of the rounded ``P``, ``q``;
+      factors: ``(B, H, d, g, w0)`` of :func:`kkt_residual` (the polish's residual comes from
+        the factored data, not from the rounded ``P``, ``q``);
       active0: optional [NR] bool warm-start rows (any pattern; made independent);
       max_iter: bound on adds + drops; tol: scaled KKT tolerance (primal relative to
         1 + fz_max, dual to 1 + max|q|); n_refine: refinement steps of the polish;
@@ -343,12 +328,10 @@ def solve_active_set(P, q, foot_on, Gf, hf, factors=None, active0=None,
     out = (st.act, x, jnp.where(st.act, lam, 0.0), certified, st.S, st.it)
     if careful_fallback:  # behind a cond, which XLA:CPU skips when the fast path certified
         out = lax.cond(certified, lambda carry: carry, fallback, out)
-    act, x, lam, certified, S, it = out
-    Z = None
-    if with_sensitivity:
-        Y = rows_pi_gt(Gf, c.Pi)
-        Z = _reduced(c.Pi, Y, S)
-    return ActiveSetSolution(x, lam, act, certified, it, Z)
+    act, x, _, certified, S, it = out
+    Z = _reduced(c.Pi, rows_pi_gt(Gf, c.Pi), S) if with_sensitivity else None
+    failed = jnp.where(it >= max_iter, int(QPStatus.MAX_ITER), int(QPStatus.POLISH_FAILED))
+    return QPSolution(x, act, jnp.where(certified, 0, failed), it, Z)
 
 
 def _reduced(Pi, Y, S):
@@ -382,7 +365,4 @@ def solve(qp: ForceQP, warm, opts: SolverOptions) -> QPSolution:
     sol = solve_active_set(qp.P, qp.q, qp.on, Gs, hs, (qp.B, qp.H, qp.d, qp.g, qp.w0), a0,
                            max_iter=max_iter, tol=tol, n_refine=1,
                            careful_fallback=opts.fallback, with_sensitivity=opts.sensitivity)
-    failed = jnp.where(sol.iterations >= max_iter, int(QPStatus.MAX_ITER),
-                       int(QPStatus.POLISH_FAILED))
-    status = jnp.where(sol.certified, 0, failed)
-    return QPSolution(sol.x, rows_to_24(sol.active, qp.faces), status, sol.iterations, sol.Z)
+    return sol._replace(active=rows_to_24(sol.active, qp.faces))

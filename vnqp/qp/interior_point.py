@@ -10,12 +10,12 @@ equations (Cholesky), at most ``max_iter`` iterations in a ``lax.while_loop``, t
 *polished*: the active set is read off the iterate (``s < λ``), a foot with two opposite
 faces (or ``fz_min``) active is put at the apex (rows face 0, face 2, ``fz_min``: three
 independent rows), and the equality-constrained QP on that set is solved exactly (Schur
-complement on the Cholesky factor of ``P``, three slots per foot), refined with the factored ``P``. The polished
-point is accepted only if it is primal feasible and its multipliers have the right signs
-(for an apex foot: the objective gradient lies in the pyramid's dual cone,
-``w_z ≥ μ(|w_x| + |w_y|)``); at most four repairs of the set (add the most violated row, drop
-the most negative multiplier, release an apex foot); otherwise the interior-point iterate is
-returned and the status says so.
+complement on the Cholesky factor of ``P``, three slots per foot), refined with the factored
+``P``. The polished point is accepted only if it is primal feasible and its multipliers have
+the right signs (for an apex foot: the objective gradient lies in the pyramid's dual cone,
+``w_z ≥ μ(|w_x| + |w_y|)``); at most four repairs of the set (add the most violated row,
+drop the most negative multiplier, release an apex foot); otherwise the interior-point
+iterate is returned and the status says so.
 
 The dense routines are :mod:`vnqp.qp.linalg`'s loops (:data:`LOOPS`, fused into one CPU
 kernel) or LAPACK (:data:`LAPACK`, ``"ipm_lapack"``: the GPU path, on CPU for benchmarks).

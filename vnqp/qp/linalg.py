@@ -3,10 +3,9 @@
 On XLA:CPU each LAPACK routine is a custom call (a separate thunk for a 12×12 matrix), an
 XLA ``reduce`` keeps its reducer's scalars as buffers that are wrapped anew on every call,
 and a custom call inside a ``while_loop`` stops the small-while-loop pass from compiling the
-loop into one kernel (see ``vnqp/__init__.py``). The routines here use only slices,
-elementwise ops, matrix–vector products and loops, so a solver built from them compiles into
-one kernel (:func:`as_one_loop`); on a GPU they are ordinary fused loops. Measurements:
-docs/results.md ("Heap allocations per call", "Force-QP latency on one CPU core").
+loop into one kernel. The routines here use only slices, elementwise ops, matrix–vector
+products and loops, so a solver built from them compiles into one kernel
+(:func:`as_one_loop`); on a GPU they are ordinary fused loops.
 
 Block-row products: the force QP's constraint matrix is block diagonal, one block ``Gf``
 [R, 3] per foot (:mod:`vnqp.qp.problem`); :func:`rows_apply` and friends multiply by it
@@ -15,6 +14,8 @@ without forming the [4R, 12] matrix.
 All functions work on one matrix (``vmap`` for batches) and keep LAPACK's failure mode: a
 non-positive pivot gives NaN (callers test ``isfinite``).
 """
+
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -41,44 +42,35 @@ def cholesky(A: jax.Array) -> jax.Array:
     return L
 
 
-def solve_lower(L: jax.Array, B: jax.Array) -> jax.Array:
-    """Y with L Y = B; L [n, n] lower triangular, B [n] or [n, m]."""
+def _substitute(L: jax.Array, B: jax.Array, transpose: bool) -> jax.Array:
+    """Y with L Y = B (forward substitution) or Lᵀ Y = B (backward); B [n] or [n, m]."""
     vec = B.ndim == 1
     B = B[:, None] if vec else B
     n = L.shape[-1]
 
-    def step(i, Y):
-        row = lax.dynamic_index_in_dim(L, i, keepdims=False)  # L[i, :]
+    def step(k, Y):
+        i = n - 1 - k if transpose else k
+        if transpose:  # L[:, i] = row i of Lᵀ
+            row = lax.dynamic_slice_in_dim(L, i, 1, axis=1)[:, 0]
+        else:
+            row = lax.dynamic_index_in_dim(L, i, keepdims=False)  # L[i, :]
         b = lax.dynamic_index_in_dim(B, i, keepdims=False)
         d = lax.dynamic_index_in_dim(row, i, keepdims=False)
-        y = (b - jnp.sum(row[:, None] * Y, axis=0)) / d  # rows ≥ i of Y are still 0
+        y = (b - jnp.sum(row[:, None] * Y, axis=0)) / d  # rows of Y not yet solved are 0
         return lax.dynamic_update_index_in_dim(Y, y, i, axis=0)
 
     Y = lax.fori_loop(0, n, step, jnp.zeros_like(B))
     return Y[:, 0] if vec else Y
 
 
-def solve_lower_t(L: jax.Array, B: jax.Array) -> jax.Array:
-    """X with Lᵀ X = B; L [n, n] lower triangular, B [n] or [n, m]."""
-    vec = B.ndim == 1
-    B = B[:, None] if vec else B
-    n = L.shape[-1]
-
-    def step(k, X):
-        i = n - 1 - k
-        col = lax.dynamic_slice_in_dim(L, i, 1, axis=1)[:, 0]  # L[:, i] = row i of Lᵀ
-        b = lax.dynamic_index_in_dim(B, i, keepdims=False)
-        d = lax.dynamic_index_in_dim(col, i, keepdims=False)
-        x = (b - jnp.sum(col[:, None] * X, axis=0)) / d  # rows ≤ i of X are still 0
-        return lax.dynamic_update_index_in_dim(X, x, i, axis=0)
-
-    X = lax.fori_loop(0, n, step, jnp.zeros_like(B))
-    return X[:, 0] if vec else X
+def solve_lower(L: jax.Array, B: jax.Array) -> jax.Array:
+    """Y with L Y = B; L [n, n] lower triangular, B [n] or [n, m]."""
+    return _substitute(L, B, transpose=False)
 
 
 def cho_solve(L: jax.Array, B: jax.Array) -> jax.Array:
     """X with (L Lᵀ) X = B; B [n] or [n, m]."""
-    return solve_lower_t(L, solve_lower(L, B))
+    return _substitute(L, solve_lower(L, B), transpose=True)
 
 
 def matmul(A: jax.Array, B: jax.Array, unroll: bool = False) -> jax.Array:
@@ -91,10 +83,10 @@ def matmul(A: jax.Array, B: jax.Array, unroll: bool = False) -> jax.Array:
     return jnp.sum(A[:, :, None] * B[None, :, :], axis=1)
 
 
-def _halving(x: jax.Array, op, axis: int | None) -> jax.Array:
+def _halving(x: jax.Array, axis: int | None = None, *, op) -> jax.Array:
     """``op``-reduction of x along ``axis`` (None: all entries) by halving: op(first half,
     second half) until one entry is left (an odd entry carried along), slices and
-    elementwise ops only."""
+    elementwise ops only. Pairwise summation: round-off no worse than a sequential sum's."""
     if axis is None:
         x, axis = jnp.ravel(x), 0
     axis = axis % x.ndim
@@ -108,33 +100,17 @@ def _halving(x: jax.Array, op, axis: int | None) -> jax.Array:
     return jnp.squeeze(x, axis)
 
 
-# Short reductions without an XLA ``reduce`` (module docstring). Pairwise summation:
-# round-off no worse than a sequential sum's.
-
-
-def vsum(x: jax.Array, axis: int | None = None) -> jax.Array:
-    """``jnp.sum(x, axis)`` by halving."""
-    return _halving(x, jnp.add, axis)
-
-
-def vany(x: jax.Array, axis: int | None = None) -> jax.Array:
-    """``jnp.any(x, axis)`` of a bool array by halving."""
-    return _halving(x, jnp.logical_or, axis)
-
-
-def vall(x: jax.Array, axis: int | None = None) -> jax.Array:
-    """``jnp.all(x, axis)`` of a bool array by halving."""
-    return _halving(x, jnp.logical_and, axis)
-
-
-def vmax(x: jax.Array, axis: int | None = None) -> jax.Array:
-    """``jnp.max(x, axis)`` by halving."""
-    return _halving(x, jnp.maximum, axis)
+# ``jnp.sum``, ``jnp.any``, ``jnp.all``, ``jnp.max`` of ``(x, axis=None)`` by halving: short
+# reductions without an XLA ``reduce`` (module docstring).
+vsum = partial(_halving, op=jnp.add)
+vany = partial(_halving, op=jnp.logical_or)
+vall = partial(_halving, op=jnp.logical_and)
+vmax = partial(_halving, op=jnp.maximum)
 
 
 def vdot(a: jax.Array, b: jax.Array) -> jax.Array:
     """aᵀb of two vectors [n] by halving (XLA:CPU turns a vector ``dot`` into a ``reduce``)."""
-    return _halving(a * b, jnp.add, 0)
+    return _halving(a * b, 0, op=jnp.add)
 
 
 def inv3(A: jax.Array) -> jax.Array:
@@ -158,14 +134,13 @@ def as_one_loop(fn, *args):
     """``fn(*args)`` evaluated as the body of a one-trip ``while_loop``.
 
     XLA:CPU compiles a small while loop without custom calls into a single kernel (its
-    small-while-loop pass, see ``vnqp/__init__.py``), where the same ops at the top level run
-    as one thunk each. The loop stops on a flag that the body sets; its initial value is a
-    test that is always false but that XLA cannot fold (``x ≠ x and x = 0``), so the loop
-    is neither removed nor peeled. The arguments pass an ``optimization_barrier`` first:
-    parameters bound at trace time (μ, the inertia, ...) would otherwise be folded into the
-    kernel as constants, and XLA:CPU wraps every constant buffer of an executable anew on
-    each call (23 fewer constant buffers in the force QP). Not reverse-differentiable (use
-    it inside a ``custom_vjp``); results equal ``fn(*args)``.
+    small-while-loop pass), where the same ops at the top level run as one thunk each. The
+    loop stops on a flag that the body sets; its initial value is a test that is always
+    false but that XLA cannot fold (``x ≠ x and x = 0``), so the loop is neither removed nor
+    peeled. The arguments pass an ``optimization_barrier`` first: parameters bound at trace
+    time (μ, the inertia, ...) would otherwise be folded into the kernel as constants, whose
+    buffers XLA:CPU wraps anew on each call. Not reverse-differentiable (use it inside a
+    custom derivative rule); results equal ``fn(*args)``.
     """
     fn = jax.jit(fn)  # one trace: eval_shape's and the loop body's (XLA inlines the call)
     out = jax.eval_shape(fn, *args)

@@ -34,11 +34,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from vnqp.dynamics import velocity_input_matrix
-from vnqp.dynamics.centroidal import GRAVITY
 from vnqp.ocp.config import OCPConfig
 from vnqp.qp import linalg
 from vnqp.qp.linalg import inv3, matmul, vany, vdot, vmax, vsum
 from vnqp.qp.psd import project_psd_jacobi
+from vnqp.robot.constants import FRICTION, GRAVITY, solo12_constants
 
 NFEET = 4
 NV = 3 * NFEET
@@ -69,21 +69,18 @@ class QPStatus(IntFlag):
         return (jnp.asarray(status) & int(bad)) == 0
 
 
-def _robot_inertia():
-    from vnqp.robot import solo12_constants
-
-    return jnp.asarray(solo12_constants().inertia)
-
-
 @struct.dataclass
 class ForceQPParams:
     """Parameters of the force QP (a pytree; ``constrained``, ``solver``, ``max_iter``,
     ``tol``, ``fallback`` and ``faces`` are static).
 
     Attributes:
-      mass: total mass [kg]; inertia: [3, 3] world-frame inertia about the CoM [kg m²];
+      mass: total mass [kg]; inertia: [3, 3] world-frame inertia about the CoM [kg m²]
+        (defaults: Solo12's, :func:`vnqp.robot.solo12_constants`; the controller passes its
+        robot's);
       dt: knot interval of the learned value [s] (default: the OCP's, ``OCPConfig().dt``);
-      mu: friction coefficient (the controller passes its ``ControllerConfig.mu``);
+      mu: friction coefficient (default :data:`vnqp.robot.FRICTION`; the controller passes
+        its ``ControllerConfig.mu``);
       fz_max: normal-force bound [N]; r: force weight, scalar or [12] (defaults: the OCP's);
       psd_floor: eigenvalue floor of the projection of ``H``;
       constrained: False drops friction, unilateral and fz bounds (ablation);
@@ -98,10 +95,11 @@ class ForceQPParams:
       faces: faces of the friction pyramid (even, ≥ 4; 4 = the paper's; module docstring).
     """
 
-    mass: float = 2.5
-    inertia: jax.Array = struct.field(default_factory=_robot_inertia)  # Solo12's
+    mass: float = struct.field(default_factory=lambda: solo12_constants().mass)
+    inertia: jax.Array = struct.field(
+        default_factory=lambda: jnp.asarray(solo12_constants().inertia))
     dt: float = _OCP.dt
-    mu: float = 0.6
+    mu: float = FRICTION
     fz_max: float = _OCP.fz_max
     r: jax.Array | float = _OCP.r
     psd_floor: float = 1e-6
@@ -188,17 +186,11 @@ def foot_rows(mu, fz_max, faces: int, dtype) -> tuple[jax.Array, jax.Array]:
     return Gf, jnp.stack([z] * (faces + 1) + [fz_max])
 
 
-def constraint_rows(mu, fz_max, dtype, faces: int = 4) -> tuple[jax.Array, jax.Array]:
-    """The rows of all four feet as a dense G [4R, 12], h [4R] (for solvers that take G)."""
-    Gf, hf = foot_rows(mu, fz_max, faces, dtype)
-    return jnp.kron(jnp.eye(NFEET, dtype=dtype), Gf), jnp.tile(hf, NFEET)
-
-
 # ------------------------------------------------------------------------------- problem
 class ForceQP(NamedTuple):
     """The QP of one robot. P [12, 12], q [12]; its factored form ``P = Bᵀ H B + diag(d)``,
     ``q = Bᵀ (g + H w0)`` (B [6, 12] the masked B^F, H [6, 6] projected, d [12], g [6],
-    w0 = v + B^0 [6]; solvers refine residuals with it); B_0 [6]; r [12]; rows: Gf [R, 3],
+    w0 = v + B^0 [6]; solvers refine residuals with it); r [12]; rows: Gf [R, 3],
     hf [R] per foot, on [4] feet whose rows hold, var_mask [12] free variables; mu, fz_max;
     finite (inputs all finite), projected (H̃ ≠ ½(H + Hᵀ)); faces (static)."""
 
@@ -209,7 +201,6 @@ class ForceQP(NamedTuple):
     d: jax.Array
     g: jax.Array
     w0: jax.Array
-    B_0: jax.Array
     r: jax.Array
     Gf: jax.Array
     hf: jax.Array
@@ -299,17 +290,7 @@ def build(x: Inputs, contact, phys, floor, faces: int = 4, constrained: bool = T
     Gf, hf = foot_rows(mu, fz_max, faces, dtype)
     d = jnp.where(var_mask, r, 1.0)
     on = contact & constrained
-    return ForceQP(P, q, b_f, hp, d, g, w0, b_0, r, Gf, hf, on, var_mask, mu, fz_max, finite,
-                   ~pd)
-
-
-def build_force_qp(g, H, v, com, foot_pos, contact, params: ForceQPParams) -> ForceQP:
-    """:func:`build` from :func:`vnqp.qp.solve_force_qp`'s arguments."""
-    dtype = jnp.result_type(g, H, v, com, foot_pos, jnp.float32)
-    x = Inputs(*(jnp.asarray(a, dtype) for a in (g, H, v, com, foot_pos)),
-               jnp.broadcast_to(jnp.asarray(params.r, dtype), (NV,)))
-    return build(x, jnp.asarray(contact, bool), physical(params, dtype),
-                 jnp.asarray(params.psd_floor, dtype), params.faces, params.constrained)
+    return ForceQP(P, q, b_f, hp, d, g, w0, r, Gf, hf, on, var_mask, mu, fz_max, finite, ~pd)
 
 
 def objective(forces, g, H, w0, B, r):

@@ -12,13 +12,12 @@ re-used object::
 The same kernel as :func:`solve_force_qp`; what differs is the call. JAX pays a fixed cost
 per argument and result array of a jitted call, so here the inputs, the warm start and the
 parameters travel in one buffer and the whole result comes back in another, unpacked with
-numpy (measurements: docs/results.md, "Force-QP latency on one CPU core"). No derivatives
-(use :func:`solve_force_qp` for those) and one robot only (vmap :func:`solve_force_qp` for
-batches).
+numpy. No derivatives (use :func:`solve_force_qp` for those) and one robot only (vmap
+:func:`solve_force_qp` for batches).
 
 Set ``jax.config.update("jax_cpu_enable_async_dispatch", False)`` before JAX's first
 computation for single solves on a CPU; with the default asynchronous dispatch every call
-pays a thread hand-off (docs/results.md, "Force-QP latency on one CPU core").
+pays a thread hand-off.
 """
 
 import functools
@@ -129,7 +128,7 @@ class ForceQPSolver:
             raise ValueError("a float64 ForceQPSolver solves with jax_enable_x64 on only")
         # One copy into the buffer (bool contact as 0/1). numpy arrays of the right shapes
         # take the short path: every Python/numpy step between two calls also slows the
-        # next call's dispatch (docs/results.md, "The same code on another host").
+        # next call's dispatch.
         try:
             exact = (g.shape, H.shape, v.shape, com.shape, foot_pos.shape,
                      contact.shape) == _PROBLEM_SHAPES

@@ -6,7 +6,7 @@ repairs the active set (add the most violated row / drop the most negative multi
 the point is certified. Apex feet (F_i = 0) are handled as in :mod:`vnqp.qp.interior_point`.
 The rows are written out here again in numpy on purpose: the reference shares no code with
 what it checks.
-Only numpy/scipy/osqp/proxsuite maths here; nothing on the jitted path imports this module.
+Only numpy/scipy/osqp maths here; nothing on the jitted path imports this module.
 """
 
 from typing import NamedTuple
@@ -14,12 +14,11 @@ from typing import NamedTuple
 import numpy as np
 
 from vnqp.ocp.config import OCPConfig
-from vnqp.qp.problem import ForceQPParams
-from vnqp.robot import solo12_constants
+from vnqp.robot import FRICTION, GRAVITY, solo12_constants
 
-MASS = ForceQPParams.mass  # ForceQPParams' defaults (mass, μ), one home
-MU = ForceQPParams.mu
-INERTIA = np.asarray(solo12_constants().inertia)  # ForceQPParams' default
+MASS = solo12_constants().mass  # ForceQPParams' defaults: Solo12's mass, inertia, μ
+MU = FRICTION
+INERTIA = np.asarray(solo12_constants().inertia)
 NOMINAL_FEET = np.array([[0.19, 0.15, 0.0], [0.19, -0.15, 0.0], [-0.19, 0.15, 0.0],
                          [-0.19, -0.15, 0.0]])
 _OCP = OCPConfig()  # ForceQPParams' defaults: the OCP's knot interval, force bound, weight
@@ -53,7 +52,7 @@ def velocity_matrix_np(com, foot_pos, mass=MASS, inertia=INERTIA, dt=DT):
         a = r - com
         skew = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
         cols.append(np.vstack([np.eye(3) / mass, inv @ skew]))
-    return dt * np.hstack(cols), dt * np.array([0, 0, -9.81, 0, 0, 0])
+    return dt * np.hstack(cols), dt * np.array([0, 0, -GRAVITY, 0, 0, 0])
 
 
 def random_instances(n: int, seed: int = 0, dtype=np.float64, h_decades: float = 4.0) -> Instances:
@@ -205,21 +204,6 @@ def osqp_solver(P, q, G, h, row_mask, eps=1e-9, polishing=True):
     s.setup(P=triu_csc(P), q=q, A=sp.csc_matrix(G), l=np.full(24, -np.inf), u=u,
             eps_abs=eps, eps_rel=eps, polishing=polishing, verbose=False, max_iter=100000)
     return s
-
-
-def proxqp_solver(P, q, G, h, row_mask, eps=1e-9):
-    """A dense ProxQP object, initialised (eps_primal_inf = 1e-12, see the issue notes)."""
-    from proxsuite import proxqp
-
-    qp = proxqp.dense.QP(12, 0, 24)
-    qp.settings.eps_abs = eps
-    qp.settings.eps_rel = 0.0
-    qp.settings.eps_primal_inf = 1e-12
-    qp.settings.eps_dual_inf = 1e-12
-    qp.settings.verbose = False
-    u = np.where(row_mask, h, 1e20)
-    qp.init(P, q, None, None, G, np.full(24, -1e20), u)
-    return qp
 
 
 def objective_np(inst: Instances, i: int, x, r=R):
