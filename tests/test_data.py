@@ -177,10 +177,10 @@ def test_knot_stagger_starts_trajectory_j_at_j_mod_k(tiny):
 @pytest.mark.parametrize("name", ["paper_h200/dataset_manifest_trot.json",
                                   "paper_h200/dataset_manifest_bound.json",
                                   "bound_h200/dataset_manifest_opt.json"])
-def test_hash_of_existing_datasets_unchanged(name):
-    """Fields added at their neutral default leave the hash of older datasets as it was
-    (so they resume), and the recorded problem round-trips through (GaitConfig,
-    OCPConfig): recomputed from committed paper-scale manifests."""
+def test_hash_of_committed_datasets_is_their_configs(name):
+    """A committed paper-scale manifest's config hash is its recorded config's (so the
+    dataset resumes), and the recorded problem round-trips through (GaitConfig, OCPConfig);
+    a record without a field is refused, naming it and the upgrade script."""
     from vnqp.data import config_hash
     from vnqp.ocp import problem_record
 
@@ -189,10 +189,13 @@ def test_hash_of_existing_datasets_unchanged(name):
         m = json.load(f)
     from vnqp.data import data_from_record
 
-    data = data_from_record(m["config"]["data"])
+    data = data_from_record(m["config"]["data"], path)
     gait, ocp = configs_from_record(m["config"]["problem"])
     assert problem_record(gait, ocp) == m["config"]["problem"]
     assert config_hash(data, gait, ocp) == m["config_hash"]
+    short = {k: v for k, v in m["config"]["data"].items() if k != "knot_stride"}
+    with pytest.raises(ValueError, match=r"lacks \['knot_stride'\].*upgrade_datasets\.py"):
+        data_from_record(short, path)
 
 
 class _Kill(Exception):
@@ -256,25 +259,42 @@ def test_kill_resume_and_corrupt_shard(tiny, tmp_path):
         assert json.load(f)["num_shards"] == -(-len(tiny) // 7)
 
 
-def test_resumes_a_directory_written_before_the_parts(tiny, tmp_path):
-    """A half-written single-process directory of the old layout (manifest.json with its
-    long solutions in long.npz, no manifest part) resumes: its shards and long solutions
+def test_a_version_1_directory_is_refused_then_upgraded_and_resumed(tiny, tmp_path):
+    """A half-written single-process directory of format version 1 (config.data without the
+    fields added later, config.problem without Solo12's robot, the long solutions in long.npz
+    listed in manifest.json, no manifest part) is refused, naming the file and the upgrade
+    script; after experiments/upgrade_datasets.py it resumes: its shards and long solutions
     are reused after their checksums verify, the rest is generated, and the result is the
     dataset of one uninterrupted run."""
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    import upgrade_datasets
 
     out = str(tmp_path / "old")
     generate(TINY, GAIT, OCP, out_dir=out, log=_quiet)
-    with open(os.path.join(out, "manifest.json")) as f:
+    mpath = os.path.join(out, "manifest.json")
+    with open(mpath) as f:
         m = json.load(f)
     (lg,) = m["long"]["parts"]
     os.rename(os.path.join(out, lg["file"]), os.path.join(out, "long.npz"))
     m["long"] = {k: lg[k] for k in ("failed", "mean_iterations", "seconds", "sha256")}
     m.pop("processes")
     m["shards"], m["complete"] = m["shards"][:1], False
-    store.write_json(os.path.join(out, "manifest.json"), m)
+    data = m["config"]["data"]
+    for k, v in upgrade_datasets.V1_VALUES.items():
+        if data[k] == v:
+            data.pop(k)
+    m["config"]["problem"].pop("robot")
+    m["format_version"] = 1
+    m["config_hash"] = upgrade_datasets.v1_hash(m["config"])
+    store.write_json(mpath, m)
     os.remove(os.path.join(out, store.part_file(0, 1)))
     for i in (1, 2):
         os.remove(os.path.join(out, store.shard_file(i)))
+    with pytest.raises(ValueError, match=r"manifest\.json: format_version 1.*upgrade_datasets"):
+        generate(TINY, GAIT, OCP, out_dir=out, log=_quiet)
+    with pytest.raises(ValueError, match=r"manifest\.json: format_version 1.*upgrade_datasets"):
+        load_dataset(out)
+    upgrade_datasets.upgrade_dir(out)
     logs = []
     again = generate(TINY, GAIT, OCP, out_dir=out, log=logs.append)
     assert any("1/3 shards verified" in m for m in logs), logs

@@ -305,7 +305,7 @@ def test_normalize_targets_off_is_the_identity_normaliser():
 
 
 def test_fingerprint_records_every_model_switch():
-    """Checkpoint format 3: the fingerprint (what a resume must match) holds every model
+    """Checkpoints (from format 3): the fingerprint (what a resume must match) holds every model
     field, the ablation switches included, and a switch changes it."""
     from vnqp.valuenet import TrainConfig, ValueNetConfig
 

@@ -315,9 +315,9 @@ def test_epochs_do_not_retrace(tiny_data):
 
 
 def test_a_format_2_checkpoint_is_refused_and_upgraded_bit_for_bit(tiny_data, tmp_path):
-    """A checkpoint in the previous format (its config without ``symmetries``/``init_from``,
+    """A checkpoint in format 2 (its config without ``symmetries``/``init_from``,
     ``normalize_features`` recorded) is refused with the upgrade command; the upgrade
-    re-saves it with every array byte-identical and the config read as it was written."""
+    rewrites its metadata, the arrays untouched, and the config reads as it was written."""
     import sys
 
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
@@ -359,7 +359,7 @@ def test_paper_architecture_learns_paper_shaped_data():
 
 
 def test_committed_checkpoint_records_the_ablation_switches():
-    """The committed trot net (format 3: the whole config recorded) matches a config at the
+    """The committed trot net (the whole config recorded) matches a config at the
     switches' defaults and is refused, naming the field, for another value."""
     path = os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets", "valuenet", "trot")
     ck = load_checkpoint(path, model=ValueNetConfig())

@@ -11,6 +11,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 
+from vnqp.data.store import UPGRADE_SCRIPT
 from vnqp.gait.config import GaitConfig
 from vnqp.ocp.config import OCPConfig, problem_record
 
@@ -125,19 +126,16 @@ def check_speed(data: DataConfig, gait: GaitConfig) -> None:
                          f"supports ({gait.max_speed()} m/s)")
 
 
-# Fields added after the first datasets, at the values that reproduce what came before:
-# a manifest without them was made with these (not with today's defaults), and at these
-# they are left out of the hash, so older datasets keep theirs.
-LATER_FIELDS = {**{k: 0.0 for k in PERTURB_FIELDS}, "store_expansion": False, "knot_stride": 1,
-                "command_sampling": "speed", "compaction_iterations_long": 60,
-                "knot_stagger": False, "long_start": "gravity"}
-
-
-def data_from_record(record: dict) -> DataConfig:
-    """The :class:`DataConfig` of a manifest's ``config["data"]``: fields it lacks take
-    their :data:`LATER_FIELDS` values; unknown ones are ignored."""
-    known = {f.name for f in dataclasses.fields(DataConfig)}
-    return DataConfig(**{**LATER_FIELDS, **{k: v for k, v in record.items() if k in known}})
+def data_from_record(record: dict, source: str = "the record") -> DataConfig:
+    """The :class:`DataConfig` of a manifest's ``config["data"]`` (``source``: its file, for
+    the error). A field it lacks raises ValueError naming it (a manifest of format version
+    1: re-save it with :data:`UPGRADE_SCRIPT`); unknown ones are ignored."""
+    known = [f.name for f in dataclasses.fields(DataConfig)]
+    missing = [k for k in known if k not in record]
+    if missing:
+        raise ValueError(f"{source}: config.data lacks {missing}; upgrade it with "
+                         f"python {UPGRADE_SCRIPT} DIR")
+    return DataConfig(**{k: record[k] for k in known})
 
 
 def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
@@ -149,8 +147,5 @@ def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
     d = dataclasses.asdict(data)
     for k in ("batch_long", "batch_short", "cold_start_probe", "workers"):
         d.pop(k)
-    for k, v in LATER_FIELDS.items():
-        if d[k] == v:
-            d.pop(k)
     blob = json.dumps({"data": d, "problem": problem_record(gait, ocp)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

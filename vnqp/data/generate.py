@@ -191,10 +191,10 @@ def _generate_part(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir, 
     lo, hi = a * S, min(b * S, N)
     who = "" if count == 1 else f" part {index}/{count}"
     disk = out_dir is not None
-    known, old_warm, legacy, old, ppath = {}, {}, None, {}, None
+    known, old_warm, old, ppath = {}, {}, {}, None
     if disk:
         os.makedirs(out_dir, exist_ok=True)
-        known, old_warm, legacy = store.known_shards(out_dir, template["config_hash"])
+        known, old_warm = store.known_shards(out_dir, template["config_hash"])
         ppath = os.path.join(out_dir, store.part_file(index, count))
         old = store.read_json(ppath) or {}
 
@@ -220,11 +220,9 @@ def _generate_part(data: DataConfig, gait: GaitConfig, ocp: OCPConfig, out_dir, 
     # Stage 1: the long problems (or their saved solutions), only if a shard needs them.
     if "long" in old:
         part["long"], part["warm_start"] = old["long"], old.get("warm_start", {"n": 0})
-    elif legacy is not None and legacy["range"] == [lo, hi]:
-        part["long"] = legacy
     long = None
     if todo:
-        rows = _reuse_long(out_dir, [old.get("long"), legacy], lo, hi, log) if disk else None
+        rows = _reuse_long(out_dir, [old.get("long")], lo, hi, log) if disk else None
         if rows is not None:
             long = _expand(rows, lo, N)
             log(f"[datagen] resuming{who}: long solutions verified")

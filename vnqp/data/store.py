@@ -10,7 +10,6 @@ On disk a dataset is a directory::
     long_<lo>-<hi>.npz            the long solutions [lo, hi) (warm starts) of a part
     shard_00000.npz ...           samples of shard i (long trajectories [i·S, (i+1)·S))
 
-(Directories written before the parts existed hold ``long.npz``, listed in manifest.json.)
 NumPy ``.npz`` is readable anywhere without vnqp (``np.load``), needs no extra dependency,
 and a shard is small enough to load whole; every file's SHA-256 is in a manifest, so a
 corrupt or truncated file is detected before it is used. Files are written to a temporary
@@ -28,7 +27,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 FORMAT = "vnqp-dataset"
-FORMAT_VERSION = 1
+# 2: config.data records every DataConfig field, config.problem its robot, and the long
+# solutions are listed per part. UPGRADE_SCRIPT re-saves a version-1 directory or manifest.
+FORMAT_VERSION = 2
+UPGRADE_SCRIPT = "experiments/upgrade_datasets.py"
 SAMPLE_FIELDS = ("features", "g", "Vvv", "x0", "foot_pos", "contact", "v_cmd", "traj_id",
                  "knot", "iterations", "cost")
 # Stored with data.store_expansion: the value expansion at knot 1 and its point x̂_1.
@@ -38,6 +40,15 @@ MANIFEST = "manifest.json"
 
 class CorruptDatasetError(ValueError):
     """A file of a dataset is missing, truncated or does not match its checksum."""
+
+
+def check_version(manifest: dict, path: str) -> None:
+    """ValueError naming ``path`` and the upgrade script unless ``manifest`` (a manifest or a
+    part's) is of :data:`FORMAT_VERSION`."""
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise ValueError(f"{path}: format_version {manifest.get('format_version')!r}, expected "
+                         f"{FORMAT_VERSION}; upgrade the directory with python "
+                         f"{UPGRADE_SCRIPT} DIR")
 
 
 def manifest_hash(manifest: dict, samples: int | None = None) -> str:
@@ -207,17 +218,17 @@ def summarise(manifest: dict) -> None:
                                       + sum(s.get("seconds", 0.0) for s in shards))
 
 
-def known_shards(out_dir: str, config_hash: str) -> tuple[dict, dict, dict | None]:
+def known_shards(out_dir: str, config_hash: str) -> tuple[dict, dict]:
     """What ``out_dir`` already holds of the dataset with ``config_hash``: (index -> shard
-    entry, from manifest.json and every part; manifest.json's warm-start probe or {};
-    manifest.json's long-solution entry of a directory written before the parts existed,
-    with its ``file`` and ``range``, or None). A manifest of another config raises
-    ValueError: a directory holds one dataset."""
-    known, warm, legacy = {}, {}, None
+    entry, from manifest.json and every part; manifest.json's warm-start probe or {}). A
+    manifest of another format version or config raises ValueError: a directory holds one
+    dataset."""
+    known, warm = {}, {}
     for name in [MANIFEST, *part_files(out_dir)]:
         m = read_json(os.path.join(out_dir, name))
         if m is None:
             continue
+        check_version(m, os.path.join(out_dir, name))
         if m.get("config_hash") != config_hash:
             raise ValueError(
                 f"{out_dir} holds a dataset of another config ({name}: hash "
@@ -225,11 +236,7 @@ def known_shards(out_dir: str, config_hash: str) -> tuple[dict, dict, dict | Non
         known.update({s["index"]: s for s in m.get("shards", [])})
         if name == MANIFEST:
             warm = m.get("warm_start", {})
-            lg = m.get("long", {})
-            if "sha256" in lg and "parts" not in lg:
-                legacy = {**lg, "file": "long.npz",
-                          "range": [0, m["config"]["data"]["num_long"]]}
-    return known, warm, legacy
+    return known, warm
 
 
 def merge_manifests(parts: list[dict]) -> dict:
@@ -324,6 +331,7 @@ def load_dataset(path: str) -> Dataset:
             raise CorruptDatasetError(f"{mpath}: unreadable ({e})") from e
     if manifest.get("format") != FORMAT:
         raise CorruptDatasetError(f"{mpath}: not a {FORMAT} manifest")
+    check_version(manifest, mpath)
     if not manifest.get("complete"):
         raise CorruptDatasetError(f"{path}: generation did not finish; rerun it to resume")
     parts = [read_npz(os.path.join(path, s["file"]), s["sha256"]) for s in manifest["shards"]]

@@ -131,15 +131,14 @@ RECORD_KEYS = ("gait_name", "cycle", "stance_fraction", *PROBLEM_FIELDS, "robot"
 def problem_record(gait: GaitConfig, ocp: OCPConfig) -> dict:
     """The flat dict a dataset's manifest (``config.problem``) and a checkpoint (``problem``)
     record: ``gait_name, cycle, stance_fraction``, :data:`PROBLEM_FIELDS` (numbers as
-    floats, ``q`` a list) and ``robot`` unless it is Solo12, in the order
-    :data:`RECORD_KEYS`. Its JSON is part of the dataset hash (:func:`vnqp.data.config_hash`)."""
+    floats, ``q`` a list) and ``robot``, in the order :data:`RECORD_KEYS`. Its JSON is part
+    of the dataset hash (:func:`vnqp.data.config_hash`)."""
     rec = {"gait_name": str(gait.name), "cycle": float(gait.cycle),
            "stance_fraction": float(gait.stance_fraction)}
     for name in PROBLEM_FIELDS:
         v = getattr(ocp, name)
         rec[name] = [float(x) for x in v] if name == "q" else float(v)
-    if ocp.robot != DEFAULT_ROBOT:
-        rec["robot"] = str(ocp.robot)
+    rec["robot"] = str(ocp.robot)
     return rec
 
 
@@ -148,8 +147,7 @@ def configs_from_record(record: dict, gait: GaitConfig | None = None,
     """``(GaitConfig, OCPConfig)`` of a :func:`problem_record` dict (the inverse:
     ``problem_record(*configs_from_record(r)) == r``). Keys the record lacks, and the OCP's
     :data:`SOLVE_FIELDS` (never recorded), come from ``gait`` / ``ocp`` (None: the
-    defaults), except ``robot``: a record without one is Solo12's. An unknown key raises
-    ValueError."""
+    defaults). An unknown key raises ValueError."""
     unknown = sorted(set(record) - set(RECORD_KEYS))
     if unknown:
         raise ValueError(f"problem record has unknown keys {unknown} (known: {RECORD_KEYS})")
@@ -160,7 +158,7 @@ def configs_from_record(record: dict, gait: GaitConfig | None = None,
         stance_fraction=record.get("stance_fraction", gait.stance_fraction))
     o = dataclasses.replace(ocp, **{k: list(record[k]) if k == "q" else record[k]
                                     for k in PROBLEM_FIELDS if k in record},
-                            robot=record.get("robot", DEFAULT_ROBOT))
+                            robot=record.get("robot", ocp.robot))
     if "q" not in record:
         o.q = list(ocp.q)  # a copy: the result never shares its list with ``ocp``
     return g, o

@@ -37,8 +37,10 @@ from vnqp.valuenet.model import ValueNetParams, init_net, n_targets, target_layo
 from vnqp.valuenet.normalizer import Normalizer
 
 # 3: the whole TrainConfig and its fingerprint recorded with every field (no defaults filled
-# in on reading). experiments/upgrade_checkpoints.py re-saves a format-2 directory as 3.
-CHECKPOINT_FORMAT = "vnqp.valuenet/3"
+# in on reading); 4: ``problem`` records its robot (Solo12's too). UPGRADE_SCRIPT rewrites
+# the metadata of a directory of an older format.
+CHECKPOINT_FORMAT = "vnqp.valuenet/4"
+UPGRADE_SCRIPT = "experiments/upgrade_checkpoints.py"
 
 
 class CheckpointMismatchError(ValueError):
@@ -100,8 +102,9 @@ def _check_meta(meta: dict, path: str, *, fingerprint: dict | None = None,
                 data_hash: str | None = None) -> None:
     """Raise CheckpointMismatchError listing every difference from what is expected."""
     if meta.get("format") != CHECKPOINT_FORMAT:
-        hint = (" (re-save it: python experiments/upgrade_checkpoints.py DIR)"
-                if meta.get("format") == "vnqp.valuenet/2" else "")
+        lacks = {"vnqp.valuenet/2": "config.symmetries, config.init_from, problem.robot",
+                 "vnqp.valuenet/3": "problem.robot"}.get(meta.get("format"))
+        hint = f" (it lacks {lacks}; upgrade it: python {UPGRADE_SCRIPT} DIR)" if lacks else ""
         raise CheckpointMismatchError(
             f"checkpoint {path}: format {meta.get('format')!r}, expected "
             f"{CHECKPOINT_FORMAT!r}{hint}")
