@@ -342,6 +342,30 @@ def test_a_format_2_checkpoint_is_refused_and_upgraded_bit_for_bit(tiny_data, tm
     assert again.resumed_from == 2
 
 
+def test_a_format_3_checkpoint_is_refused_naming_the_robot_and_upgraded():
+    """Format 3 left Solo12's robot out of ``problem``: the reader refuses such metadata,
+    naming the field and the upgrade script, and the upgrade gives the committed trot net's
+    format-4 metadata back."""
+    import sys
+
+    from vnqp.valuenet.checkpoint import _check_meta
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "experiments"))
+    from upgrade_checkpoints import upgraded_meta
+
+    path = os.path.join(os.path.dirname(__file__), "..", "vnqp", "assets", "valuenet", "trot")
+    (meta_path,) = [os.path.join(r, "metadata") for r, _, files in os.walk(path)
+                    if r.endswith("meta") and "metadata" in files]
+    meta = json.load(open(meta_path))
+    assert meta["problem"]["robot"] == "solo12"
+    old = {**meta, "format": "vnqp.valuenet/3",
+           "problem": {k: v for k, v in meta["problem"].items() if k != "robot"}}
+    with pytest.raises(CheckpointMismatchError,
+                       match=r"lacks problem\.robot; upgrade it: python .*upgrade_checkpoints"):
+        _check_meta(old, path)
+    assert upgraded_meta(old) == meta
+
+
 @pytest.mark.slow
 def test_paper_architecture_learns_paper_shaped_data():
     """3 × 256 tanh, Adam 3e-4, batch 128 on 61k samples with F = 32, 16 epochs (~20 s).
