@@ -31,20 +31,26 @@ import time
 import numpy as np
 
 
-def flops_per_knot_iteration(nx: int = 12, nu: int = 12, qp_iterations: int = 1) -> int:
-    """Floating-point operations of one knot of one BoxDDP iteration, as built (dense
-    algebra, multiply-add = 2): backward pass (Q expansion 2 products with fx, fu each and
-    3 more, Vx/Qu matvecs; box QP per iteration a Cholesky of the free block, its solve,
-    the gradient and 10 candidate objectives; the gains' solve with nx right-hand sides;
-    the value update, 3 products), forward pass (one step length) and the closed-form
-    derivatives."""
+def flops_per_knot_iteration(nx: int = 12, nu: int = 12, qp_iterations: int = 1,
+                             width: int | None = 4) -> int:
+    """Floating-point operations of one knot of one BoxDDP iteration, as built
+    (multiply-add = 2): backward pass (Q expansion: 2 products with fx, fu each and 3 more,
+    Vx/Qu matvecs; box QP per iteration a Cholesky of the free block, its solve, the
+    gradient and 10 candidate objectives; the gains' solve with nx right-hand sides; the
+    value update ``V^xx = Q^xx + (Q^ux − μK)ᵀ K`` and the ``V^x`` matvecs), forward pass (one
+    step length) and the closed-form derivatives. ``width``: the most non-zeros in a column
+    of fx or fu, which the expansion's products multiply by (``Derivatives.fx_pattern``,
+    ELLPACK; 4 for the centroidal model); None: dense fx, fu."""
+    w = nx if width is None else width
+
     def mm(a, b, c):  # an [a, b] @ [b, c] product
         return 2 * a * b * c
 
-    q_expansion = mm(nx, nx, nx) * 2 + mm(nu, nx, nx) * 2 + mm(nu, nx, nu) + 4 * nx * (nx + nu)
+    q_expansion = (mm(nx, w, nx) * 2 + mm(nu, w, nx) * 2 + mm(nu, w, nu)
+                   + 2 * 2 * w * (nx + nu) + 2 * nx * (nx + nu))
     qp = qp_iterations * (nu ** 3 // 3 + 2 * 2 * nu * nu + 2 * nu * nu + 10 * 2 * nu * nu)
     gains = 2 * 2 * nu * nu * nx
-    value = mm(nu, nu, nx) + mm(nx, nu, nx) * 2 + 6 * nu * nx
+    value = mm(nx, nu, nx) + 3 * 2 * nu * nx
     forward = 2 * nu * nx + 150
     derivatives = 300
     return q_expansion + qp + gains + value + forward + derivatives
@@ -184,9 +190,11 @@ def main():
     peaks = {"float64": matmul_peak(jnp.float64, size) if not args.float32 else None,
              "float32": matmul_peak(jnp.float32, size)}
     flops = flops_per_knot_iteration()
+    flops_dense = flops_per_knot_iteration(width=None)
     record = {"benchmark": "bench_ocp", **environment(), "horizon": T,
               "dtype": "float32" if args.float32 else "float64", "pinned_core": args.pin,
-              "flops_per_knot_iteration": flops, "peak_matmul_flops": peaks,
+              "flops_per_knot_iteration": flops,
+              "flops_per_knot_iteration_dense_fx_fu": flops_dense, "peak_matmul_flops": peaks,
               "peak_matmul_size": size, "results": []}
     print({k: record[k] for k in ("device", "cpu", "flops_per_knot_iteration")},
           {k: f"{v / 1e9:.1f} GFLOP/s" for k, v in peaks.items() if v}, flush=True)
