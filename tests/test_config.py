@@ -133,7 +133,8 @@ def test_integer_command_entries_are_read_as_floats():
 TINY_JOB = ["sampling=on_optimum", "ocp.horizon_cycles=0.5",
             "commands=[[0.2,0.0],[0.0,-0.2]]", "data.num_long=4",
             "data.long_cycles=1", "data.short_cycles=0.5", "data.sample_cycles=0.5",
-            "data.cold_start_probe=8", "valuenet.epochs=3", "valuenet.model.width=16",
+            "data.cold_start_probe=8", "data.linalg=library", "valuenet.epochs=3",
+            "valuenet.model.width=16",
             "valuenet.batch_size=32", "valuenet.val_fraction=0.25", "eval_seconds=0.4",
             "eval_exact_seconds=0.2", "mjx_seconds=0.1", "reference_gaits=[]"]
 

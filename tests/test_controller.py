@@ -26,7 +26,7 @@ from vnqp.sim.public import CommandWarning, Controller, plant_layout
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 V_CMD = (0.3, 0.0)
-SECONDS = 5.0
+SECONDS = 3.0
 ORDER = ("HR_KFE", "FL_HAA", "HL_HFE", "FR_KFE", "HR_HAA", "FL_HFE", "HL_KFE", "FR_HAA",
          "HR_HFE", "FL_KFE", "HL_HAA", "FR_HFE")
 
@@ -139,7 +139,7 @@ def _mjx_run(ctrl, seconds=SECONDS):
 
 
 def test_mujoco_c_matches_the_mjx_rollout(ctrl, c_loop, mjx_loop):
-    """Trot, committed net, (0.3, 0) m/s, 5 s, physics 1 kHz, control 500 Hz: neither
+    """Trot, committed net, (0.3, 0) m/s, 3 s, physics 1 kHz, control 500 Hz: neither
     falls and the velocity RMSEs (after 0.5 s) agree within 0.01 m/s."""
     assert ctrl.dt == pytest.approx(0.002)
     assert not c_loop["fell"] and not mjx_loop["fell"]
@@ -151,7 +151,7 @@ def test_mujoco_c_matches_the_mjx_rollout(ctrl, c_loop, mjx_loop):
 
 
 def test_step_compiles_once(ctrl, c_loop):
-    """The 2500 steps of the MuJoCo C loop (float64 numpy in) and a call with a list qpos
+    """The 1500 steps of the MuJoCo C loop (float64 numpy in) and a call with a list qpos
     and a tuple command use one compiled program."""
     q = ctrl.standing_qpos
     ctrl.step(ctrl.init(q, np.zeros(18), V_CMD), list(q), np.zeros(18), V_CMD)

@@ -29,9 +29,11 @@ from vnqp.ocp import OCPConfig, configs_from_record, force_bounds, make_problem,
 # long optimum.
 ON_OPTIMUM = dict(knot_stride=1, perturb_pos=0.0, perturb_angle=0.0, perturb_vel=0.0,
                   perturb_omega=0.0)
+# Library calls for the solves' algebra: half the compile time of the CPU default
+# ("unrolled", tested equal to it in tests/test_ocp.py).
 TINY = DataConfig(num_long=3, seed=7, long_cycles=1.0, short_cycles=0.5, sample_cycles=0.1,
                   shard_long=1, tolerance=1e-12, cold_start_probe=8, batch_short=16,
-                  **ON_OPTIMUM)
+                  linalg="library", **ON_OPTIMUM)
 GAIT, OCP = GaitConfig(), OCPConfig()
 
 
@@ -349,6 +351,7 @@ def test_two_devices_give_the_same_dataset(tiny, tmp_path):
     ({"num_long": -1}, "data.num_long"), ({"shard_long": 0}, "data.shard_long"),
     ({"sample_cycles": 2.0}, "data.sample_cycles"), ({"hessian": "exact"}, "data.hessian"),
     ({"v_max": 0.9}, "data.v_max"), ({"knot_stride": 0}, "data.knot_stride"),
+    ({"linalg": "lapack"}, "data.linalg"),
 ])
 def test_bad_config_fails_at_start(change, field):
     with pytest.raises(ValueError, match=field):

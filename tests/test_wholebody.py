@@ -356,6 +356,7 @@ def _run_steps(params, est_of, steps, v_cmd, sensor=None, key=1):
     return jax.lax.scan(one, cs, jnp.arange(steps))[1]
 
 
+@pytest.mark.slow  # ~30 s CPU: its own controller-step compile under a delay line
 def test_estimate_latency_and_noise(sim):
     """With latency L the controller sees the estimate of L control steps ago (the first one
     until then); with noise σ the seen estimate differs from the delayed true one by N(0, σ²)

@@ -76,6 +76,11 @@ class DataConfig:
     # Processes generating on this machine, each a part of the shards (vnqp.data.generate);
     # 0: auto (on a CPU its cores, at most one per two shards; on a GPU one).
     workers: int = 0
+    # The solves' small dense algebra (vnqp.ocp.BoxDDPOptions.linalg): "auto" (unrolled on a
+    # CPU, where a batch runs one problem after another; library calls on a GPU), "unrolled"
+    # or "library" (on a CPU: ~3x slower solves, half the compile time of "auto"). The
+    # samples agree to round-off either way.
+    linalg: str = "auto"
     # Straggler compaction: short solves first get this many iterations, long ones
     # compaction_iterations_long; those still unconverged continue in a smaller batch.
     # 0: one pass. A batch runs as long as its slowest problem; warm-started short solves
@@ -113,9 +118,17 @@ class DataConfig:
         if self.long_start not in ("plan", "gravity"):
             raise ValueError(f"data.long_start must be 'plan' or 'gravity', got "
                              f"{self.long_start!r}")
+        if self.linalg not in ("auto", "unrolled", "library"):
+            raise ValueError(f"data.linalg must be 'auto', 'unrolled' or 'library', got "
+                             f"{self.linalg!r}")
         if self.hessian not in ("full", "gauss_newton"):
             raise ValueError(f"data.hessian must be 'full' or 'gauss_newton', got {self.hessian!r}")
         return self
+
+
+# How the samples are computed, not what they are: left out of the config hash, and a
+# record without one of them takes its default.
+RUNTIME_FIELDS = ("batch_long", "batch_short", "cold_start_probe", "workers", "linalg")
 
 
 def check_speed(data: DataConfig, gait: GaitConfig) -> None:
@@ -131,11 +144,11 @@ def data_from_record(record: dict, source: str = "the record") -> DataConfig:
     the error). A field it lacks raises ValueError naming it (a manifest of format version
     1: re-save it with :data:`UPGRADE_SCRIPT`); unknown ones are ignored."""
     known = [f.name for f in dataclasses.fields(DataConfig)]
-    missing = [k for k in known if k not in record]
+    missing = [k for k in known if k not in record and k not in RUNTIME_FIELDS]
     if missing:
         raise ValueError(f"{source}: config.data lacks {missing}; upgrade it with "
                          f"python {UPGRADE_SCRIPT} DIR")
-    return DataConfig(**{k: record[k] for k in known})
+    return DataConfig(**{k: record[k] for k in known if k in record})
 
 
 def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
@@ -145,7 +158,7 @@ def config_hash(data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> str:
     Compaction is included: a continued solve restarts its regularisation, so its result
     differs from a one-pass solve within the solve tolerance."""
     d = dataclasses.asdict(data)
-    for k in ("batch_long", "batch_short", "cold_start_probe", "workers"):
+    for k in RUNTIME_FIELDS:
         d.pop(k)
     blob = json.dumps({"data": d, "problem": problem_record(gait, ocp)}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

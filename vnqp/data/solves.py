@@ -102,8 +102,11 @@ def _sequential() -> bool:
     return jax.default_backend() == "cpu"
 
 
-def _solver_options() -> BoxDDPOptions:
-    return BoxDDPOptions(linalg="unrolled" if _sequential() else "library")
+def _solver_options(data: DataConfig) -> BoxDDPOptions:
+    """``data.linalg``, "auto" resolved: unrolled where a batch runs one problem after
+    another (a CPU), library calls under ``vmap`` (a GPU)."""
+    auto = "unrolled" if _sequential() else "library"
+    return BoxDDPOptions(linalg=auto if data.linalg == "auto" else data.linalg)
 
 
 @functools.cache
@@ -186,7 +189,7 @@ class Setup:
     what the manifest records, and later changes to the caller's configs reach nothing).
 
     Its identity, and so the compile key of the functions cached on it, is the dataset's
-    :func:`vnqp.data.config_hash` with the batch sizes (shapes); ``long_knots``,
+    :func:`vnqp.data.config_hash` with the batch sizes (shapes) and ``data.linalg``; ``long_knots``,
     ``short_knots``, ``sample_knots`` are the horizons in knots.
     """
 
@@ -202,7 +205,8 @@ class Setup:
     def of(cls, data: DataConfig, gait: GaitConfig, ocp: OCPConfig) -> "Setup":
         g, o = configs_from_record(problem_record(gait, ocp))
         return cls(data=dataclasses.replace(data), gait=g, ocp=o,
-                   key=(config_hash(data, gait, ocp), data.batch_long, data.batch_short),
+                   key=(config_hash(data, gait, ocp), data.batch_long, data.batch_short,
+                        data.linalg),
                    long_knots=o.knots(data.long_cycles, g),
                    short_knots=o.knots(data.short_cycles, g),
                    sample_knots=o.knots(data.sample_cycles, g))
@@ -287,7 +291,7 @@ def _long_fn(st: Setup):
                         gravity_compensation(problem.contact, problem.mass).astype(x0.dtype))
         guess = state_guess(plan, x0, st.ocp.com_height) if from_plan else None
         sol = solve(problem, x0, us0, max_iterations=budget, tolerance=d.tolerance,
-                    xs_guess=guess, options=_solver_options())
+                    xs_guess=guess, options=_solver_options(d))
         out = {"xs": sol.xs, "us": sol.us, "converged": sol.converged,
                "iterations": sol.iterations, "status": sol.status, "foot_pos": plan.foot_pos,
                "contact": plan.contact, "time_to_switch": plan.time_to_switch}
@@ -377,7 +381,7 @@ def _short_fn(st: Setup):
         us_init = jnp.where(start == Start.WARM, us_warm,
                             jnp.where(start == Start.COLD, cold, us_given))
         sol = solve(problem, x0, us_init, max_iterations=budget, tolerance=d.tolerance,
-                    hessian=d.hessian, feedback=feedback, options=_solver_options())
+                    hessian=d.hessian, feedback=feedback, options=_solver_options(d))
         g, Vvv = value_targets(sol.Vx[1], sol.Vxx[1], sol.xs[1])
         v_cmd = long["v_cmd"][j]
         phi = features(x0, problem.foot_pos[0], problem.contact[0], v_cmd,
