@@ -16,6 +16,7 @@ from hydra import compose, initialize_config_dir
 from vnqp.apps import checkpoints, evaluate
 from vnqp.apps.cli import CONF_DIR, to_config
 from vnqp.apps.config import Config, EvalConfig
+from vnqp.apps.scenario import scenario_from_config
 from vnqp.gait import GaitConfig, trot
 from vnqp.ocp import OCPConfig, problem_record
 from vnqp.qp import QPStatus
@@ -34,7 +35,7 @@ from vnqp.sim import (
     tabulate,
     valuenet_source,
 )
-from vnqp.sim.scenario import command_at, push_at, scenario_from_config
+from vnqp.sim.scenario import command_at, push_at
 from vnqp.valuenet import CheckpointMismatchError, TrainConfig, ValueNetConfig, train
 from vnqp.valuenet.testing import synthetic_dataset
 

@@ -16,9 +16,9 @@ from hydra import compose, initialize_config_dir
 from vnqp.apps import checkpoints, evaluate
 from vnqp.apps import experiments as ex
 from vnqp.apps.cli import CONF_DIR, to_config
+from vnqp.apps.scenario import scenario_from_config
 from vnqp.robot import solo12_constants
 from vnqp.sim import CentroidalPlant
-from vnqp.sim.scenario import scenario_from_config
 from vnqp.valuenet.committed import committed_checkpoint
 
 PRESETS = sorted(os.path.splitext(os.path.basename(p))[0]

@@ -38,37 +38,47 @@ def resolve_checkpoint(cfg: Config) -> str | None:
 
 
 def load_valuenet(cfg: Config):
-    """Restore ``cfg.eval.checkpoint`` and check that it fits ``cfg``: the feature layout
-    (φ of :mod:`vnqp.data.features`) and the gait it was trained for.
-
-    Returns ``(Checkpoint, info dict)``; raises :class:`EvalSetupError` (a missing path,
-    another gait) or :class:`vnqp.valuenet.CheckpointMismatchError` (feature layout).
-    """
-    from vnqp.valuenet import CheckpointMismatchError, load_checkpoint
-
+    """Restore ``cfg.eval.checkpoint`` (epoch ``eval.checkpoint_step``) and check that it
+    fits ``cfg``'s gait and OCP settings (:func:`load_checked`)."""
     ev = cfg.eval
     if not ev.checkpoint:
         raise EvalSetupError(NEEDS_CHECKPOINT)
-    if not os.path.isdir(ev.checkpoint):
-        raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r}: no such directory")
+    return load_checked(ev.checkpoint, ev.checkpoint_step, cfg.gait, cfg.ocp,
+                        require_gait=ev.require_gait, name="eval.checkpoint")
+
+
+def load_checked(path: str, step, gait, ocp, *, require_gait: bool = True,
+                 name: str = "checkpoint"):
+    """Restore the checkpoint ``path`` (epoch ``step``; None: latest) and check that it
+    fits: the feature layout (φ of :mod:`vnqp.data.features`) and the gait it was trained
+    for (``gait``, ``ocp``: :class:`vnqp.gait.GaitConfig`, :class:`vnqp.ocp.OCPConfig`).
+
+    Returns ``(Checkpoint, info dict)``; raises :class:`EvalSetupError` (a missing path,
+    another gait; naming the setting ``name``) or
+    :class:`vnqp.valuenet.CheckpointMismatchError` (feature layout).
+    """
+    from vnqp.valuenet import CheckpointMismatchError, load_checkpoint
+
+    if not os.path.isdir(path):
+        raise EvalSetupError(f"{name}={path!r}: no such directory")
     try:
-        ckpt = load_checkpoint(ev.checkpoint, ev.checkpoint_step, feature_dim=NUM_FEATURES)
+        ckpt = load_checkpoint(path, step, feature_dim=NUM_FEATURES)
     except CheckpointMismatchError:
         raise
     except (FileNotFoundError, ValueError, KeyError, OSError) as e:
         first = (str(e).splitlines() or [""])[0][:300]
-        raise EvalSetupError(f"eval.checkpoint={ev.checkpoint!r} cannot be restored "
+        raise EvalSetupError(f"{name}={path!r} cannot be restored "
                              f"({type(e).__name__}: {first})") from e
     problem = dict(ckpt.problem) if ckpt.problem else None
-    want = problem_record(cfg.gait, cfg.ocp)
+    want = problem_record(gait, ocp)
     info = {"path": ckpt.path, "epoch": ckpt.epoch, "step": ckpt.step,
             "dataset_hash": ckpt.dataset_hash, "problem": problem, "warnings": []}
     if problem is None:
         msg = (f"checkpoint {ckpt.path} records no gait (its training data recorded no "
                f"problem settings)")
-        if ev.require_gait:
+        if require_gait:
             raise EvalSetupError(msg + "; set eval.require_gait=false to evaluate it with "
-                                 f"gait={cfg.gait.name} anyway")
+                                 f"gait={gait.name} anyway")
         info["warnings"].append(msg)
         return ckpt, info
     bad = [f"{k}: checkpoint {problem.get(k)!r}, config {want[k]!r}" for k in GAIT_FIELDS

@@ -27,17 +27,18 @@ import numpy as np
 
 from vnqp.apps.checkpoints import EvalSetupError, load_valuenet, resolve_checkpoint
 from vnqp.apps.config import Config, EvalConfig
+from vnqp.apps.scenario import obstacles, robot_commands, scenario_from_config
 from vnqp.robot import FOOT_NAMES, robot_constants
 from vnqp.sim.controller import ControllerConfig, controller_params
 from vnqp.sim.evaluation import evaluate as evaluate_scenario
 from vnqp.sim.evaluation import results
 from vnqp.sim.metrics import tabulate
 from vnqp.sim.rollout import RolloutConfig
-from vnqp.sim.scenario import max_latency_steps, obstacles, robot_commands, scenario_from_config
+from vnqp.sim.scenario import max_latency_steps, scenario_of_draw
 from vnqp.sim.sources import ddp_source, held, valuenet_source
 
 __all__ = ["EvalResult", "EvalSetupError", "checked", "controller_config", "evaluate", "make_plant",
-           "make_source", "run", "summary"]
+           "make_source", "run", "summary", "value_source"]
 
 
 class EvalResult(NamedTuple):
@@ -73,8 +74,6 @@ def make_scenario(cfg: Config, plant, dtype):
         return scenario_from_config(ev, plant, dtype), {}
     noise = np.repeat(np.asarray(ev.noise_std, np.float64), 3)
     draw = ev.scenario.draw(cfg.gait.max_speed())
-    from vnqp.sim.scenario import scenario_of_draw
-
     sc = scenario_of_draw(ev.scenario, draw, plant, control_dt=ev.controller.control_dt,
                           commands=ev.commands, noise_std=noise, dtype=dtype)
     return sc, draw
@@ -119,22 +118,32 @@ def _obstacle_model(ev: EvalConfig, robot: str):
 
 
 def make_source(cfg: Config, params, ctrl):
-    """(value source, per-robot initial aux [B, ...] or None) for ``cfg.eval.source``.
-
-    ``params``: ValueNet parameters (source ``valuenet``); ``ctrl``: the controller's
-    parameters. BoxDDP solves the OCP of ``cfg.ocp`` (every field) from the measured state,
-    ``eval.ddp_iterations`` iterations warm-started from its last solution shifted by the
-    value period, and starts from a full solve at the standing state."""
+    """(value source, per-robot initial aux [B, ...] or None) for ``cfg.eval.source``
+    (:func:`value_source` with ``eval``'s divisor and BoxDDP iterations)."""
     ev = cfg.eval
-    robot = robot_constants(cfg.ocp.robot)
-    if ev.source == "valuenet":
-        return held(valuenet_source(params), ev.controller.value_divisor), None
+    return value_source(ev.source, params, ctrl, cfg.ocp, value_divisor=ev.controller.value_divisor,
+                        ddp_iterations=ev.ddp_iterations)
+
+
+def value_source(kind: str, params, ctrl, ocp, *, value_divisor: int = 1,
+                 ddp_iterations: int = 30):
+    """(value source, a function command [2] → the source's initial aux, or None) of
+    ``kind``: ``valuenet`` (ValueNet ``params``) or ``boxddp``, held for ``value_divisor``
+    control steps.
+
+    ``ctrl``: the controller's parameters. BoxDDP solves the OCP of ``ocp`` (every field,
+    :class:`vnqp.ocp.OCPConfig`) from the measured state, ``ddp_iterations`` iterations
+    warm-started from its last solution shifted by the value period, and starts from a full
+    solve at the standing state."""
+    if kind == "valuenet":
+        return held(valuenet_source(params), value_divisor), None
     from vnqp.gait import plan_footholds
     from vnqp.ocp import problem_from_config, solve
 
-    o, gait = cfg.ocp, ctrl.gait
-    shift = int(round(ev.controller.value_divisor * ctrl.control_dt / o.dt))
-    src = ddp_source(gait, o, ctrl.shoulders, max_iterations=ev.ddp_iterations, shift=shift,
+    o, gait = ocp, ctrl.gait
+    robot = robot_constants(o.robot)
+    shift = int(round(value_divisor * ctrl.control_dt / o.dt))
+    src = ddp_source(gait, o, ctrl.shoulders, max_iterations=ddp_iterations, shift=shift,
                      robot=robot)
 
     def warm(v):
@@ -145,7 +154,7 @@ def make_source(cfg: Config, params, ctrl):
         return solve(problem, x0, max_iterations=o.max_iterations, tolerance=o.tolerance,
                      hessian=o.hessian).us
 
-    return held(src, ev.controller.value_divisor), warm
+    return held(src, value_divisor), warm
 
 
 def evaluate(cfg: Config, params=None) -> EvalResult:

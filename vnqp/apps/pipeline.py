@@ -27,6 +27,7 @@ import numpy as np
 from vnqp.apps.config import Config
 from vnqp.apps.plots import plot_solution
 from vnqp.ocp import make_problem, solve
+from vnqp.robot import robot_constants
 from vnqp.valuenet.committed import committed_checkpoint
 
 
@@ -110,48 +111,70 @@ def train_and_evaluate(cfg: Config, dataset) -> dict:
 
 
 def closed_loop_eval(cfg: Config, params) -> dict:
-    """The centroidal closed loop per command from standing (:func:`vnqp.apps.evaluate.
-    evaluate` with ``eval.sim=centroidal``): the QP fed by the ValueNet at 500 Hz for
+    """The centroidal closed loop per command from standing (:func:`nominal_loop` on
+    :class:`vnqp.sim.plants.CentroidalPlant`): the QP fed by the ValueNet at 500 Hz for
     ``eval_seconds`` and, as the reference, by receding-horizon BoxDDP (the OCP of
     ``cfg.ocp``, every field; one knot per control step, 30 iterations per solve) for
     ``eval_exact_seconds``. Per command: velocity RMSE after ``min(0.5 s, half the run)``,
     height range, fall."""
-    from vnqp.apps import evaluate
+    from vnqp.sim.plants import CentroidalPlant
 
+    plant = CentroidalPlant(robot_constants(cfg.ocp.robot))
     out = {}
 
-    def table(seconds, control_hz, **eval_fields):
+    def table(seconds, control_hz, kind):
         ctrl = dataclasses.replace(cfg.eval.controller, control_hz=control_hz, value_divisor=1)
-        ev = dataclasses.replace(cfg.eval, sim="centroidal", seconds=seconds, controller=ctrl,
-                                 commands=[list(c) for c in cfg.commands], num_robots=0,
-                                 command_schedule=[], pushes=[], log_every=1,
-                                 settle=min(0.5, seconds / 2), plot_robots=0, render=False,
-                                 experiment="", timing_repeats=0, **eval_fields)
-        m = evaluate.evaluate(dataclasses.replace(cfg, eval=ev), params).metrics
+        m = nominal_loop(cfg, plant, ctrl, cfg.gait, cfg.ocp, kind, params, seconds,
+                         settle=min(0.5, seconds / 2))
         return [{"v_cmd": c, "fell": bool(m["fell"][i]),
                  **{k: float(m[k][i]) for k in ("velocity_rmse", "height_min", "height_max")}}
                 for i, c in enumerate(cfg.commands)]
 
     t0 = time.perf_counter()
     if cfg.eval_seconds > 0:
-        out["valuenet"] = table(cfg.eval_seconds, 500.0, source="valuenet")
+        out["valuenet"] = table(cfg.eval_seconds, 500.0, "valuenet")
     if cfg.eval_exact_seconds > 0:
-        out["boxddp"] = table(cfg.eval_exact_seconds, 1.0 / cfg.ocp.dt, source="boxddp",
-                              ddp_iterations=30)
+        out["boxddp"] = table(cfg.eval_exact_seconds, 1.0 / cfg.ocp.dt, "boxddp")
     out["seconds"] = time.perf_counter() - t0
     return out
 
 
+def nominal_loop(cfg: Config, plant, controller, gait, ocp, kind: str, params,
+                 seconds: float, settle: float) -> dict:
+    """One robot per command of ``cfg.commands`` on ``plant``, standing at rest at the
+    start, no pushes, noise or latency (:func:`vnqp.sim.scenario.make_scenario`), for
+    ``seconds`` under the controller ``controller`` (:class:`vnqp.sim.ControllerConfig`)
+    with ``gait``/``ocp``'s settings, fed by the value source ``kind`` (``valuenet``:
+    ``params``; ``boxddp``: 30 iterations a solve): one jitted :func:`vnqp.sim.evaluate`.
+    Returns the per-robot metrics (numpy, :func:`vnqp.sim.metrics.finalize`)."""
+    from vnqp.apps.evaluate import value_source
+    from vnqp.sim import RolloutConfig, controller_params, evaluate, make_scenario, results
+
+    dtype = jnp.float64 if cfg.x64 else jnp.float32
+    with jax.enable_x64(cfg.x64):
+        ctrl = controller_params(controller, gait.gait(), ocp, robot_constants(ocp.robot))
+        scenario = make_scenario(plant, len(cfg.commands), np.asarray(cfg.commands),
+                                 dtype=dtype)
+        rc = RolloutConfig(steps=int(round(seconds * controller.control_hz)), settle=settle)
+
+        def run(sc, net):
+            source, warm = value_source(kind, net, ctrl, ocp, ddp_iterations=30)
+            aux0 = None if warm is None else jax.vmap(warm)(sc.cmd[:, 0])
+            return evaluate(plant, ctrl, source, sc, rc, aux0=aux0, log_robots=0)
+
+        return results(jax.block_until_ready(jax.jit(run)(scenario, params)))[0]
+
+
 def mjx_eval(cfg: Config, own_checkpoint: str | None) -> dict:
     """The closed loop of ``ocp.robot`` (Solo12 by default) in MJX, one robot per command of
-    ``cfg.commands``, ``cfg.mjx_seconds`` at 500 Hz (:func:`vnqp.apps.evaluate.run`):
+    ``cfg.commands``, ``cfg.mjx_seconds`` at ``eval.controller``'s rate (:func:`mjx_table`):
     ``own``, this run's ValueNet (``own_checkpoint``, its latest epoch; None: not
     evaluated) on the run's gait,
     and ``committed``, the robot's committed ValueNets of ``cfg.reference_gaits``
     (:func:`vnqp.valuenet.committed.committed_checkpoint`), each with the gait
     and OCP settings its checkpoint records. Per net: ``falls`` (a count), ``commands``,
-    ``velocity_rmse`` and ``fell`` (one value per command), and the ``vnqp-eval`` outputs
-    in ``<out_dir>/mjx_<own|committed>_<gait>``."""
+    ``velocity_rmse`` and ``fell`` (one value per command), also written into
+    ``<out_dir>/mjx_<own|committed>_<gait>/metrics.json``."""
     nets = [] if own_checkpoint is None else [("own", cfg.gait.name, own_checkpoint)]
     nets += [("committed", g, committed_checkpoint(g, cfg.ocp.robot))
              for g in cfg.reference_gaits]
@@ -162,23 +185,33 @@ def mjx_eval(cfg: Config, own_checkpoint: str | None) -> dict:
 
 
 def mjx_table(cfg: Config, checkpoint: str, out_dir: str) -> dict:
-    """One ValueNet on MJX for the run's commands (:func:`mjx_eval`); returns its row."""
-    from vnqp.apps import evaluate
+    """One ValueNet on MJX for the run's commands (:func:`mjx_eval`, :func:`nominal_loop`
+    with ``eval.controller``); returns its row and writes it into ``<out_dir>/metrics.json``
+    (with the per-robot table of :func:`vnqp.sim.metrics.tabulate`)."""
+    from vnqp.apps.checkpoints import load_checked
     from vnqp.ocp import configs_from_record
+    from vnqp.sim.metrics import tabulate
+    from vnqp.sim.mjx_plant import load_mjx_model
     from vnqp.valuenet import load_checkpoint
 
     # The net's own gait and OCP settings (bound's weights come with the bound net).
     gait, ocp = configs_from_record(load_checkpoint(checkpoint).problem, cfg.gait, cfg.ocp)
-    ev = dataclasses.replace(cfg.eval, checkpoint=checkpoint, checkpoint_step=None,
-                             source="valuenet", sim="mjx", seconds=cfg.mjx_seconds,
-                             commands=[list(c) for c in cfg.commands], num_robots=0,
-                             command_schedule=[], experiment="",
-                             settle=min(cfg.eval.settle, cfg.mjx_seconds / 2))
-    m = evaluate.run(dataclasses.replace(cfg, gait=gait, ocp=ocp, eval=ev, out_dir=out_dir))
-    rows = m["robots"]
-    return {"checkpoint": checkpoint, "robot": ocp.robot,
-            "epoch": (m["checkpoint"] or {}).get("epoch"),
-            "out_dir": out_dir, "falls": int(m["aggregate"]["falls"]),
+    ckpt, info = load_checked(checkpoint, None, gait, ocp, require_gait=cfg.eval.require_gait)
+    plant = load_mjx_model(None, robot=ocp.robot)
+    ctrl = cfg.eval.controller
+    m = nominal_loop(cfg, plant, ctrl, gait, ocp, "valuenet", ckpt.params, cfg.mjx_seconds,
+                     settle=min(cfg.eval.settle, cfg.mjx_seconds / 2))
+    n = len(cfg.commands)
+    steps = int(round(cfg.mjx_seconds * ctrl.control_hz))
+    rows, agg = tabulate(m, np.zeros((n, 1)), np.asarray(cfg.commands, np.float64)[:, None],
+                         steps)
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "metrics.json"), "w") as f:
+        json.dump({"gait": gait.name, "robot": ocp.robot, "sim": "mjx",
+                   "seconds": cfg.mjx_seconds, "checkpoint": info, "aggregate": agg,
+                   "robots": rows}, f, indent=2)
+    return {"checkpoint": checkpoint, "robot": ocp.robot, "epoch": info.get("epoch"),
+            "out_dir": out_dir, "falls": int(agg["falls"]),
             "commands": [r["v_cmd"] for r in rows],
             "velocity_rmse": [r["velocity_rmse"] for r in rows],
             "velocity_rmse_cycle": [r.get("velocity_rmse_cycle") for r in rows],
@@ -196,7 +229,6 @@ def qp_force_metric(cfg: Config, params, dataset, index) -> dict:
     relative to |F_true|.
     """
     from vnqp.qp import ForceQPParams, solve_force_qp
-    from vnqp.robot import robot_constants
     from vnqp.valuenet import predict
 
     if len(index) == 0:
