@@ -1,6 +1,6 @@
 """Every field of the OCP config reaches the problems built downstream: the BoxDDP value
 source and the main job's reference loop (both through :func:`vnqp.apps.evaluate.
-make_source`). Change a field: the problem (or the solve's settings) changes with it."""
+value_source`). Change a field: the problem (or the solve's settings) changes with it."""
 
 import dataclasses
 import types
@@ -80,30 +80,37 @@ def test_every_ocp_field_reaches_the_boxddp_source_and_its_warm_start(monkeypatc
 
 
 def test_the_main_jobs_reference_loop_passes_the_config_whole(monkeypatch):
-    """``pipeline.closed_loop_eval`` runs its BoxDDP reference through ``evaluate.evaluate``
-    with the run's OCP settings unchanged."""
+    """``pipeline.closed_loop_eval`` builds its BoxDDP reference source
+    (:func:`vnqp.apps.evaluate.value_source`) from the run's OCP settings unchanged, with
+    one knot a control step, and no app config reaches the numeric call."""
     calls = []
 
-    def fake(cfg, params=None):
-        calls.append(cfg)
-        n = len(cfg.eval.commands)
-        m = {k: np.zeros(n) for k in ("velocity_rmse", "height_min", "height_max")}
-        m["fell"] = np.zeros(n, bool)
-        return evaluate.EvalResult(m, None, None)
+    class Stop(Exception):
+        pass
 
-    monkeypatch.setattr(evaluate, "evaluate", fake)
+    def fake(kind, params, ctrl, ocp, **kw):
+        calls.append((kind, ctrl, ocp, kw))
+        raise Stop
+
+    monkeypatch.setattr(evaluate, "value_source", fake)
     ocp = dataclasses.replace(OCPConfig(), **{k: v for k, v in CHANGED.items()})
-    pipeline.closed_loop_eval(Config(ocp=ocp, eval_seconds=0.0, eval_exact_seconds=0.2), None)
-    (cfg,) = calls
-    assert cfg.eval.source == "boxddp" and cfg.ocp == ocp
-    assert cfg.eval.controller.control_hz == pytest.approx(1.0 / ocp.dt)  # a knot a step
+    with pytest.raises(Stop):
+        pipeline.closed_loop_eval(Config(ocp=ocp, eval_seconds=0.0, eval_exact_seconds=0.2),
+                                  None)
+    ((kind, ctrl, got, kw),) = calls
+    assert kind == "boxddp" and got == ocp and kw == {"ddp_iterations": 30}
+    assert ctrl.control_dt == pytest.approx(ocp.dt)  # a knot a step
+    assert ctrl.knot_dt == pytest.approx(ocp.dt)
 
 
 CONTROLLER_CHANGED = {"control_hz": 250.0, "value_divisor": 4, "command_accel": 0.5,
                       "constrained": False, "qp_solver": "ipm", "mu": 0.8, "psd_floor": 1e-4,
                       "kp_swing": 300.0, "kd_swing": 5.0, "kp_stance": 40.0, "kd_stance": 4.0,
                       "apex_height": 0.04, "bias_compensation": False, "rolling_anchor": False,
-                      "latency_buffer": 3}
+                      "latency_buffer": 3, "friction_faces": 8, "mass_adapt": 0.5,
+                      "mass_min": 0.9, "mass_max": 1.5, "latency_compensation": 0.004,
+                      "plan_feedback": 20.0, "velocity_integral": 2.0,
+                      "velocity_integral_max": 0.3}
 
 
 def test_every_controller_field_on_the_command_line_reaches_the_controller(monkeypatch):
@@ -131,6 +138,9 @@ def test_every_controller_field_on_the_command_line_reaches_the_controller(monke
     for k in ("kp_swing", "kd_swing", "kp_stance", "kd_stance", "apex_height"):
         assert float(getattr(p, k)) == pytest.approx(CONTROLLER_CHANGED[k]), k
     assert (p.bias_compensation, p.rolling_anchor, p.latency_buffer) == (False, False, 3)
+    assert (p.qp.faces, p.mass_adapt, p.mass_bounds) == (8, 0.5, (0.9, 1.5))
+    assert (p.latency_compensation, p.plan_feedback) == (0.004, 20.0)
+    assert (p.velocity_integral, float(p.velocity_integral_max)) == (2.0, pytest.approx(0.3))
     assert p.command_accel == 0.5 and p.control_dt == pytest.approx(1 / 250.0)
     every = []
     monkeypatch.setattr(evaluate, "held", lambda src, k: every.append(k) or src)
