@@ -3,9 +3,10 @@
 # defaults beside the robust settings (docs/robustness.md), run from the repo root on the
 # GPU machine after installing the carried wheels:
 #   bash experiments/gpu_robustness.sh "$OUT" [ROBOTS]
-# (A CPU check at tiny sizes: VNQP_EXTRA="eval.seconds=0.2 eval.settle=0.1
-#  eval.scenario.push_time=[0.05,0.1]" bash experiments/gpu_robustness.sh /tmp/out 2:
-#  VNQP_EXTRA is added to every vnqp-eval job.)
+# (A CPU check at tiny sizes: ONLY=solo12_trot VNQP_EXTRA="eval.seconds=0.2
+#  eval.settle=0.1 eval.scenario.push_time=[0.05,0.1]" bash experiments/gpu_robustness.sh
+#  /tmp/out 2: VNQP_EXTRA is added to every vnqp-eval job; ONLY keeps the jobs whose
+#  <robot>_<gait> it names.)
 # vnqp-eval experiment=robustness at ROBOTS (default 4096) randomised robots, 10 s each,
 # seed 0 (every pair of jobs of one robot and gait sees the same draws), for Solo12 trot
 # and bound and Go2 trot and bound (the committed nets; Go2 with the issue's 0-2 N m s/rad
@@ -42,6 +43,7 @@ for robot in solo12 go2; do
   for gait in trot bound; do
     damping='[0.0,0.2]'  # Solo12's (vnqp/conf/eval/scenario/robustness.yaml); Go2: the issue's
     [ $robot = go2 ] && damping='[0.0,2.0]'
+    [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" ${robot}_${gait} "* ]] && continue
     for ctrl in default robust; do
       extra=""
       [ $ctrl = robust ] && extra=$ROBUST

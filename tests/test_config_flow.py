@@ -6,7 +6,6 @@ import dataclasses
 import types
 
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 import vnqp.ocp
@@ -107,9 +106,8 @@ CONTROLLER_CHANGED = {"control_hz": 250.0, "value_divisor": 4, "command_accel": 
                       "constrained": False, "qp_solver": "ipm", "mu": 0.8, "psd_floor": 1e-4,
                       "kp_swing": 300.0, "kd_swing": 5.0, "kp_stance": 40.0, "kd_stance": 4.0,
                       "apex_height": 0.04, "bias_compensation": False, "rolling_anchor": False,
-                      "latency_buffer": 3, "friction_faces": 8, "mass_adapt": 0.5,
-                      "mass_min": 0.9, "mass_max": 1.5, "latency_compensation": 0.004,
-                      "plan_feedback": 20.0, "velocity_integral": 2.0,
+                      "latency_buffer": 3, "friction_faces": 8, "plan_feedback": 20.0,
+                      "velocity_integral": 2.0,
                       "velocity_integral_max": 0.3}
 
 
@@ -138,8 +136,7 @@ def test_every_controller_field_on_the_command_line_reaches_the_controller(monke
     for k in ("kp_swing", "kd_swing", "kp_stance", "kd_stance", "apex_height"):
         assert float(getattr(p, k)) == pytest.approx(CONTROLLER_CHANGED[k]), k
     assert (p.bias_compensation, p.rolling_anchor, p.latency_buffer) == (False, False, 3)
-    assert (p.qp.faces, p.mass_adapt, p.mass_bounds) == (8, 0.5, (0.9, 1.5))
-    assert (p.latency_compensation, p.plan_feedback) == (0.004, 20.0)
+    assert (p.qp.faces, p.plan_feedback) == (8, 20.0)
     assert (p.velocity_integral, float(p.velocity_integral_max)) == (2.0, pytest.approx(0.3))
     assert p.command_accel == 0.5 and p.control_dt == pytest.approx(1 / 250.0)
     every = []

@@ -26,12 +26,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from vnqp.data.features import features
-from vnqp.dynamics import CentroidalParams, centroidal_dynamics
 from vnqp.gait import Gait, contact_schedule
 from vnqp.gait.pattern import raibert_foothold, relax_velocity
 from vnqp.ocp.config import OCPConfig
 from vnqp.qp import ForceQPParams, QPStatus, solve_force_qp
-from vnqp.robot.constants import FRICTION, GRAVITY
+from vnqp.robot.constants import FRICTION
 from vnqp.sim.impedance import leg_torques, swing_trajectory
 from vnqp.sim.sources import SourceInput, ValueSource, plan_from
 
@@ -59,11 +58,6 @@ class ControllerParams:
       latency_buffer: length of the estimate delay line in control steps (static); each
         robot's delay (:class:`SensorModel`) is at most this.
       knot_dt: the pattern generator's knot interval [s] (static; the OCP's).
-      mass_adapt: time constant [s] of the online estimate of the carried mass (static; 0:
-        off, the QP's model keeps ``qp.mass``): :func:`adapt_mass`.
-      mass_bounds: (lo, hi) factors on ``qp.mass`` that bound the estimate (static).
-      latency_compensation: the estimate is predicted this far ahead [s] (static; 0: off):
-        :func:`predict_estimate`.
       plan_feedback: rate [1/s] at which the planned CoM velocity is pulled to the measured
         one (static; 0: off).
       velocity_integral: gain [1/s] of the integral of the velocity error added to the
@@ -86,9 +80,6 @@ class ControllerParams:
     control_dt: float = struct.field(pytree_node=False, default=0.002)
     latency_buffer: int = struct.field(pytree_node=False, default=0)
     knot_dt: float = struct.field(pytree_node=False, default=OCPConfig().dt)
-    mass_adapt: float = struct.field(pytree_node=False, default=0.0)
-    mass_bounds: tuple = struct.field(pytree_node=False, default=(0.8, 1.8))
-    latency_compensation: float = struct.field(pytree_node=False, default=0.0)
     plan_feedback: float = struct.field(pytree_node=False, default=0.0)
     velocity_integral: float = struct.field(pytree_node=False, default=0.0)
     velocity_integral_max: float = 0.2
@@ -117,15 +108,6 @@ class ControllerConfig:
       friction_faces: faces of the QP's friction pyramid (:attr:`vnqp.qp.ForceQPParams.
         faces`; 4: the paper's ``|F_x|, |F_y| ≤ μ F_z``, which lets a diagonal force reach
         √2 μ F_z; more faces: closer to the cone ``‖F_xy‖ ≤ μ F_z``).
-      mass_adapt: time constant [s] of the online estimate of the mass the legs carry (0:
-        off, the QP assumes the robot's mass): the QP's mass (and inertia, scaled alike)
-        becomes the ratio of the filtered commanded vertical force to the filtered measured
-        vertical acceleration plus g (:func:`adapt_mass`). It sees a payload and weak
-        actuators alike (both leave the commanded force short of what holds the robot up).
-      mass_min, mass_max: bounds of that estimate, factors on the robot's mass.
-      latency_compensation: the latency [s] the controller assumes its estimate has: it
-        predicts the (delayed) estimate that far ahead with the centroidal model and the
-        last step's forces (:func:`predict_estimate`; 0: off).
       plan_feedback: rate [1/s] at which the pattern generator's planned CoM velocity
         ``ċ_plan`` (which places the footholds, DESIGN §2) is pulled towards the measured
         velocity every control step, before it relaxes towards the command (0: off, the
@@ -156,10 +138,6 @@ class ControllerConfig:
     rolling_anchor: bool = True
     latency_buffer: int = 0
     friction_faces: int = 4
-    mass_adapt: float = 0.0
-    mass_min: float = 0.8
-    mass_max: float = 1.8
-    latency_compensation: float = 0.0
     plan_feedback: float = 0.0
     velocity_integral: float = 0.0
     velocity_integral_max: float = 0.2
@@ -195,12 +173,6 @@ class ControllerConfig:
             raise bad("latency_buffer", ">= 0")
         if self.friction_faces < 4 or self.friction_faces % 2:
             raise bad("friction_faces", "an even integer >= 4")
-        if not self.mass_adapt >= 0:
-            raise bad("mass_adapt", ">= 0 [s] (0: off)")
-        if not 0 < self.mass_min <= 1 <= self.mass_max:
-            raise bad("mass_min", "in (0, 1] with mass_max >= 1")
-        if not self.latency_compensation >= 0:
-            raise bad("latency_compensation", ">= 0 [s] (0: off)")
         if not self.plan_feedback >= 0:
             raise bad("plan_feedback", ">= 0 [1/s] (0: off)")
         if not self.velocity_integral >= 0:
@@ -236,9 +208,7 @@ def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> Controll
         bias_compensation=cfg.bias_compensation,
         rolling_anchor=cfg.rolling_anchor, command_accel=cfg.command_accel,
         control_dt=cfg.control_dt, latency_buffer=cfg.latency_buffer, knot_dt=ocp.dt,
-        mass_adapt=float(cfg.mass_adapt), mass_bounds=(float(cfg.mass_min),
-                                                       float(cfg.mass_max)),
-        latency_compensation=float(cfg.latency_compensation),
+
         plan_feedback=float(cfg.plan_feedback),
         velocity_integral=float(cfg.velocity_integral),
         velocity_integral_max=float(cfg.velocity_integral_max))
@@ -273,19 +243,6 @@ class SensorModel(NamedTuple):
     delay: jax.Array
 
 
-class LoadEstimate(NamedTuple):
-    """The online estimate of the carried mass (:func:`adapt_mass`), all []: force, accel:
-    the filtered commanded vertical force [N] and measured vertical acceleration + g
-    [m/s²]; last_force: the last step's commanded vertical force; last_vz: the last
-    estimate's vertical velocity [m/s]; mass: the estimate [kg]."""
-
-    force: jax.Array
-    accel: jax.Array
-    last_force: jax.Array
-    last_vz: jax.Array
-    mass: jax.Array
-
-
 class ControllerState(NamedTuple):
     """Controller state of one robot.
 
@@ -296,8 +253,7 @@ class ControllerState(NamedTuple):
       liftoff: [4, 3] foot centre at the last liftoff. anchor: [4, 3] stance target: the
         centre at the last touchdown, moved by the foot's rolling since.
       history: [latency_buffer + 1, 12] past estimates, newest first. yaw: [] unwrapped yaw.
-      key: PRNG key (noise). sensor: :class:`SensorModel`. load: :class:`LoadEstimate`.
-      forces: [4, 3] the last step's QP forces (at rest: the weight shared by the feet).
+      key: PRNG key (noise). sensor: :class:`SensorModel`.
       v_int: [2] the velocity integral added to the command (``velocity_integral``).
     """
 
@@ -313,8 +269,6 @@ class ControllerState(NamedTuple):
     yaw: jax.Array
     key: jax.Array
     sensor: SensorModel
-    load: LoadEstimate
-    forces: jax.Array
     v_int: jax.Array
 
 
@@ -326,8 +280,7 @@ class Output(NamedTuple):
     foot_des [4, 3] impedance targets; g [6], Vvv [6, 6] the value used; x [12] the
     estimate used (noisy, delayed); and what the value source saw besides x: phi [F],
     clock [] (gait time), vel_plan [3], plan_feet [4, 3] (stance contact points / next
-    footholds), v_follow [2] (the command followed); mass [] the QP's mass
-    (:func:`adapt_mass`).
+    footholds), v_follow [2] (the command followed).
     """
 
     tau: jax.Array
@@ -344,7 +297,6 @@ class Output(NamedTuple):
     vel_plan: jax.Array
     plan_feet: jax.Array
     v_follow: jax.Array
-    mass: jax.Array
 
 
 def ramp_command(prev, target, accel: float, dt: float):
@@ -381,48 +333,6 @@ def contact_points(params: ControllerParams, foot_pos):
     return foot_pos.at[:, 2].add(-params.foot_radius)
 
 
-def initial_load(params: ControllerParams, x) -> LoadEstimate:
-    """The mass estimate at rest: the QP's mass, its weight as the filtered force."""
-    m = jnp.asarray(params.qp.mass, x.dtype)
-    g = jnp.asarray(GRAVITY, x.dtype)
-    return LoadEstimate(m * g, g, m * g, x[8], m)
-
-
-def adapt_mass(params: ControllerParams, load: LoadEstimate, vz) -> LoadEstimate:
-    """One control step of the carried-mass estimate (``params.mass_adapt`` > 0).
-
-    With ``α = control_dt / mass_adapt``, the last step's commanded vertical force ``f``
-    (the sum over the feet of the QP's F_z) and the measured vertical acceleration
-    ``a = (v_z − v_z,last) / control_dt``::
-
-        force ← force + α (f − force),   accel ← accel + α (a + g − accel),
-        mass  = clip(force / accel, lo m, hi m)          (lo, hi = params.mass_bounds)
-
-    (vertical Newton's law, ``m (a + g) = Σ F_z``, with both sides low-passed: the ratio
-    of the filters, not the filter of the ratio, so a flight phase (both sides 0) does not
-    disturb it)."""
-    alpha = params.control_dt / params.mass_adapt
-    g = jnp.asarray(GRAVITY, vz.dtype)
-    a = (vz - load.last_vz) / params.control_dt
-    force = load.force + alpha * (load.last_force - load.force)
-    accel = load.accel + alpha * (a + g - load.accel)
-    m = jnp.asarray(params.qp.mass, vz.dtype)
-    lo, hi = params.mass_bounds
-    mass = jnp.clip(force / jnp.maximum(accel, 0.1 * g), lo * m, hi * m)
-    return load._replace(force=force, accel=accel, last_vz=vz, mass=mass)
-
-
-def predict_estimate(params: ControllerParams, qp: ForceQPParams, x, forces, feet):
-    """The estimate ``x`` [12] one explicit-Euler step of ``params.latency_compensation``
-    seconds ahead on the QP's centroidal model (``qp``'s mass and inertia), under the
-    forces ``forces`` [4, 3] at the contact points ``feet`` [4, 3]
-    (:func:`vnqp.dynamics.centroidal_dynamics`)."""
-    p = CentroidalParams(jnp.asarray(qp.mass, x.dtype),
-                         jnp.linalg.inv(jnp.asarray(qp.inertia, x.dtype)), feet,
-                         params.latency_compensation)
-    return centroidal_dynamics(x, forces.reshape(12), p)
-
-
 def init(params: ControllerParams, source: ValueSource, est: Estimate, v_cmd, key,
          aux0=None, sensor: SensorModel | None = None) -> ControllerState:
     """Controller state at t = 0 (one robot): planned velocity = measured horizontal
@@ -445,9 +355,7 @@ def init(params: ControllerParams, source: ValueSource, est: Estimate, v_cmd, ke
         v_cmd=jnp.asarray(v0, dtype)[:2], aux=source.init(aux0, dtype),
         liftoff=est.foot_pos, anchor=est.foot_pos,
         history=jnp.broadcast_to(x, (params.latency_buffer + 1, 12)), yaw=x[5], key=key,
-        sensor=sensor, load=initial_load(params, x),
-        forces=jnp.zeros((4, 3), dtype).at[:, 2].set(params.qp.mass * GRAVITY / 4),
-        v_int=jnp.zeros(2, dtype))
+        sensor=sensor, v_int=jnp.zeros(2, dtype))
 
 
 def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est: Estimate,
@@ -467,15 +375,6 @@ def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est
     history = jnp.concatenate([x_now[None], cs.history[:-1]], axis=0)
     x = history[jnp.minimum(cs.sensor.delay, params.latency_buffer)]
 
-    # What the controller assumes of the plant it does not measure: the carried mass, the
-    # estimate's latency.
-    qp, load = params.qp, cs.load
-    if params.mass_adapt > 0:
-        load = adapt_mass(params, load, x[8])
-        qp = qp.replace(mass=load.mass, inertia=qp.inertia * (load.mass / qp.mass))
-    if params.latency_compensation > 0:
-        x = predict_estimate(params, qp, x, cs.forces, cs.feet)
-
     # Gait clock and footholds (stance feet: measured contact points).
     measured = contact_points(params, est.foot_pos)
     shoulders = jnp.asarray(params.shoulders, dtype)
@@ -494,10 +393,8 @@ def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est
     phi = features(x, feet, contact, v_follow, to_switch)
     g, Vvv, aux = source.evaluate(x, phi, ctx._replace(feet=feet, contact=contact))
     g, Vvv = g.astype(dtype), Vvv.astype(dtype)
-    res = solve_force_qp(g, Vvv, x[6:12], x[:3], feet, contact, qp)
+    res = solve_force_qp(g, Vvv, x[6:12], x[:3], feet, contact, params.qp)
     forces = res.forces.reshape(4, 3).astype(dtype)
-    if params.mass_adapt > 0:
-        load = load._replace(last_force=jnp.sum(forces[:, 2]))
 
     # Impedance targets: stance → touchdown position; swing → trajectory to the target.
     liftoff = jnp.where((cs.contact & ~contact)[:, None], est.foot_pos, cs.liftoff)
@@ -532,6 +429,6 @@ def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est
         t=cs.t + dt, vel_plan=relax_velocity(vel_plan, _v3(v_follow, dtype), dt),
         feet=feet, contact=contact, v_cmd=v_ramped, aux=aux, liftoff=liftoff,
         anchor=anchor + dt * rolling, history=history, yaw=yaw, key=key, sensor=cs.sensor,
-        load=load, forces=forces, v_int=v_int)
+        v_int=v_int)
     return new, Output(tau, saturated, forces, res.status, contact, des_pos, g, Vvv, x, phi,
-                       cs.t, vel_plan, feet, v_follow, load.mass)
+                       cs.t, vel_plan, feet, v_follow)

@@ -21,11 +21,6 @@
 #                     whole-body controller switches (docs/controller.md)
 #     latency_buffer  delay buffer [control steps] (>= latency; fix it over a latency sweep)
 #     friction_faces  faces of the QP's friction pyramid (4: the paper's; 8: near the cone)
-#     mass_adapt      [s] time constant of the online carried-mass estimate (0: off)
-#     mass_min, mass_max
-#                     bounds of that estimate (factors on the robot's mass)
-#     latency_compensation
-#                     [s] the estimate is predicted this far ahead (0: off)
 #     plan_feedback   [1/s] the footholds' planned velocity follows the measured one (0: off)
 #     velocity_integral, velocity_integral_max
 #                     [1/s] integral action on the velocity error, added to the command
