@@ -5,22 +5,26 @@
 #   bash experiments/gpu_robustness.sh "$OUT" [ROBOTS]
 # (A CPU check at tiny sizes: ONLY=solo12_trot VNQP_EXTRA="eval.seconds=0.2
 #  eval.settle=0.1 eval.scenario.push_time=[0.05,0.1]" bash experiments/gpu_robustness.sh
-#  /tmp/out 2: VNQP_EXTRA is added to every vnqp-eval job; ONLY keeps the jobs whose
-#  <robot>_<gait> it names.)
+#  /tmp/out 2: VNQP_EXTRA is added to every vnqp-eval job.)
+# ONLY names the <robot>_<gait> pairs to run (default "solo12_trot solo12_bound go2_trot",
+# the issue's three; ONLY="solo12_trot solo12_bound go2_trot go2_bound" adds Go2 bound, two
+# more jobs: about 2 minutes more on one GPU, past the 8 minutes).
 # vnqp-eval experiment=robustness at ROBOTS (default 4096) randomised robots, 10 s each,
 # seed 0 (every pair of jobs of one robot and gait sees the same draws), for Solo12 trot
-# and bound and Go2 trot and bound (the committed nets; Go2 with the issue's 0-2 N m s/rad
-# damping), each with the controller's defaults ("default") and with $ROBUST ("robust"):
-# eight jobs in parallel on the one GPU (their compiles share the CPU cores; the GPU memory
-# is not preallocated). Results, not timings. Meant to finish in under 8 minutes on an H100.
+# and bound and Go2 trot (the committed nets; Go2 with the issue's 0-2 N m s/rad damping),
+# each with the controller's defaults ("default") and with $ROBUST ("robust"): six jobs in
+# parallel on the one GPU (their compiles share the CPU cores; the GPU memory is not
+# preallocated). Results, not timings. Meant to finish in under 8 minutes on an H100
+# (the previous version's four such jobs took 301 s on an H200).
 # $OUT gets at most 4 files: summary.json (every run's totals, per-factor tables, ranges and
 # controller settings), runs.tar.gz (every run's metrics.json and robustness.csv), log.txt
 # and the jobs' logs (logs.tar.gz).
 set -u
 out=${1:?output dir}
 robots=${2:-4096}
+ONLY=${ONLY:-"solo12_trot solo12_bound go2_trot"}
 # The robust controller settings (vnqp.sim.ControllerConfig; docs/robustness.md).
-ROBUST=${ROBUST:-"eval.controller.mass_adapt=0.5 eval.controller.friction_faces=8"}
+ROBUST=${ROBUST:-"eval.controller.mu=0.4 eval.controller.friction_faces=8 eval.controller.plan_feedback=500"}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1 VNQP_JAX_CACHE=/tmp/vnqp_jax_cache XLA_PYTHON_CLIENT_PREALLOCATE=false
 exec > >(tee "$out/log.txt") 2>&1
@@ -43,12 +47,12 @@ for robot in solo12 go2; do
   for gait in trot bound; do
     damping='[0.0,0.2]'  # Solo12's (vnqp/conf/eval/scenario/robustness.yaml); Go2: the issue's
     [ $robot = go2 ] && damping='[0.0,2.0]'
-    [ -n "${ONLY:-}" ] && [[ " $ONLY " != *" ${robot}_${gait} "* ]] && continue
+    [[ " $ONLY " != *" ${robot}_${gait} "* ]] && continue
     for ctrl in default robust; do
       extra=""
       [ $ctrl = robust ] && extra=$ROBUST
       # shellcheck disable=SC2086  # $extra: space-separated overrides
-      eval_job "${robot}_${gait}_${ctrl}" 450 experiment=robustness robot=$robot gait=$gait \
+      eval_job "${robot}_${gait}_${ctrl}" 440 experiment=robustness robot=$robot gait=$gait \
         eval.scenario.robots="$robots" "eval.scenario.damping=$damping" eval.plot_robots=0 \
         $extra &
       pids+=($!)
