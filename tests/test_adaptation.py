@@ -1,8 +1,7 @@
 """The controller's robustness settings (issue 34, :class:`vnqp.sim.ControllerConfig`)
 against independent references: the friction pyramid's faces reach the QP; the footholds'
 velocity feedback moves a swing foot's next foothold as Raibert's heuristic places it for
-the measured velocity; the velocity integral adds the integrated tracking error to the
-command the value source sees."""
+the measured velocity."""
 
 import jax
 import jax.numpy as jnp
@@ -67,29 +66,3 @@ def test_plan_feedback_moves_the_swing_footholds_with_the_measured_velocity():
     d = np.asarray(on.plan_feet - off.plan_feet)
     np.testing.assert_allclose(d[swing, 0], shift, rtol=0.02)  # knot rounding
     np.testing.assert_allclose(d[~swing], 0.0, atol=1e-7)
-
-
-def test_velocity_integral_adds_the_integrated_error_to_the_command():
-    """A robot that stays at rest under a command of (0.3, −0.1) m/s: after k steps the
-    command it follows (what its value source sees, φ's v_cmd) is the command plus
-    K dt k times the error, clipped per axis at velocity_integral_max."""
-    from vnqp.data.features import PHI
-    from vnqp.sim import ValueSource
-
-    src = ValueSource(lambda x, phi, ctx: (jnp.zeros(6), jnp.eye(6), ctx.aux),
-                      lambda aux, dtype: jnp.zeros(()))
-    x = jnp.zeros(12).at[2].set(0.21)
-    est = ctl.Estimate(x, jnp.asarray(ROBOT.nominal_feet).at[:, 2].set(ROBOT.foot_radius),
-                       jnp.zeros((4, 3)), jnp.zeros((4, 3)))
-    v = jnp.array([0.3, -0.1])
-
-    K, dt = 5.0, 0.002
-    p = _params(command_accel=0.0, velocity_integral=K)
-    cs = ctl.init(p, src, est, v, jax.random.PRNGKey(0))
-    step = jax.jit(lambda cs, i: ctl.step(p, src, cs, est, v, i))
-    for i in range(150):
-        cs, out = step(cs, jnp.asarray(i, jnp.int32))
-        if i + 1 in (1, 10, 150):  # at 150 steps x is past the bound, y not yet
-            want = v + np.clip(K * dt * (i + 1) * np.asarray(v), -0.2, 0.2)
-            np.testing.assert_allclose(out.v_follow, want, rtol=1e-5)
-            np.testing.assert_allclose(out.phi[PHI.command], want, rtol=1e-5)

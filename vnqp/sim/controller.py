@@ -60,8 +60,6 @@ class ControllerParams:
       knot_dt: the pattern generator's knot interval [s] (static; the OCP's).
       plan_feedback: rate [1/s] at which the planned CoM velocity is pulled to the measured
         one (static; 0: off).
-      velocity_integral: gain [1/s] of the integral of the velocity error added to the
-        command (static; 0: off); velocity_integral_max: its bound per axis [m/s].
     """
 
     gait: Gait = struct.field(pytree_node=False)
@@ -81,8 +79,6 @@ class ControllerParams:
     latency_buffer: int = struct.field(pytree_node=False, default=0)
     knot_dt: float = struct.field(pytree_node=False, default=OCPConfig().dt)
     plan_feedback: float = struct.field(pytree_node=False, default=0.0)
-    velocity_integral: float = struct.field(pytree_node=False, default=0.0)
-    velocity_integral_max: float = 0.2
 
 
 GAIN_FIELDS = ("kp_swing", "kd_swing", "kp_stance", "kd_stance", "apex_height")
@@ -114,12 +110,6 @@ class ControllerConfig:
         dataset's open-loop ``ċ_plan``): a push or a drift then moves the next footholds
         with the velocity it caused (Raibert's feedback), where the open-loop plan places
         them for the velocity planned.
-      velocity_integral: gain [1/s] of integral action on the velocity: the command the
-        controller follows (its plan and φ's ``v_cmd``) is the ramped command plus
-        ``velocity_integral`` times the integral of (ramped command − measured horizontal
-        velocity), each axis clipped to ±``velocity_integral_max`` [m/s] (0: off). It
-        removes a steady tracking error the learned value leaves on a plant unlike its
-        model (soft ground, damping, slip).
     """
 
     control_hz: float = 500.0
@@ -139,8 +129,6 @@ class ControllerConfig:
     latency_buffer: int = 0
     friction_faces: int = 4
     plan_feedback: float = 0.0
-    velocity_integral: float = 0.0
-    velocity_integral_max: float = 0.2
 
     def gains(self, robot: str) -> dict:
         """``kp_swing, kd_swing, kp_stance, kd_stance, apex_height``: these settings where
@@ -175,10 +163,6 @@ class ControllerConfig:
             raise bad("friction_faces", "an even integer >= 4")
         if not self.plan_feedback >= 0:
             raise bad("plan_feedback", ">= 0 [1/s] (0: off)")
-        if not self.velocity_integral >= 0:
-            raise bad("velocity_integral", ">= 0 [1/s] (0: off)")
-        if not self.velocity_integral_max >= 0:
-            raise bad("velocity_integral_max", ">= 0 [m/s]")
         if self.qp_solver is not None and self.qp_solver not in SOLVERS:
             raise bad("qp_solver", f"one of {SOLVERS} or None")
         for name in GAIN_FIELDS:
@@ -208,10 +192,7 @@ def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> Controll
         bias_compensation=cfg.bias_compensation,
         rolling_anchor=cfg.rolling_anchor, command_accel=cfg.command_accel,
         control_dt=cfg.control_dt, latency_buffer=cfg.latency_buffer, knot_dt=ocp.dt,
-
-        plan_feedback=float(cfg.plan_feedback),
-        velocity_integral=float(cfg.velocity_integral),
-        velocity_integral_max=float(cfg.velocity_integral_max))
+        plan_feedback=float(cfg.plan_feedback))
 
 
 class Estimate(NamedTuple):
@@ -254,7 +235,6 @@ class ControllerState(NamedTuple):
         centre at the last touchdown, moved by the foot's rolling since.
       history: [latency_buffer + 1, 12] past estimates, newest first. yaw: [] unwrapped yaw.
       key: PRNG key (noise). sensor: :class:`SensorModel`.
-      v_int: [2] the velocity integral added to the command (``velocity_integral``).
     """
 
     t: jax.Array
@@ -269,7 +249,6 @@ class ControllerState(NamedTuple):
     yaw: jax.Array
     key: jax.Array
     sensor: SensorModel
-    v_int: jax.Array
 
 
 class Output(NamedTuple):
@@ -355,7 +334,7 @@ def init(params: ControllerParams, source: ValueSource, est: Estimate, v_cmd, ke
         v_cmd=jnp.asarray(v0, dtype)[:2], aux=source.init(aux0, dtype),
         liftoff=est.foot_pos, anchor=est.foot_pos,
         history=jnp.broadcast_to(x, (params.latency_buffer + 1, 12)), yaw=x[5], key=key,
-        sensor=sensor, v_int=jnp.zeros(2, dtype))
+        sensor=sensor)
 
 
 def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est: Estimate,
@@ -382,11 +361,6 @@ def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est
     if params.plan_feedback > 0:
         a = min(1.0, params.plan_feedback * dt)
         vel_plan = vel_plan + a * (_v3(x[6:8], dtype) - vel_plan)
-    v_int, v_ramped = cs.v_int, v_follow
-    if params.velocity_integral > 0:
-        lim = params.velocity_integral_max
-        v_int = jnp.clip(v_int + dt * params.velocity_integral * (v_follow - x[6:8]), -lim, lim)
-        v_follow = v_follow + v_int
     ctx = SourceInput(cs.t, vel_plan, measured, cs.contact, v_follow, step_index, cs.aux)
     plan = plan_from(gait, x, ctx, shoulders, 1, params.knot_dt)
     contact, to_switch, feet = plan.contact[0], plan.time_to_switch[0], plan.foot_pos[0]
@@ -427,8 +401,7 @@ def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est
     # slip only: a spring to the touchdown centre pushes along the motion by k_p r Δθ.
     new = ControllerState(
         t=cs.t + dt, vel_plan=relax_velocity(vel_plan, _v3(v_follow, dtype), dt),
-        feet=feet, contact=contact, v_cmd=v_ramped, aux=aux, liftoff=liftoff,
-        anchor=anchor + dt * rolling, history=history, yaw=yaw, key=key, sensor=cs.sensor,
-        v_int=v_int)
+        feet=feet, contact=contact, v_cmd=v_follow, aux=aux, liftoff=liftoff,
+        anchor=anchor + dt * rolling, history=history, yaw=yaw, key=key, sensor=cs.sensor)
     return new, Output(tau, saturated, forces, res.status, contact, des_pos, g, Vvv, x, phi,
                        cs.t, vel_plan, feet, v_follow)

@@ -22,9 +22,6 @@
 #     latency_buffer  delay buffer [control steps] (>= latency; fix it over a latency sweep)
 #     friction_faces  faces of the QP's friction pyramid (4: the paper's; 8: near the cone)
 #     plan_feedback   [1/s] the footholds' planned velocity follows the measured one (0: off)
-#     velocity_integral, velocity_integral_max
-#                     [1/s] integral action on the velocity error, added to the command
-#                     (0: off); its bound per axis [m/s]
 #   commands          [vx, vy] per robot [m/s]
 #   command_schedule  rows [t, vx, vy] (t from 0, increasing) for all robots; overrides
 #                     commands
