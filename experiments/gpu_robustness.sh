@@ -24,7 +24,7 @@ out=${1:?output dir}
 robots=${2:-4096}
 ONLY=${ONLY:-"solo12_trot solo12_bound go2_trot"}
 # The robust controller settings (vnqp.sim.ControllerConfig; docs/robustness.md).
-ROBUST=${ROBUST:-"eval.controller.mu=0.4 eval.controller.friction_faces=8 eval.controller.plan_feedback=500"}
+ROBUST=${ROBUST:-"eval.controller.friction_faces=8 eval.controller.plan_feedback=500"}
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1 VNQP_JAX_CACHE=/tmp/vnqp_jax_cache XLA_PYTHON_CLIENT_PREALLOCATE=false
 exec > >(tee "$out/log.txt") 2>&1
