@@ -21,11 +21,11 @@
 # and the jobs' logs (logs.tar.gz).
 set -u
 out=${1:?output dir}
+mkdir -p "$out" && out=$(cd "$out" && pwd)  # absolute: the archives are made from runs/
 robots=${2:-4096}
 ONLY=${ONLY:-"solo12_trot solo12_bound go2_trot"}
 # The robust controller settings (vnqp.sim.ControllerConfig; docs/robustness.md).
 ROBUST=${ROBUST:-"eval.controller.friction_faces=8 eval.controller.plan_feedback=500"}
-mkdir -p "$out"
 export PYTHONUNBUFFERED=1 VNQP_JAX_CACHE=/tmp/vnqp_jax_cache XLA_PYTHON_CLIENT_PREALLOCATE=false
 exec > >(tee "$out/log.txt") 2>&1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
@@ -80,8 +80,8 @@ for name, row in summary.items():
         print(name, json.dumps(row["totals"]))
 EOF
 # Every run's metrics.json and robustness.csv (the plots stay on the machine).
-(cd "$(dirname "$runs")" && tar czf "$out/runs.tar.gz" \
-  $(cd "$(dirname "$runs")" && ls -d "$(basename "$runs")"/*/metrics.json "$(basename "$runs")"/*/robustness.csv 2>/dev/null))
-tar czf "$out/logs.tar.gz" -C "$(dirname "$runs")" $(cd "$(dirname "$runs")" && ls "$(basename "$runs")"/*.log)
+(cd "$(dirname "$runs")" && tar czf "$out/runs.tar.gz" "$(basename "$runs")"/*/metrics.json \
+  "$(basename "$runs")"/*/robustness.csv)
+(cd "$(dirname "$runs")" && tar czf "$out/logs.tar.gz" "$(basename "$runs")"/*.log)
 echo "=== all done after $(( $(date +%s) - t_start )) s"
 ls -la "$out"
