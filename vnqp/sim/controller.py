@@ -58,6 +58,8 @@ class ControllerParams:
       latency_buffer: length of the estimate delay line in control steps (static); each
         robot's delay (:class:`SensorModel`) is at most this.
       knot_dt: the pattern generator's knot interval [s] (static; the OCP's).
+      plan_feedback: rate [1/s] at which the planned CoM velocity is pulled to the measured
+        one (static; 0: off).
     """
 
     gait: Gait = struct.field(pytree_node=False)
@@ -76,6 +78,7 @@ class ControllerParams:
     control_dt: float = struct.field(pytree_node=False, default=0.002)
     latency_buffer: int = struct.field(pytree_node=False, default=0)
     knot_dt: float = struct.field(pytree_node=False, default=OCPConfig().dt)
+    plan_feedback: float = struct.field(pytree_node=False, default=0.0)
 
 
 GAIN_FIELDS = ("kp_swing", "kd_swing", "kp_stance", "kd_stance", "apex_height")
@@ -98,6 +101,15 @@ class ControllerConfig:
         the gains and apex None: the robot's (:attr:`vnqp.robot.RobotSpec.gains`).
       latency_buffer: delay-line length in control steps (the largest latency a scenario
         may ask for without recompiling).
+      friction_faces: faces of the QP's friction pyramid (:attr:`vnqp.qp.ForceQPParams.
+        faces`; 4: the paper's ``|F_x|, |F_y| ≤ μ F_z``, which lets a diagonal force reach
+        √2 μ F_z; more faces: closer to the cone ``‖F_xy‖ ≤ μ F_z``).
+      plan_feedback: rate [1/s] at which the pattern generator's planned CoM velocity
+        ``ċ_plan`` (which places the footholds, DESIGN §2) is pulled towards the measured
+        velocity every control step, before it relaxes towards the command (0: off, the
+        dataset's open-loop ``ċ_plan``): a push or a drift then moves the next footholds
+        with the velocity it caused (Raibert's feedback), where the open-loop plan places
+        them for the velocity planned.
     """
 
     control_hz: float = 500.0
@@ -115,6 +127,8 @@ class ControllerConfig:
     bias_compensation: bool = True
     rolling_anchor: bool = True
     latency_buffer: int = 0
+    friction_faces: int = 4
+    plan_feedback: float = 0.0
 
     def gains(self, robot: str) -> dict:
         """``kp_swing, kd_swing, kp_stance, kd_stance, apex_height``: these settings where
@@ -145,6 +159,10 @@ class ControllerConfig:
             raise bad("command_accel", ">= 0 (0: steps)")
         if self.latency_buffer < 0:
             raise bad("latency_buffer", ">= 0")
+        if self.friction_faces < 4 or self.friction_faces % 2:
+            raise bad("friction_faces", "an even integer >= 4")
+        if not self.plan_feedback >= 0:
+            raise bad("plan_feedback", ">= 0 [1/s] (0: off)")
         if self.qp_solver is not None and self.qp_solver not in SOLVERS:
             raise bad("qp_solver", f"one of {SOLVERS} or None")
         for name in GAIN_FIELDS:
@@ -164,7 +182,8 @@ def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> Controll
     qp_kw = {} if cfg.qp_solver is None else {"solver": cfg.qp_solver}
     qp = ForceQPParams(mass=robot.mass, inertia=jnp.asarray(np.asarray(robot.inertia)),
                        dt=ocp.dt, mu=cfg.mu, fz_max=ocp.fz_max, r=ocp.r,
-                       psd_floor=cfg.psd_floor, constrained=cfg.constrained, **qp_kw)
+                       psd_floor=cfg.psd_floor, constrained=cfg.constrained,
+                       faces=int(cfg.friction_faces), **qp_kw)
     gait = gait._replace(offsets=tuple(float(o) for o in np.asarray(gait.offsets)))
     return ControllerParams(
         gait=gait, qp=qp, shoulders=jnp.asarray(np.asarray(robot.nominal_feet)),
@@ -172,7 +191,8 @@ def controller_params(cfg: ControllerConfig, gait: Gait, ocp, robot) -> Controll
         torque_limit=jnp.asarray(np.asarray(robot.torque_limit)),
         bias_compensation=cfg.bias_compensation,
         rolling_anchor=cfg.rolling_anchor, command_accel=cfg.command_accel,
-        control_dt=cfg.control_dt, latency_buffer=cfg.latency_buffer, knot_dt=ocp.dt)
+        control_dt=cfg.control_dt, latency_buffer=cfg.latency_buffer, knot_dt=ocp.dt,
+        plan_feedback=float(cfg.plan_feedback))
 
 
 class Estimate(NamedTuple):
@@ -337,7 +357,11 @@ def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est
     # Gait clock and footholds (stance feet: measured contact points).
     measured = contact_points(params, est.foot_pos)
     shoulders = jnp.asarray(params.shoulders, dtype)
-    ctx = SourceInput(cs.t, cs.vel_plan, measured, cs.contact, v_follow, step_index, cs.aux)
+    vel_plan = cs.vel_plan
+    if params.plan_feedback > 0:
+        a = min(1.0, params.plan_feedback * dt)
+        vel_plan = vel_plan + a * (_v3(x[6:8], dtype) - vel_plan)
+    ctx = SourceInput(cs.t, vel_plan, measured, cs.contact, v_follow, step_index, cs.aux)
     plan = plan_from(gait, x, ctx, shoulders, 1, params.knot_dt)
     contact, to_switch, feet = plan.contact[0], plan.time_to_switch[0], plan.foot_pos[0]
     phi = features(x, feet, contact, v_follow, to_switch)
@@ -376,8 +400,8 @@ def step(params: ControllerParams, source: ValueSource, cs: ControllerState, est
     # A stance foot's target moves with the rolling, so that the stance impedance resists
     # slip only: a spring to the touchdown centre pushes along the motion by k_p r Δθ.
     new = ControllerState(
-        t=cs.t + dt, vel_plan=relax_velocity(cs.vel_plan, _v3(v_follow, dtype), dt),
+        t=cs.t + dt, vel_plan=relax_velocity(vel_plan, _v3(v_follow, dtype), dt),
         feet=feet, contact=contact, v_cmd=v_follow, aux=aux, liftoff=liftoff,
         anchor=anchor + dt * rolling, history=history, yaw=yaw, key=key, sensor=cs.sensor)
     return new, Output(tau, saturated, forces, res.status, contact, des_pos, g, Vvv, x, phi,
-                       cs.t, cs.vel_plan, feet, v_follow)
+                       cs.t, vel_plan, feet, v_follow)
