@@ -485,6 +485,7 @@ def test_box_qp_matches_proxqp(x64, unroll):
     proxsuite = pytest.importorskip("proxsuite")
     from vnqp.ocp import box_qp
 
+    qp = jax.jit(box_qp, static_argnames=("iterations", "unroll"))  # one compile, 40 calls
     rng = np.random.default_rng(4)
     n = 12
     for trial in range(20):
@@ -499,8 +500,8 @@ def test_box_qp_matches_proxqp(x64, unroll):
         x_ref = np.clip(ref.x, lo, hi)
         for x0 in (np.zeros(n), x_ref + 1e-3 * rng.normal(size=n)):
             iters = 20 if not unroll else 12  # unrolled: a fixed count, enough here
-            r = box_qp(jnp.asarray(H), jnp.asarray(q), jnp.asarray(lo), jnp.asarray(hi),
-                       jnp.asarray(x0), iterations=iters, unroll=unroll)
+            r = qp(jnp.asarray(H), jnp.asarray(q), jnp.asarray(lo), jnp.asarray(hi),
+                   jnp.asarray(x0), iterations=iters, unroll=unroll)
             assert bool(r.ok)
             np.testing.assert_allclose(r.x, x_ref, atol=1e-7, err_msg=f"trial {trial}")
             free = np.asarray(r.free)
