@@ -149,8 +149,10 @@ class Algebra:
 
     def sparse_mm(self, A, B, pattern_a=None, pattern_b=None):
         """``A @ B`` where A's (or B's) non-zeros lie in the static bool ``pattern_a``
-        (``pattern_b``); dense :meth:`mm` when neither is given. B may be a vector."""
-        if pattern_a is None and pattern_b is None:
+        (``pattern_b``); dense :meth:`mm` when neither is given, and for the unrolled
+        algebra (there the gathers cost more than the products they save). B may be a
+        vector."""
+        if self.unrolled or (pattern_a is None and pattern_b is None):
             return self.mm(A, B)
         if pattern_a is None:  # A @ B = (Bᵀ Aᵀ)ᵀ
             return self.sparse_mm(B.T, A.T, pattern_b.T).T
