@@ -14,11 +14,14 @@
 # and bound and Go2 trot (the committed nets; Go2 with the issue's 0-2 N m s/rad damping),
 # each with the controller's defaults ("default") and with $ROBUST ("robust"): six jobs in
 # parallel on the one GPU (their compiles share the CPU cores; the GPU memory is not
-# preallocated). Results, not timings. Meant to finish in under 8 minutes on an H100
-# (the previous version's four such jobs took 301 s on an H200).
+# preallocated). Results, not timings. Six jobs at once do not fit one device call: on an
+# H200 (2026-12-24) two of them finished after 430 s and four passed the limit, while three
+# jobs finished in 292-311 s; so CTRLS picks the controllers (default "default robust";
+# CTRLS=robust or CTRLS=default: three jobs, about 5 minutes) and LIMIT the seconds a job
+# may take (default 540).
 # $OUT gets at most 4 files: summary.json (every run's totals, per-factor tables, ranges and
-# controller settings), runs.tar.gz (every run's metrics.json and robustness.csv), log.txt
-# and the jobs' logs (logs.tar.gz).
+# controller settings), robustness_csv.tar.xz (every run's per-robot robustness.csv),
+# log.txt and the jobs' logs (logs.tar.gz).
 set -u
 out=${1:?output dir}
 mkdir -p "$out" && out=$(cd "$out" && pwd)  # absolute: the archives are made from runs/
@@ -48,11 +51,11 @@ for robot in solo12 go2; do
     damping='[0.0,0.2]'  # Solo12's (vnqp/conf/eval/scenario/robustness.yaml); Go2: the issue's
     [ $robot = go2 ] && damping='[0.0,2.0]'
     [[ " $ONLY " != *" ${robot}_${gait} "* ]] && continue
-    for ctrl in default robust; do
+    for ctrl in ${CTRLS:-default robust}; do
       extra=""
       [ $ctrl = robust ] && extra=$ROBUST
       # shellcheck disable=SC2086  # $extra: space-separated overrides
-      eval_job "${robot}_${gait}_${ctrl}" 440 experiment=robustness robot=$robot gait=$gait \
+      eval_job "${robot}_${gait}_${ctrl}" "${LIMIT:-540}" experiment=robustness robot=$robot gait=$gait \
         eval.scenario.robots="$robots" "eval.scenario.damping=$damping" eval.plot_robots=0 \
         $extra &
       pids+=($!)
@@ -79,8 +82,9 @@ for name, row in summary.items():
     if "totals" in row:
         print(name, json.dumps(row["totals"]))
 EOF
-# Every run's metrics.json and robustness.csv (the plots stay on the machine).
-(cd "$(dirname "$runs")" && tar czf "$out/runs.tar.gz" "$(basename "$runs")"/*/metrics.json \
+# Every run's per-robot robustness.csv (metrics.json's totals are in summary.json; the plots
+# stay on the machine).
+(cd "$(dirname "$runs")" && tar cJf "$out/robustness_csv.tar.xz" \
   "$(basename "$runs")"/*/robustness.csv)
 (cd "$(dirname "$runs")" && tar czf "$out/logs.tar.gz" "$(basename "$runs")"/*.log)
 echo "=== all done after $(( $(date +%s) - t_start )) s"
