@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Issue 34's robustness runs on one GPU in one device command, the controller's old
-# defaults beside the robust settings (docs/robustness.md), run from the repo root on the
+# Issue 34's robustness runs on one GPU in one device command, the controller's defaults
+# beside the paper's controller (docs/robustness.md), run from the repo root on the
 # GPU machine after installing the carried wheels:
 #   bash experiments/gpu_robustness.sh "$OUT" [ROBOTS]
 # (A CPU check at tiny sizes: ONLY=solo12_trot VNQP_EXTRA="eval.seconds=0.2
@@ -12,12 +12,13 @@
 # vnqp-eval experiment=robustness at ROBOTS (default 4096) randomised robots, 10 s each,
 # seed 0 (every pair of jobs of one robot and gait sees the same draws), for Solo12 trot
 # and bound and Go2 trot (the committed nets; Go2 with the issue's 0-2 N m s/rad damping),
-# each with the controller's defaults ("default") and with $ROBUST ("robust"): six jobs in
+# each with the controller's defaults ("default": since issue 34 the robust settings of
+# docs/robustness.md) and with the paper's controller, $PAPER ("paper"): six jobs in
 # parallel on the one GPU (their compiles share the CPU cores; the GPU memory is not
 # preallocated). Results, not timings. Six jobs at once do not fit one device call: on an
 # H200 (2026-12-24) two of them finished after 430 s and four passed the limit, while three
-# jobs finished in 292-311 s; so CTRLS picks the controllers (default "default robust";
-# CTRLS=robust or CTRLS=default: three jobs, about 5 minutes) and LIMIT the seconds a job
+# jobs finished in 292-311 s; so CTRLS picks the controllers (default "paper default";
+# CTRLS=paper or CTRLS=default: three jobs, about 5 minutes) and LIMIT the seconds a job
 # may take (default 540).
 # $OUT gets at most 4 files: summary.json (every run's totals, per-factor tables, ranges and
 # controller settings), robustness_csv.tar.xz (every run's per-robot robustness.csv),
@@ -27,12 +28,12 @@ out=${1:?output dir}
 mkdir -p "$out" && out=$(cd "$out" && pwd)  # absolute: the archives are made from runs/
 robots=${2:-4096}
 ONLY=${ONLY:-"solo12_trot solo12_bound go2_trot"}
-# The robust controller settings (vnqp.sim.ControllerConfig; docs/robustness.md).
-ROBUST=${ROBUST:-"eval.controller.friction_faces=8 eval.controller.plan_feedback=500"}
+# The paper's controller, against the defaults (vnqp.sim.ControllerConfig; docs/robustness.md).
+PAPER=${PAPER:-"eval.controller.friction_faces=4 eval.controller.plan_feedback=0"}
 export PYTHONUNBUFFERED=1 VNQP_JAX_CACHE=/tmp/vnqp_jax_cache XLA_PYTHON_CLIENT_PREALLOCATE=false
 exec > >(tee "$out/log.txt") 2>&1
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader || true
-echo "robust settings: $ROBUST"
+echo "the paper's controller: $PAPER"
 t_start=$(date +%s)
 runs=runs/robustness  # runs/ is ignored by git
 rm -rf "$runs"
@@ -51,9 +52,9 @@ for robot in solo12 go2; do
     damping='[0.0,0.2]'  # Solo12's (vnqp/conf/eval/scenario/robustness.yaml); Go2: the issue's
     [ $robot = go2 ] && damping='[0.0,2.0]'
     [[ " $ONLY " != *" ${robot}_${gait} "* ]] && continue
-    for ctrl in ${CTRLS:-default robust}; do
+    for ctrl in ${CTRLS:-paper default}; do
       extra=""
-      [ $ctrl = robust ] && extra=$ROBUST
+      [ $ctrl = paper ] && extra=$PAPER
       # shellcheck disable=SC2086  # $extra: space-separated overrides
       eval_job "${robot}_${gait}_${ctrl}" "${LIMIT:-540}" experiment=robustness robot=$robot gait=$gait \
         eval.scenario.robots="$robots" "eval.scenario.damping=$damping" eval.plot_robots=0 \

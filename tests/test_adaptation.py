@@ -24,8 +24,8 @@ def _params(**kw):
 def test_friction_faces_reach_the_qp():
     """``friction_faces`` is the QP's pyramid (its geometry and solves:
     tests/test_qp_cone.py); an odd count is refused naming the setting."""
-    assert _params().qp.faces == 4
-    assert _params(friction_faces=8).qp.faces == 8
+    assert _params().qp.faces == 8  # the default (docs/robustness.md)
+    assert _params(friction_faces=4).qp.faces == 4  # the paper's
     with pytest.raises(ValueError, match="friction_faces"):
         _params(friction_faces=7)
 

@@ -67,12 +67,13 @@ def test_flags_work_after_overrides(cwd, monkeypatch, capsys):
     out = capsys.readouterr().out
     assert "  seconds: 1.0\n" in out and "checkpoint: null" in out
 
-    argv = ["vnqp-eval", "-m", "eval.checkpoint=auto",
+    argv = ["vnqp-eval", "-m", "eval.checkpoint=auto", "eval.controller.friction_faces=4",
             "eval.controller.qp_solver=active_set,ipm", "eval.seconds=1", "--cfg", "job"]
     assert _app(monkeypatch, argv) == 0
     out = capsys.readouterr().out
     assert out.count("# job ") == 2 and "    qp_solver: active_set\n" in out
-    assert "# job 1: eval.checkpoint=auto eval.controller.qp_solver=ipm eval.seconds=1" in out
+    assert ("# job 1: eval.checkpoint=auto eval.controller.friction_faces=4 "
+            "eval.controller.qp_solver=ipm eval.seconds=1") in out
     assert "    qp_solver: ipm\n" in out and out.count("  seconds: 1.0\n") == 2
 
     # -m after the overrides; a sweep the experiment preset sets (both gaits)

@@ -106,7 +106,7 @@ CONTROLLER_CHANGED = {"control_hz": 250.0, "value_divisor": 4, "command_accel": 
                       "constrained": False, "qp_solver": "ipm", "mu": 0.8, "psd_floor": 1e-4,
                       "kp_swing": 300.0, "kd_swing": 5.0, "kp_stance": 40.0, "kd_stance": 4.0,
                       "apex_height": 0.04, "bias_compensation": False, "rolling_anchor": False,
-                      "latency_buffer": 3, "friction_faces": 8, "plan_feedback": 20.0}
+                      "latency_buffer": 3, "friction_faces": 4, "plan_feedback": 20.0}
 
 
 def test_every_controller_field_on_the_command_line_reaches_the_controller(monkeypatch):
@@ -134,7 +134,7 @@ def test_every_controller_field_on_the_command_line_reaches_the_controller(monke
     for k in ("kp_swing", "kd_swing", "kp_stance", "kd_stance", "apex_height"):
         assert float(getattr(p, k)) == pytest.approx(CONTROLLER_CHANGED[k]), k
     assert (p.bias_compensation, p.rolling_anchor, p.latency_buffer) == (False, False, 3)
-    assert (p.qp.faces, p.plan_feedback) == (8, 20.0)
+    assert (p.qp.faces, p.plan_feedback) == (4, 20.0)
     assert p.command_accel == 0.5 and p.control_dt == pytest.approx(1 / 250.0)
     every = []
     monkeypatch.setattr(evaluate, "held", lambda src, k: every.append(k) or src)

@@ -93,6 +93,7 @@ def test_eval_config_composes_with_defaults():
     ("eval.controller.value_divisor=0", "eval.controller.value_divisor"),
     ("eval.controller.control_hz=0", "eval.controller.control_hz"),
     ("eval.controller.qp_solver=osqp", "eval.controller.qp_solver"),
+    ("eval.controller.qp_solver=ipm", "eval.controller.friction_faces=8"),
     ("eval.controller.mu=0", "eval.controller.mu"),
     ("eval.controller.kp_swing=-1", "eval.controller.kp_swing"),
     ("eval.controller.latency_buffer=-1", "eval.controller.latency_buffer"),

@@ -116,15 +116,22 @@ def _pd(q0, qpos, qvel, xp):
     return xp.clip(KP * (q0 - qpos[7:]) - KD * qvel[6:], -ROBOT.torque_limit, ROBOT.torque_limit)
 
 
+DRAWN = 3  # robots drawn from the full distribution, after the CASES (the MuJoCo C check)
+
+
 @pytest.fixture(scope="module")
 def batch():
-    """The CASES on the MJX plant under the rollout's per-robot fields (``with_fields``), the
-    joints held by a PD, for STEPS physics steps: foot positions, measured foot forces,
-    actuator forces and controls, passive forces and joint velocities, the mass matrix."""
+    """The CASES and DRAWN robots drawn from FULL on the MJX plant under the rollout's
+    per-robot fields (``with_fields``), the joints held by a PD, for STEPS physics steps: foot
+    positions, measured foot forces, actuator forces and controls, passive forces and joint
+    velocities, the mass matrix, every step's qpos. One compiled batch for all the tests."""
     plant = load_mjx_model()
     draw = {k: np.array([{**NOMINAL, **c}[k] for c, _ in CASES]) for k in NOMINAL}
+    drawn = ScenarioConfig(robots=DRAWN, seed=1, **FULL).draw(0.6)
+    draw = {k: np.concatenate([v, drawn[k]]) for k, v in draw.items()}
     fields = {k: jnp.asarray(v, jnp.float32) for k, v in plant.randomized(draw).items()}
-    side = jnp.asarray([[0.0, f * ROBOT.mass * G, 0.0] for _, f in CASES], jnp.float32)
+    side = jnp.asarray([[0.0, f * ROBOT.mass * G, 0.0] for _, f in CASES] + [[0.0] * 3] * DRAWN,
+                       jnp.float32)
     q0 = jnp.asarray(plant.mj.key("standing").qpos[7:], jnp.float32)
 
     def one(f, push):
@@ -135,14 +142,14 @@ def batch():
         def step(d, _):
             tau = _pd(q0, d.qpos, d.qvel, jnp)
             d = p.step(d, SimpleNamespace(tau=tau), push, p.timestep)
-            return d, None
+            return d, d.qpos
 
-        d, _ = jax.lax.scan(step, d, None, length=STEPS)
+        d, qpos = jax.lax.scan(step, d, None, length=STEPS)
         d = mjx.forward(p.mx, d)
         return dict(feet=d.site_xpos[jnp.asarray(p.foot_sites)],
                     forces=p.contact_forces(d), act=d.actuator_force, ctrl=d.ctrl,
                     passive=d.qfrc_passive, qvel=d.qvel, qM0=qM0,
-                    mass=jnp.sum(p.mx.body_mass))
+                    mass=jnp.sum(p.mx.body_mass), qpos=qpos)
 
     out = jax.jit(jax.vmap(one))(fields, side)
     start = plant.mj.key("standing").qpos
@@ -203,30 +210,17 @@ def test_strength_damping_and_armature_are_the_drawn_ones(batch):
 
 
 def test_mjx_matches_mujoco_c_for_the_same_drawn_fields(batch):
-    """Every factor drawn for 3 robots (ScenarioConfig, the issue's ranges): 100 MJX steps
-    (float32, the per-robot fields under vmap) vs mj_step (float64) on the C model with the
-    same fields (``randomized_model``), the joints under the same PD: qpos within 1e-5
-    (measured ≤ 1e-6), where the drawn models move the robot 1.7-1.9 cm from the nominal's."""
-    *_, plant = batch
+    """Every factor drawn for 3 robots (ScenarioConfig, the issue's ranges): their first 100
+    MJX steps in the batch (float32, the per-robot fields under vmap) vs mj_step (float64) on
+    the C model with the same fields (``randomized_model``), the joints under the same PD:
+    qpos within 1e-5 (measured ≤ 1e-6), where the drawn models move the robot 1.7-1.9 cm
+    from the nominal's."""
+    out, _, _, fields, plant = batch
     model = plant.mj
-    draw = ScenarioConfig(robots=3, seed=1, **FULL).draw(0.6)
-    fields = plant.randomized({k: draw[k] for k in (*NOMINAL,)})
     q0 = model.key("standing").qpos[7:].copy()
     steps = 100
+    fields = jax.tree.map(np.asarray, fields)
 
-    def one(f):
-        p = plant.with_fields(f)
-        d = p.init(tuple(a[0] for a in plant.standing(1)))
-
-        def step(d, _):
-            d = p.step(d, SimpleNamespace(tau=_pd(jnp.asarray(q0, jnp.float32), d.qpos,
-                                                  d.qvel, jnp)), jnp.zeros(3), p.timestep)
-            return d, d.qpos
-
-        return jax.lax.scan(step, d, None, length=steps)[1]
-
-    qpos_mjx = np.asarray(jax.jit(jax.vmap(one))(
-        {k: jnp.asarray(v, jnp.float32) for k, v in fields.items()}))
     def c_run(m):
         d = mujoco.MjData(m)
         d.qpos[:] = model.key("standing").qpos
@@ -239,10 +233,11 @@ def test_mjx_matches_mujoco_c_for_the_same_drawn_fields(batch):
         return np.array(qs)
 
     nominal = c_run(model)
-    for i in range(3):
+    for i in range(len(CASES), len(CASES) + DRAWN):
         qs = c_run(randomized_model(model, fields, i))
-        err = np.abs(qpos_mjx[i] - qs).max()
-        np.testing.assert_allclose(qpos_mjx[i], qs, atol=1e-5, err_msg=f"robot {i}")
+        qpos_mjx = out["qpos"][i, :steps]
+        err = np.abs(qpos_mjx - qs).max()
+        np.testing.assert_allclose(qpos_mjx, qs, atol=1e-5, err_msg=f"robot {i}")
         # the drawn model moves the robot far more than MJX and C differ
         assert np.abs(qs - nominal).max() > 10 * err
 

@@ -390,11 +390,12 @@ def test_stance_anchor_follows_rolling_not_slip(sim):
     kin0 = _standing_estimate(sim)
     v = jnp.asarray([0.1, -0.05, 0.0], jnp.float32)
 
+    @jax.jit  # params a pytree, ``slide`` traced: cases 1 and 2 share one compile
     def run(params, slide):
         def est(k):
             feet_vel = jnp.broadcast_to(v, (4, 3))
             return kin0._replace(foot_pos=kin0.foot_pos + k * dt * v, foot_vel=feet_vel,
-                                 sole_vel=feet_vel if slide else jnp.zeros((4, 3)))
+                                 sole_vel=jnp.where(slide, feet_vel, 0.0))
 
         out, _ = _run_steps(params, est, steps, jnp.zeros(2), key=0)
         return out.foot_des, out.contact
@@ -403,7 +404,7 @@ def test_stance_anchor_follows_rolling_not_slip(sim):
     rolled = np.asarray(kin0.foot_pos)[None] + k * dt * np.asarray(v)
     for params, slide, expect in ((params_of(), False, rolled), (params_of(), True, None),
                                   (params_of(rolling_anchor=False), False, None)):
-        des, contact = jax.tree.map(np.asarray, jax.jit(lambda p=params, s=slide: run(p, s))())
+        des, contact = jax.tree.map(np.asarray, run(params, jnp.asarray(slide)))
         stance = contact[0]
         assert stance.any() and (contact == stance).all()
         want = np.broadcast_to(np.asarray(kin0.foot_pos), des.shape) if expect is None \

@@ -103,13 +103,17 @@ class ControllerConfig:
         may ask for without recompiling).
       friction_faces: faces of the QP's friction pyramid (:attr:`vnqp.qp.ForceQPParams.
         faces`; 4: the paper's ``|F_x|, |F_y| ≤ μ F_z``, which lets a diagonal force reach
-        √2 μ F_z; more faces: closer to the cone ``‖F_xy‖ ≤ μ F_z``).
+        √2 μ F_z; more faces: closer to the cone ``‖F_xy‖ ≤ μ F_z``; default 8).
       plan_feedback: rate [1/s] at which the pattern generator's planned CoM velocity
         ``ċ_plan`` (which places the footholds, DESIGN §2) is pulled towards the measured
         velocity every control step, before it relaxes towards the command (0: off, the
-        dataset's open-loop ``ċ_plan``): a push or a drift then moves the next footholds
-        with the velocity it caused (Raibert's feedback), where the open-loop plan places
-        them for the velocity planned.
+        dataset's open-loop ``ċ_plan``, the paper's controller): a push or a drift then
+        moves the next footholds with the velocity it caused (Raibert's feedback), where
+        the open-loop plan places them for the velocity planned. Default 500 (at 500 Hz:
+        the measured velocity itself).
+
+    The defaults of the last two are the robust settings of docs/robustness.md; the paper's
+    controller is ``friction_faces=4, plan_feedback=0``.
     """
 
     control_hz: float = 500.0
@@ -127,8 +131,8 @@ class ControllerConfig:
     bias_compensation: bool = True
     rolling_anchor: bool = True
     latency_buffer: int = 0
-    friction_faces: int = 4
-    plan_feedback: float = 0.0
+    friction_faces: int = 8
+    plan_feedback: float = 500.0
 
     def gains(self, robot: str) -> dict:
         """``kp_swing, kd_swing, kp_stance, kd_stance, apex_height``: these settings where
@@ -165,6 +169,10 @@ class ControllerConfig:
             raise bad("plan_feedback", ">= 0 [1/s] (0: off)")
         if self.qp_solver is not None and self.qp_solver not in SOLVERS:
             raise bad("qp_solver", f"one of {SOLVERS} or None")
+        if self.qp_solver in ("ipm", "ipm_lapack") and self.friction_faces != 4:
+            raise ValueError(f"{prefix}qp_solver={self.qp_solver} solves the paper's 4-face "
+                             f"pyramid only, got {prefix}friction_faces={self.friction_faces}"
+                             f" (set it to 4)")
         for name in GAIN_FIELDS:
             if getattr(self, name) is not None and not getattr(self, name) >= 0:
                 raise bad(name, ">= 0 or None (the robot's)")

@@ -20,8 +20,9 @@
 #     bias_compensation, rolling_anchor
 #                     whole-body controller switches (docs/controller.md)
 #     latency_buffer  delay buffer [control steps] (>= latency; fix it over a latency sweep)
-#     friction_faces  faces of the QP's friction pyramid (4: the paper's; 8: near the cone)
-#     plan_feedback   [1/s] the footholds' planned velocity follows the measured one (0: off)
+#     friction_faces  faces of the QP's friction pyramid (8, near the cone; 4: the paper's)
+#     plan_feedback   [1/s] the footholds' planned velocity follows the measured one
+#                     (500: the measured one; 0: off, the paper's open-loop plan)
 #   commands          [vx, vy] per robot [m/s]
 #   command_schedule  rows [t, vx, vy] (t from 0, increasing) for all robots; overrides
 #                     commands
