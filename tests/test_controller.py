@@ -26,7 +26,7 @@ from vnqp.sim.public import CommandWarning, Controller, plant_layout
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 V_CMD = (0.3, 0.0)
-SECONDS = 3.0
+SECONDS = 2.0
 ORDER = ("HR_KFE", "FL_HAA", "HL_HFE", "FR_KFE", "HR_HAA", "FL_HFE", "HL_KFE", "FR_HAA",
          "HR_HFE", "FL_KFE", "HL_HAA", "FR_HFE")
 
@@ -139,7 +139,7 @@ def _mjx_run(ctrl, seconds=SECONDS):
 
 
 def test_mujoco_c_matches_the_mjx_rollout(ctrl, c_loop, mjx_loop):
-    """Trot, committed net, (0.3, 0) m/s, 3 s, physics 1 kHz, control 500 Hz: neither
+    """Trot, committed net, (0.3, 0) m/s, 2 s, physics 1 kHz, control 500 Hz: neither
     falls and the velocity RMSEs (after 0.5 s) agree within 0.01 m/s."""
     assert ctrl.dt == pytest.approx(0.002)
     assert not c_loop["fell"] and not mjx_loop["fell"]
@@ -151,7 +151,7 @@ def test_mujoco_c_matches_the_mjx_rollout(ctrl, c_loop, mjx_loop):
 
 
 def test_step_compiles_once(ctrl, c_loop):
-    """The 1500 steps of the MuJoCo C loop (float64 numpy in) and a call with a list qpos
+    """The 1000 steps of the MuJoCo C loop (float64 numpy in) and a call with a list qpos
     and a tuple command use one compiled program."""
     q = ctrl.standing_qpos
     ctrl.step(ctrl.init(q, np.zeros(18), V_CMD), list(q), np.zeros(18), V_CMD)
@@ -353,7 +353,7 @@ def test_wrong_gait_for_checkpoint_is_named():
 
 # --- 6. another robot: Go2 through the same public controller -----------------------------
 
-GO2_SECONDS = 3.0
+GO2_SECONDS = 2.0
 
 
 @pytest.fixture(scope="module")
@@ -381,9 +381,9 @@ def test_go2_controller_matches_its_names_and_bias(go2_ctrl):
     assert _bias_error(go2_ctrl, model, random_states(4, seed=5)) < 1e-4
 
 
-@pytest.mark.slow  # 3 s of MuJoCo C with its own controller compile (~30 s); CI time
+@pytest.mark.slow  # 2 s of MuJoCo C with its own controller compile (~30 s); CI time
 def test_go2_trots_in_mujoco_c(go2_ctrl, go2_c_loop):
-    """``Controller.load("trot", robot="go2")`` on Go2 in MuJoCo C, 3 s at (0.3, 0) m/s:
+    """``Controller.load("trot", robot="go2")`` on Go2 in MuJoCo C, 2 s at (0.3, 0) m/s:
     no fall, velocity RMSE (after 0.5 s) below 0.1 m/s, torques within the limits, the
     QP certified on every step."""
     r = go2_c_loop

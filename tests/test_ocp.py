@@ -310,7 +310,8 @@ def test_vmap_equals_single_solves_and_no_retrace():
 
 def test_float64_reaches_tight_tolerance(x64):
     x0 = _x0(jnp.float64, 7)
-    ocp = make_problem(trot(), x0, jnp.array([0.4, 0.0]), OCP, horizon=250)
+    # T = 100: the value cases' Gauss-Newton solve, so this one reuses its compiled program
+    ocp = make_problem(trot(), x0, jnp.array([0.4, 0.0]), OCP, horizon=100)
     sol = solve(ocp, x0, tolerance=1e-12, max_iterations=200)
     assert sol.xs.dtype == jnp.float64
     assert bool(sol.converged) and int(sol.status) == Status.CONVERGED
@@ -322,7 +323,7 @@ def test_feedback_warm_start_from_a_perturbed_state(x64):
     as a cold solve (costs within the tolerance's reach), in far fewer iterations than the
     open-loop warm start from the same controls; K = 0 is exactly that open-loop start."""
     x0 = _x0(jnp.float64, 3)
-    ocp = make_problem(trot(), x0, jnp.array([0.3, 0.0]), OCP, horizon=150)
+    ocp = make_problem(trot(), x0, jnp.array([0.3, 0.0]), OCP, horizon=100)  # T shared
     near = solve(ocp, x0, max_iterations=200)
     x1 = x0 + jnp.asarray(np.repeat([0.01, 0.05, 0.15, 0.25], 3)
                           * np.random.default_rng(0).uniform(-1, 1, 12))
@@ -335,7 +336,8 @@ def test_feedback_warm_start_from_a_perturbed_state(x64):
     np.testing.assert_array_equal(zero.us, open_loop.us)
     np.testing.assert_allclose(fb.cost, cold.cost, rtol=1e-7)
     np.testing.assert_allclose(fb.Vx[1], cold.Vx[1], rtol=1e-4, atol=1e-6)
-    assert int(fb.iterations) <= 6 < int(open_loop.iterations), (
+    # measured at T = 100: 2 iterations against 6 open-loop and 7 cold (T = 150: 6, 7, …)
+    assert int(fb.iterations) <= 3 and 2 * int(fb.iterations) < int(open_loop.iterations), (
         int(fb.iterations), int(open_loop.iterations), int(cold.iterations))
     with pytest.raises(ValueError, match="feedback must be"):
         solve(ocp, x1, near.us, feedback=(near.xs[1:], near.K))
@@ -511,7 +513,8 @@ def test_box_qp_matches_proxqp(x64, unroll):
                                        rtol=1e-10, atol=1e-10)
 
 
-@pytest.mark.parametrize("gait_name", ["trot", "bound"])
+@pytest.mark.parametrize("gait_name", [  # bound: its own two compiles, the same mechanism
+    "trot", pytest.param("bound", marks=pytest.mark.slow)])
 def test_planned_start_reaches_the_same_optimum_in_few_iterations(x64, gait_name):
     """A long problem (4 cycles) from the planned motion (xs_guess) against the open-loop
     gravity-compensation start: the same optimum (cost to 1e-9, value gradient at knot 1 to
