@@ -35,9 +35,10 @@ def x64():
 
 
 def _base(robot):
-    """The controller at 500 Hz without a command ramp (float64 under x64)."""
-    return controller_params(ControllerConfig(command_accel=0.0), get_gait("trot"),
-                             OCPConfig(), robot)
+    """The controller at 500 Hz without a command ramp, on the paper's 4-face pyramid (a
+    smaller QP to differentiate through; float64 under x64)."""
+    return controller_params(ControllerConfig(command_accel=0.0, friction_faces=4),
+                             get_gait("trot"), OCPConfig(), robot)
 
 
 @pytest.fixture(scope="module")

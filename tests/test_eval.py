@@ -257,8 +257,8 @@ def test_push_value_hold_and_nan_robot_in_the_centroidal_loop():
     plant = CentroidalPlant(ROBOT)
     sc = scenario_from_config(ev, plant)
     sc = sc._replace(start=sc.start.at[1, 7].set(jnp.nan))
-    ctrl = controller_params(ControllerConfig(command_accel=0.0), trot(),
-                             OCPConfig(r=1e3), ROBOT)
+    ctrl = controller_params(ControllerConfig(command_accel=0.0, friction_faces=4), trot(),
+                             OCPConfig(r=1e3), ROBOT)  # the 4-face QP: a shorter compile
     traces = []
 
     @jax.jit

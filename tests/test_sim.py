@@ -38,7 +38,8 @@ def test_controller_features_match_the_dataset_plan():
         return jnp.zeros(6), jnp.eye(6), ctx.aux
 
     src = ValueSource(probe, lambda aux, dtype: jnp.zeros(()))
-    params = controller_params(ControllerConfig(command_accel=0.0), gait, OCPConfig(), ROBOT)
+    params = controller_params(ControllerConfig(command_accel=0.0, friction_faces=4), gait,
+                               OCPConfig(), ROBOT)  # the 4-face QP: a shorter compile
     shoulders = jnp.asarray(ROBOT.nominal_feet)
     plan = plan_footholds(gait, 0.0, x0[:3], x0[6:9], jnp.array([0.4, 0.1, 0.0]), shoulders,
                           400, 0.004)

@@ -27,8 +27,12 @@ GRAVITY = 9.81
 
 
 def params_of(**kw):
-    """The controller at 500 Hz on trot; no command ramp unless ``command_accel`` is given."""
+    """The controller at 500 Hz on trot; no command ramp unless ``command_accel`` is given;
+    the paper's 4-face pyramid unless ``friction_faces`` is (its QP compiles in about two
+    thirds of the default 8-face one's time; the defaults' closed loop: tests/test_controller.py,
+    tests/test_sim.py)."""
     kw.setdefault("command_accel", 0.0)
+    kw.setdefault("friction_faces", 4)
     return controller_params(ControllerConfig(**kw), trot(), OCPConfig(), ROBOT)
 
 
