@@ -119,6 +119,9 @@ def main():
     ap.add_argument("--ls-iterations", type=int, default=None)
     ap.add_argument("--value-every", type=int, default=1)
     ap.add_argument("--unconstrained", action="store_true")
+    ap.add_argument("--friction-faces", type=int, default=ControllerConfig().friction_faces,
+                    help="faces of the QP's friction pyramid (default: the controller's; "
+                         "4: the paper's)")
     ap.add_argument("--checkpoint", default=None, help="ValueNet checkpoint (else tracking)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--breakdown", type=int, nargs="*", default=[],
@@ -156,7 +159,8 @@ def main():
             ocp = OCPConfig(**yaml.safe_load(f)["ocp"])
     params = controller_params(ControllerConfig(constrained=not a.unconstrained,
                                                 command_accel=0.0, value_divisor=a.value_every,
-                                                latency_buffer=latency),
+                                                latency_buffer=latency,
+                                                friction_faces=a.friction_faces).validate(),
                                gait, ocp, robot)
     control_steps = int(round(a.duration / params.control_dt))
     physics_steps = int(round(a.duration / sim.timestep))
@@ -168,6 +172,7 @@ def main():
               "solver": {"iterations": int(sim.mj.opt.iterations),
                          "ls_iterations": int(sim.mj.opt.ls_iterations)},
               "value_every": a.value_every, "constrained": not a.unconstrained,
+              "friction_faces": a.friction_faces,
               "source": a.checkpoint or "tracking_source", "robot": a.robot,
               "randomized": a.randomize, "sizes": []}
     last = None
