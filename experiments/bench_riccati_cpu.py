@@ -42,6 +42,7 @@ def main():
     jax.config.update("jax_enable_x64", True)
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     from vnqp.benchmarking import environment, write_json
+    from vnqp.ocp.ddp import ALGEBRA
 
     def swap(a):
         return jnp.swapaxes(a, -1, -2)
@@ -70,19 +71,7 @@ def main():
         return jnp.transpose(A, (1, 0, 2))
 
     def chol_solve(H, R):  # H [n, n, batch] SPD, R [n, m, batch] -> H⁻¹ R, unrolled
-        L = [[None] * N for _ in range(N)]
-        for j in range(N):
-            d = jnp.sqrt(H[j, j] - sum(L[j][k] * L[j][k] for k in range(j)))
-            L[j][j] = d
-            for i in range(j + 1, N):
-                L[i][j] = (H[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
-        y = []
-        for i in range(N):
-            y.append((R[i] - sum(L[i][k][None] * y[k] for k in range(i))) / L[i][i][None])
-        x = [None] * N
-        for i in reversed(range(N)):
-            x[i] = (y[i] - sum(L[k][i][None] * x[k] for k in range(i + 1, N))) / L[i][i][None]
-        return jnp.stack(x)
+        return ALGEBRA["unrolled"].cho_solve(ALGEBRA["unrolled"].chol(H), R)
 
     def batch_minor(V, inp):
         fx, fu, lxx, luu = inp

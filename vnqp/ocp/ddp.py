@@ -163,7 +163,8 @@ class Algebra:
         return jnp.sum(a[:, :, None] * B[idx], axis=1)  # B[idx]: [n, w, m]
 
     def chol(self, H):
-        """Lower Cholesky factor of H (NaN where H is not positive definite)."""
+        """Lower Cholesky factor of H (NaN where H is not positive definite). Unrolled, H
+        may carry trailing batch axes ([n, n, ...]: problems on the last axis)."""
         if not self.unrolled:
             return jnp.linalg.cholesky(H)
         n = H.shape[0]
@@ -173,12 +174,13 @@ class Algebra:
             L[j][j] = d
             for i in range(j + 1, n):
                 L[i][j] = (H[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / d
-        z = jnp.zeros((), H.dtype)
+        z = jnp.zeros_like(H[0, 0])
         return jnp.stack([jnp.stack([L[i][j] if j <= i else z for j in range(n)])
                           for i in range(n)])
 
     def cho_solve(self, L, B):
-        """``H⁻¹ B`` from the lower Cholesky factor L of H; B a vector or matrix."""
+        """``H⁻¹ B`` from the lower Cholesky factor L of H; B a vector or matrix (unrolled,
+        with L's trailing batch axes: B [n, m, ...])."""
         if not self.unrolled:
             return jax.scipy.linalg.cho_solve((L, True), B)
         n = L.shape[0]
