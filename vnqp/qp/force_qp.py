@@ -29,14 +29,26 @@ _SOLVERS = {"active_set": (active_set.solve, True, True),
             "ipm_lapack": (interior_point.solve_lapack, False, False),
             "jaxopt": (jaxopt_backend.solve, False, False)}
 SOLVERS = tuple(_SOLVERS)
+#: the one friction pyramid a solver is limited to (the others: any even number of faces)
+_ONLY_FACES = {"ipm": 4, "ipm_lapack": 4}
+
+
+def check_solver(solver: str, faces: int | None = None) -> None:
+    """ValueError naming an unknown solver, or a pyramid of ``faces`` it does not solve
+    (None: no pyramid, the unconstrained QP)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"unknown force-QP solver {solver!r}; choose from {SOLVERS}")
+    only = _ONLY_FACES.get(solver, faces)
+    if faces is not None and faces != only:
+        raise ValueError(f"solver {solver!r} solves the {only}-face pyramid only, got faces="
+                         f"{faces}; use solver='active_set' or 'jaxopt'")
 
 
 def _solver_name(params: ForceQPParams, solver: str | None) -> str:
     """The solver to run (ValueError naming an unknown one). The unconstrained ablation is
     the active set's closed form; ``"ipm"`` off the CPU runs on LAPACK (cuSOLVER)."""
     solver = params.solver if solver is None else solver
-    if solver not in SOLVERS:
-        raise ValueError(f"unknown force-QP solver {solver!r}; choose from {SOLVERS}")
+    check_solver(solver, params.faces if params.constrained else None)
     on_cpu = jax.default_backend() == "cpu"
     if solver == "ipm_lapack" and on_cpu:
         warnings.warn("solver='ipm_lapack' on CPU: its vmapped solve hangs in some calls at "

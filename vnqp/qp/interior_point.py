@@ -234,9 +234,7 @@ def _polish(qp: ForceQP, L, pmv, active0, n_refine, n_repair, tol, la) -> _Polis
 def solve(qp: ForceQP, warm, opts: SolverOptions, la: LinAlg = LOOPS) -> QPSolution:
     """The force QP by the interior point and its polish (``warm`` is not used). Defaults:
     30 iterations, :func:`default_tol`."""
-    if qp.faces != 4:
-        raise ValueError(f"the interior point solves the 4-face pyramid only, got faces="
-                         f"{qp.faces}; use solver='active_set' or 'jaxopt'")
+    # (the 4-face pyramid only: vnqp.qp.force_qp.check_solver refuses others at the entry)
     f32 = qp.P.dtype == jnp.float32
     tol = default_tol(qp.P.dtype) if opts.tol is None else opts.tol
     st = interior_point(qp, 30 if opts.max_iter is None else opts.max_iter, tol, la)

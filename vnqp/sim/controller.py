@@ -150,6 +150,7 @@ class ControllerConfig:
         """Raise ValueError naming the first bad field (``<prefix><name>``; the Hydra apps
         pass ``eval.controller.``)."""
         from vnqp.qp import SOLVERS
+        from vnqp.qp.force_qp import check_solver
 
         def bad(name, want):
             return ValueError(f"{prefix}{name} must be {want}, got {getattr(self, name)!r}")
@@ -169,10 +170,12 @@ class ControllerConfig:
             raise bad("plan_feedback", ">= 0 [1/s] (0: off)")
         if self.qp_solver is not None and self.qp_solver not in SOLVERS:
             raise bad("qp_solver", f"one of {SOLVERS} or None")
-        if self.qp_solver in ("ipm", "ipm_lapack") and self.friction_faces != 4:
-            raise ValueError(f"{prefix}qp_solver={self.qp_solver} solves the paper's 4-face "
-                             f"pyramid only, got {prefix}friction_faces={self.friction_faces}"
-                             f" (set it to 4)")
+        if self.qp_solver is not None:
+            try:
+                check_solver(self.qp_solver, self.friction_faces if self.constrained else None)
+            except ValueError as e:
+                raise ValueError(f"{prefix}qp_solver={self.qp_solver} with {prefix}"
+                                 f"friction_faces={self.friction_faces}: {e}") from None
         for name in GAIN_FIELDS:
             if getattr(self, name) is not None and not getattr(self, name) >= 0:
                 raise bad(name, ">= 0 or None (the robot's)")
