@@ -16,6 +16,7 @@ vmap, latency, one push, a command), and the bare MJX run on the same per-robot 
 """
 
 import argparse
+import json
 import time
 
 import jax
@@ -23,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from vnqp.benchmarking import environment, time_call, write_json
+from vnqp.benchmarking import environment, loop_census, loops_with_trip, time_call, write_json
 from vnqp.gait import get_gait
 from vnqp.ocp import OCPConfig
 from vnqp.qp import solve_force_qp
@@ -66,6 +67,25 @@ def robustness_scenario(sim, n: int, control_dt: float, max_speed: float):
         fields = yaml.safe_load(f)
     cfg = ScenarioConfig(**{**fields, "robots": n})
     return cfg.build(sim, control_dt=control_dt, max_speed=max_speed)
+
+
+def step_census(compiled, trip: int) -> dict:
+    """What one trip of the compiled program's loop of ``trip`` steps launches (one control
+    step of the rollout, one physics step of bare MJX): kernels at its own level, launches
+    in all (inner loops at their trip counts, data-dependent ones at one iteration), and
+    its inner loops (trip None: data-dependent, one host round trip per iteration on a
+    GPU)."""
+    bodies = loops_with_trip(loop_census(compiled.as_text()), trip)
+    if not bodies:
+        return {"error": f"no loop of {trip} trips (unrolled?)"}
+    b = bodies[0]
+
+    def inner(c):
+        return [{"trip": lp["trip"], "launches": lp["body"]["total"] + lp["condition"],
+                 "inner": inner(lp["body"])} for lp in c["loops"]]
+
+    return {"kernels": b["kernels"], "launches": b["total"],
+            "data_dependent_loops": b["dynamic_loops"], "loops": inner(b)}
 
 
 def breakdown(sim, source, params, n: int, repeats: int) -> dict:
@@ -129,6 +149,9 @@ def main():
     ap.add_argument("--randomize", action="store_true",
                     help="per-robot plants of the robustness distribution")
     ap.add_argument("--robot", default="solo12")
+    ap.add_argument("--census", action="store_true",
+                    help="count the kernels one control step launches (first size; compiles "
+                    "both programs once more)")
     ap.add_argument("--out", default="experiments/results/bench_closed_loop_cpu.json")
     a = ap.parse_args()
     start = time.perf_counter()
@@ -194,6 +217,11 @@ def main():
         jax.block_until_ready(bare(q, sc.plant))
         compile_bare = time.perf_counter() - t0
         t_bare, _ = time_call(bare, q, sc.plant, repeats=a.repeats)
+        if a.census and "census" not in record:
+            record["census"] = {
+                "control_step": step_census(controlled.lower(sc).compile(), control_steps),
+                "physics_step": step_census(bare.lower(q, sc.plant).compile(), physics_steps)}
+            print("census:", json.dumps(record["census"]), flush=True)
         row = {
             "robots": n,
             "controlled_steps_per_s": n * physics_steps / t_ctl,

@@ -24,7 +24,6 @@ Gauss-Newton and/or the full value Hessian. Reported per run:
 
 import argparse
 import os
-import re
 import sys
 import time
 
@@ -78,18 +77,11 @@ def random_batch(n: int, horizon: int, seed: int, dtype):
 
 
 def kernels_per_knot(hlo: str, horizon: int) -> list[int]:
-    """Instructions of each while-loop body with trip count ``horizon`` (the time scans)
-    that run as a kernel or thunk: everything but parameters, tuples, constants, bitcasts."""
-    bodies = re.findall(r'body=%?([\w.\-]+)[^\n]*"known_trip_count":\{"n":"' + str(horizon)
-                        + '"', hlo)
-    comps = {m.group(1): m.group(2) for m in re.finditer(
-        r"\n%?([\w.\-]+) [^\n]*\{\n(.*?)\n\}", hlo, re.S)}
-    skip = ("parameter(", "get-tuple-element(", "tuple(", "constant(", "bitcast(")
-    out = []
-    for b in dict.fromkeys(bodies):
-        lines = [ln for ln in comps.get(b, "").splitlines() if " = " in ln]
-        out.append(sum(1 for ln in lines if not any(s in ln for s in skip)))
-    return out
+    """Launches of one trip of each loop body with trip count ``horizon`` (the time scans):
+    kernels, thunks and library calls, loops inside it at one iteration each."""
+    from vnqp.benchmarking import loop_census, loops_with_trip
+
+    return [b["total"] for b in loops_with_trip(loop_census(hlo), horizon)]
 
 
 def matmul_peak(dtype, size: int) -> float:

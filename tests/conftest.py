@@ -15,4 +15,8 @@ import jax  # noqa: E402  (after XLA_FLAGS: the backend reads them when it start
 _CACHE = os.environ.get("VNQP_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..",
                                                        ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", os.path.abspath(_CACHE))
+# The apps the tests start as subprocesses read $VNQP_JAX_CACHE (vnqp.apps.cli): the same
+# cache, so that they share the suite's compiled programs and a run does not depend on the
+# user's ~/.cache/vnqp.
+os.environ["VNQP_JAX_CACHE"] = os.path.abspath(_CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

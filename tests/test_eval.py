@@ -2,7 +2,6 @@
 checkpoint checks, scenario features (pushes, schedules, value hold) and rendering."""
 
 import json
-import os
 import subprocess
 import sys
 import types
@@ -135,21 +134,21 @@ def _reference(params, steps):
 
 def test_vnqp_eval_writes_metrics_equal_to_a_direct_rollout(ckpt, tmp_path):
     """The app's wiring (config → plant, controller, source, scenario) against the stages
-    assembled by hand; the summary metrics against values recomputed from the full log."""
+    assembled by hand; the summary metrics against values recomputed from the full log.
+    In this process (the console script itself runs in tests/test_cli.py), so that the two
+    rollouts share their traces and compiled programs."""
     path, params = ckpt
     out = tmp_path / "run"
-    cmd = [sys.executable, "-c", "from vnqp.apps.cli import evaluate; evaluate()",
-           f"eval.checkpoint={path}", *TINY, f"hydra.run.dir={out}"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=600,
-                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    assert res.returncode == 0, res.stderr[-3000:]
-    assert "velocity RMSE" in res.stdout and "trot / valuenet on centroidal" in res.stdout
+    cfg = to_config(_compose([f"eval.checkpoint={path}", *TINY]))
+    cfg.out_dir = str(out)
+    evaluate.run(cfg)
     m = json.loads((out / "metrics.json").read_text())
     for name in ("velocity.png", "forces.png"):
         assert (out / name).stat().st_size > 10_000
     assert m["config"]["eval"]["checkpoint"] == path and m["seed"] == 0
     assert m["checkpoint"]["problem"]["gait_name"] == "trot"
     assert m["steps"] == 100 and len(m["robots"]) == 2
+    assert (m["gait"], m["source"], m["sim"]) == ("trot", "valuenet", "centroidal")
 
     log, ref = _reference(params, 100)
     for i, r in enumerate(m["robots"]):

@@ -1,10 +1,12 @@
-"""Helpers for the benchmark scripts in experiments/: environment record, timing, JSON."""
+"""Helpers for the benchmark scripts in experiments/: environment record, timing, JSON, and a
+census of what a compiled program launches."""
 
 import datetime
 import importlib.metadata
 import json
 import os
 import platform
+import re
 import time
 
 import jax
@@ -73,3 +75,77 @@ def write_json(path: str, record: dict) -> None:
     with open(path, "w") as f:
         json.dump(record, f, indent=2, default=float)
     print(f"wrote {path}")
+
+
+_TRIVIAL = ("parameter(", "get-tuple-element(", "tuple(", "constant(", "bitcast(",
+            "after-all(", "opt-barrier(", "copy-start(", "copy-done(")
+
+
+def _computations(hlo: str) -> dict:
+    """{name: [instruction lines]} of an HLO module's text (fused computations included)."""
+    comps, name, body = {}, None, []
+    for line in hlo.splitlines():
+        m = re.match(r"^(?:ENTRY )?%?([\w.\-]+) .*\{\s*$", line)
+        if m and not line.startswith(" "):
+            name, body = m.group(1), []
+            if line.startswith("ENTRY"):
+                comps["__entry__"] = name
+            continue
+        if line.startswith("}") and name is not None:
+            comps[name] = body
+            name = None
+        elif name is not None and " = " in line:
+            body.append(line.strip())
+    return comps
+
+
+def loop_census(hlo: str, root: str | None = None) -> dict:
+    """What one run of a computation launches: ``kernels`` (instructions that run as a
+    kernel, thunk or library call), and for each while loop inside it its trip count (None
+    when data-dependent: one host round trip per iteration on a GPU) and its body's census;
+    conditionals count their largest branch. ``root`` defaults to the entry computation."""
+    comps = _computations(hlo)
+
+    def walk(name, depth=0):
+        kernels, loops = 0, []
+        for ln in comps.get(name, []):
+            rhs = ln.split(" = ", 1)[1]
+            if " while(" in " " + rhs:
+                body = re.search(r"body=%?([\w.\-]+)", rhs).group(1)
+                cond = re.search(r"condition=%?([\w.\-]+)", rhs).group(1)
+                trip = re.search(r'"known_trip_count":\{"n":"(\d+)"', rhs)
+                loops.append({"trip": int(trip.group(1)) if trip else None,
+                              "body": walk(body, depth + 1),
+                              "condition": walk(cond, depth + 1)["kernels"]})
+            elif " conditional(" in " " + rhs:
+                names = re.search(r"branch_computations=\{([^}]*)\}", rhs)
+                if names:
+                    branches = [walk(b.strip().lstrip("%"), depth + 1)
+                                for b in names.group(1).split(",")]
+                else:
+                    branches = [walk(re.search(r"true_computation=%?([\w.\-]+)", rhs).group(1)),
+                                walk(re.search(r"false_computation=%?([\w.\-]+)", rhs).group(1))]
+                kernels += 1 + max(b["total"] for b in branches)
+            elif " call(" in " " + rhs:
+                c = walk(re.search(r"to_apply=%?([\w.\-]+)", rhs).group(1), depth + 1)
+                kernels += c["kernels"]
+                loops += c["loops"]
+            elif not any(t in rhs for t in _TRIVIAL):
+                kernels += 1
+        total = kernels + sum((lp["trip"] or 1) * (lp["body"]["total"] + lp["condition"])
+                              for lp in loops)
+        return {"kernels": kernels, "loops": loops, "total": total,
+                "dynamic_loops": sum(lp["trip"] is None for lp in loops)
+                + sum(lp["body"]["dynamic_loops"] for lp in loops)}
+
+    return walk(root or comps["__entry__"])
+
+
+def loops_with_trip(census: dict, trip: int) -> list[dict]:
+    """The censuses of the bodies of every loop inside ``census`` that runs ``trip`` times."""
+    out = []
+    for lp in census["loops"]:
+        if lp["trip"] == trip:
+            out.append(lp["body"])
+        out += loops_with_trip(lp["body"], trip)
+    return out
