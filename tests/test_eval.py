@@ -127,8 +127,8 @@ def _reference(params, steps):
     ctrl = controller_params(ControllerConfig(),
                              trot(), OCPConfig(), ROBOT)
     sc = make_scenario(plant, 2, jnp.asarray(CMDS))
-    res = jax.jit(lambda s: rollout(plant, ctrl, valuenet_source(params), s,
-                                    RolloutConfig(steps=steps, settle=0.1)))(sc)
+    res = jax.jit(lambda s, net: rollout(plant, ctrl, valuenet_source(net), s,
+                                         RolloutConfig(steps=steps, settle=0.1)))(sc, params)
     return jax.tree.map(np.asarray, res.log), finalize(res.acc)
 
 

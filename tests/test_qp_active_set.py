@@ -312,6 +312,35 @@ def test_infeasible_input_gives_status_and_finite_forces(fns):
     assert (np.asarray(res.forces)[::2] == 0).all() and np.isfinite(np.asarray(res.forces)).all()
 
 
+def test_batched_fallback_reruns_only_the_uncertified(fns):
+    """Under ``vmap`` the careful re-solve runs for a batch only when some member's fast path
+    is not certified, and only those members take its result. Float32 instances with H's
+    eigenvalues over 6 decades: the fast path leaves some uncertified; with the fallback
+    every one is certified at the float64 certified reference's objective (relative 1e-7;
+    the forces of so flat an objective differ by up to ~0.05 N), the others keep the fast
+    path's forces and counts bit for bit; a batch of only the certified ones (same shape,
+    the same programs) gives the fast path's results exactly."""
+    inst = T.random_instances(64, seed=1, dtype=np.float32, h_decades=6.0)
+    fast_fn = jax.jit(jax.vmap(lambda *a: solve_force_qp(*a, _params(fallback=False))))
+    fast, res = fast_fn(*_args(inst)), fns["cold"](*_args(inst))
+    ok = np.asarray(QPStatus.accurate(fast.status))
+    assert 0 < (~ok).sum() < ok.size and np.asarray(QPStatus.accurate(res.status)).all()
+    for field in ("forces", "iterations", "active"):
+        np.testing.assert_array_equal(np.asarray(getattr(res, field))[ok],
+                                      np.asarray(getattr(fast, field))[ok])
+    redo = np.nonzero(~ok)[0]
+    x_ref, certified, _ = T.reference_batch(T.Instances(*(a[redo] for a in inst)))
+    assert certified.all()
+    for j, i in enumerate(redo):
+        want = T.objective_np(inst, i, x_ref[j])
+        got = T.objective_np(inst, i, np.asarray(res.forces[i], np.float64))
+        assert abs(got - want) <= 1e-7 * abs(want), (i, got, want)
+    good = T.Instances(*(a[np.resize(np.nonzero(ok)[0], ok.size)] for a in inst))
+    fast, res = fast_fn(*_args(good)), fns["cold"](*_args(good))
+    for a, b in zip(jax.tree.leaves(res), jax.tree.leaves(fast), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 @pytest.mark.slow
 def test_thousand_instances_every_contact_pattern():
     """1000 fresh instances (seed 99) in float64 (cond H ≤ 1e4) and float32 (≤ 1e3) against

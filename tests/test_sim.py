@@ -108,8 +108,10 @@ def test_committed_valuenet_tracks_on_the_centroidal_model(gait_name):
     gait = get_gait(gait_name, cycle=ck.problem["cycle"])
     params = controller_params(ControllerConfig(command_accel=0.0), gait, OCPConfig(), ROBOT)
     sc = make_scenario(PLANT, 3, jnp.array([[0.3, 0.0], [-0.6, 0.0], [0.0, 0.3]]))
-    res = jax.jit(lambda s: rollout(PLANT, params, valuenet_source(ck.params), s,
-                                    RolloutConfig(steps=1500, log_every=100, log=())))(sc)
+    # The weights an argument, not constants compiled into the program.
+    res = jax.jit(lambda s, net: rollout(PLANT, params, valuenet_source(net), s,
+                                         RolloutConfig(steps=1500, log_every=100, log=())))(
+        sc, ck.params)
     m = finalize(res.acc)
     assert not m["fell"].any(), m
     assert (m["velocity_rmse"] < 0.05).all(), m["velocity_rmse"]

@@ -42,11 +42,13 @@ Derivatives: :mod:`vnqp.qp.implicit`, with the reduced inverse on the final set
 ``Z = Π − Π G_Aᵀ S G_A Π`` that this solver returns when asked (``with_sensitivity``).
 """
 
+from functools import cache
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.custom_batching import custom_vmap
 
 from vnqp.qp.linalg import (
     argmax,
@@ -320,18 +322,48 @@ def solve_active_set(P, q, foot_on, Gf, hf, factors, active0=None,
         x, lam = _refine(c, x, lam, st.S, st.act)
     certified = _certify(c, x, lam, st.act)
 
-    def fallback(carry):  # GI again from the start in the careful mode
-        s = _gi(c, st0, max_iter, True, n_refine)
-        lam = jnp.where(s.act, s.lam, 0.0)
-        return s.act, s.x, lam, _certify(c, s.x, lam, s.act), s.S, carry[5] + s.it
-
     out = (st.act, x, jnp.where(st.act, lam, 0.0), certified, st.S, st.it)
-    if careful_fallback:  # behind a cond, which XLA:CPU skips when the fast path certified
-        out = lax.cond(certified, lambda carry: carry, fallback, out)
+    if careful_fallback:
+        out = _fallback(max_iter, n_refine)(c, st0, out)
     act, x, _, certified, S, it = out
     Z = _reduced(c.Pi, rows_pi_gt(Gf, c.Pi), S) if with_sensitivity else None
     failed = jnp.where(it >= max_iter, int(QPStatus.MAX_ITER), int(QPStatus.POLISH_FAILED))
     return QPSolution(x, act, jnp.where(certified, 0, failed), it, Z)
+
+
+@cache
+def _fallback(max_iter: int, n_refine: int):
+    """``fn(c, st0, out)``: ``out`` (active, x, λ, certified, S, iterations) where the fast
+    path certified it, else the careful GI's from the start. One solve: behind a ``cond``.
+    Under ``vmap`` (a ``custom_vmap`` rule) the careful GI runs, for the whole batch, only
+    when some member is not certified, and each member keeps its own ``out`` when it was:
+    the same results as ``vmap`` of the ``cond`` (a select, which would run the careful
+    loop on every call)."""
+    def careful(c, st0, out):
+        s = _gi(c, st0, max_iter, True, n_refine)
+        lam = jnp.where(s.act, s.lam, 0.0)
+        return s.act, s.x, lam, _certify(c, s.x, lam, s.act), s.S, out[5] + s.it
+
+    @custom_vmap
+    def fallback(c, st0, out):
+        return lax.cond(out[3], lambda: out, lambda: careful(c, st0, out))
+
+    @fallback.def_vmap
+    def batched(size, in_batched, c, st0, out):
+        c, st0, out = jax.tree.map(
+            lambda a, b: a if b else jnp.broadcast_to(a, (size, *jnp.shape(a))),
+            (c, st0, out), tuple(in_batched))
+        redo = ~out[3]
+
+        def rerun():
+            new = jax.vmap(careful)(c, st0, out)
+            return jax.tree.map(
+                lambda n, o: jnp.where(redo.reshape(-1, *[1] * (n.ndim - 1)), n, o), new, out)
+
+        res = lax.cond(jnp.any(redo), rerun, lambda: out)
+        return res, jax.tree.map(lambda _: True, res)
+
+    return fallback
 
 
 def _reduced(Pi, Y, S):
