@@ -29,9 +29,9 @@ accurate residual alone (stationarity, tight held rows, no row violated, no nega
 multiplier), so that a drifted ``S`` cannot certify a wrong point. Where the fast path is
 not certified (ill-conditioned float32 ``P``: the bordering updates of ``S`` drift) GI runs
 again from the start in a careful mode, ``S`` recomputed by a sweep of the masked ``Q`` and
-the iterate refined after every step, behind a ``lax.cond`` (under ``vmap`` a select: the
-fallback then runs for the whole batch, so batched callers may turn it off). A solve that is
-still not certified says so in its status.
+the iterate refined after every step, behind a ``lax.cond`` (under ``vmap`` one ``cond`` for
+the batch, taken when any member is not certified: :func:`_fallback`). A solve that is still
+not certified says so in its status.
 
 Warm start: rows of ``active0`` (the previous control step's ``active``, made independent by
 :func:`_clean_bits`) are preferred when the next row is chosen. With the exact active set

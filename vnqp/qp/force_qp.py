@@ -53,8 +53,7 @@ def _solver_name(params: ForceQPParams, solver: str | None) -> str:
     if solver == "ipm_lapack" and on_cpu:
         warnings.warn("solver='ipm_lapack' on CPU: its vmapped solve hangs in some calls at "
                       "large batches (docs/results.md, 'A hang of the batched interior point "
-                      "on CPU'); 'active_set' (fallback=False for large batches) is faster "
-                      "there", RuntimeWarning, stacklevel=3)
+                      "on CPU'); 'active_set' is faster there", RuntimeWarning, stacklevel=3)
     if not params.constrained:
         return "active_set"
     return "ipm_lapack" if solver == "ipm" and not on_cpu else solver
