@@ -168,8 +168,8 @@ def test_the_readme_gives_the_check_then_the_main_job():
 def test_every_quick_start_command_is_accepted_by_its_app(cwd, monkeypatch, capsys):
     """Each command as written, through its own app's entry point, stopped before it runs
     (``--cfg job``): its flags parse, every job of a sweep composes and validates. (The
-    check, the datagen → train hand-off and the main job also run for real: below,
-    tests/test_config.py.)"""
+    check, the datagen → train hand-off and the main job also run for real: the ``slow``
+    tests below and in tests/test_config.py; .ci/run runs the check from the wheel.)"""
     commands = _quick_start()
     assert {c[0] for c in commands} == set(APPS) and len(commands) >= 10
     for argv in commands:
@@ -195,6 +195,7 @@ def test_the_quick_start_trains_on_the_path_datagen_writes():
     assert train[1:] == [f"train_data='outputs/vnqp-datagen/{name}/dataset'"]
 
 
+@pytest.mark.slow  # ~40 s from an empty cache; .ci/run runs the same command from the wheel
 def test_the_check_runs_and_says_what_happened(tmp_path):
     """The README's check, as written, from a scratch directory: the table (with the
     checkpoint and the legend of its columns) on the console and in the run's log, the

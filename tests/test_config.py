@@ -178,6 +178,8 @@ def test_main_job_runs_tiny(tmp_path):
     assert json.loads((tmp_path / "metrics.json").read_text())["valuenet"]["resumed_from"] == 3
 
 
+@pytest.mark.slow  # ~40 s, two console scripts from an empty cache (the path it prints: the
+# default test_the_quick_start_trains_on_the_path_datagen_writes in tests/test_cli.py)
 def test_datagen_then_train_by_the_command_datagen_prints(tmp_path):
     """The README's hand-off, through the console scripts from a scratch directory:
     vnqp-datagen writes ``outputs/vnqp-datagen/<overrides>/dataset`` and prints the

@@ -89,7 +89,7 @@ def test_closed_loop_with_exact_value_tracks_the_command(exact_loop):
     assert np.all(np.abs(fs[:, :2]) <= 0.6 * fs[:, 2:3] + 1e-6)
 
 
-@pytest.mark.parametrize("gait_name", ["trot", "bound"])
+@pytest.mark.parametrize("gait_name", ["trot", pytest.param("bound", marks=pytest.mark.slow)])
 def test_committed_valuenet_tracks_on_the_centroidal_model(gait_name):
     """The committed paper-scale ValueNets (trained and saved on a GPU, restored here on the
     CPU) close the loop: 3 s at 500 Hz per command, velocity RMSE after 0.5 s below
