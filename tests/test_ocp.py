@@ -346,7 +346,7 @@ def test_feedback_warm_start_from_a_perturbed_state(x64):
 # --- locomotion problems ------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("gait_name", ["trot", "bound"])
+@pytest.mark.parametrize("gait_name", ["trot", pytest.param("bound", marks=pytest.mark.slow)])
 def test_gaits_converge_hold_height_and_follow_command(gait_name):
     gait = {"trot": trot(), "bound": bound()}[gait_name]
     T = 250
@@ -415,6 +415,7 @@ def test_gpu_loop_structure_matches_cpu_loops(x64):
                                atol=1e-6 * np.abs(ref.Vxx[1]).max())
 
 
+@pytest.mark.slow  # ~12 s: why a preset's weights are what they are, not a solver check
 def test_bound_weights_let_it_pitch_instead_of_surging(x64):
     """Why vnqp/conf/gait/bound.yaml has its own weights: on the optimum of an 8-cycle bound
     at 0.6 m/s, the default weights hold the pitch still by swinging vx (RMSE > 0.15 m/s
