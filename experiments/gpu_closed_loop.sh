@@ -48,10 +48,12 @@ for v in ${VARIANTS:-default base cmdbuf}; do
       bench "${BASE_LIMIT:-150}" closed_loop_base --robots 4096 32768 ;;
     faces4) bench 150 closed_loop_faces4 --robots 4096 32768 --friction-faces 4 ;;
     tables) rm -rf runs/tables && mkdir -p runs/tables  # base and this tree, both gaits
+      pids=()  # (a bare `wait` would also wait for the log's tee)
       for g in trot bound; do
-        table "${g}_base" "${BASE:?}" $g & table "${g}_new" "$PWD" $g &
+        table "${g}_base" "${BASE:?}" $g & pids+=($!)
+        table "${g}_new" "$PWD" $g & pids+=($!)
       done
-      wait ;;
+      wait "${pids[@]}" ;;
     cmdbuf) XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL --xla_gpu_graph_min_graph_size=1" \
       bench 120 closed_loop_cmdbuf --robots 4096 ;;
   esac

@@ -28,6 +28,35 @@ ROBOT = solo12_constants()
 PLANT = CentroidalPlant(ROBOT)
 
 
+@pytest.mark.parametrize("gait_name", ["trot", "bound"])
+def test_the_one_knot_plan_equals_the_first_knot_of_the_scans(gait_name):
+    """The controller's plan (``horizon=1``: its next footholds in closed form) against the
+    first knot of the same plan over two knots (the scans' recursion), at 256 random
+    phases, CoM states, commands and stance feet: contacts and switch times equal, foot
+    positions and the planned CoM within float32 rounding (1e-6 m, 1e-6 m/s)."""
+    gait = get_gait(gait_name)
+    shoulders = jnp.asarray(ROBOT.nominal_feet, jnp.float32)
+    rng = np.random.default_rng(7)
+    n = 256
+    args = [jnp.asarray(a, jnp.float32) for a in (
+        rng.uniform(0.0, 3.0, n), rng.normal(0, 0.1, (n, 3)) + [0, 0, 0.21],
+        rng.normal(0, 0.3, (n, 3)), rng.uniform(-0.6, 0.6, (n, 2)),
+        rng.normal(0, 0.2, (n, 4, 3)))]
+
+    def plan(horizon):
+        return jax.jit(jax.vmap(lambda ph, c, v, cmd, feet: plan_footholds(
+            gait, ph, c, v, cmd, shoulders, horizon, 0.004, stance_pos0=feet)))(*args)
+
+    one, two = plan(1), plan(2)
+    np.testing.assert_array_equal(one.contact, two.contact[:, :1])
+    np.testing.assert_array_equal(one.time_to_switch, two.time_to_switch[:, :1])
+    np.testing.assert_allclose(one.foot_pos, two.foot_pos[:, :1], atol=1e-6)
+    np.testing.assert_allclose(one.com_plan, two.com_plan[:, :2], atol=1e-6)
+    np.testing.assert_allclose(one.vel_plan, two.vel_plan[:, :2], atol=1e-6)
+    swing = ~np.asarray(one.contact[:, 0])
+    assert swing.sum() > 100  # swing feet, placed by the closed form, are tested
+
+
 def test_controller_features_match_the_dataset_plan():
     """At the start of a plan, the controller's φ is the dataset's φ for that state."""
     gait = trot()

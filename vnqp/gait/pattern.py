@@ -103,6 +103,9 @@ def plan_footholds(gait: Gait, phase, com0, vel0, v_cmd, shoulders, horizon: int
         feet0 = jnp.where(contact[0][:, None], jnp.asarray(stance_pos0, dtype), feet0)
     # Legs in stance at knot 0 keep feet0: do not re-place them at "touchdown" k = 0.
     touchdown = touchdown.at[0].set(False)
+    if horizon == 1:
+        return _first_knot(sched, feet0, touchdown, jnp.asarray(com0, dtype), vel0, v_cmd,
+                           shoulders, t_stance, dt, k_raibert, v_alpha, ground_height)
     (com_end, vel_end, _), (feet, com_plan, vel_plan) = jax.lax.scan(
         step, (jnp.asarray(com0, dtype), vel0, feet0), touchdown)
 
@@ -118,3 +121,29 @@ def plan_footholds(gait: Gait, phase, com0, vel0, v_cmd, shoulders, horizon: int
     return FootPlan(foot_pos=foot_pos[:horizon], contact=contact[:horizon],
                     time_to_switch=sched.time_to_switch[:horizon], com_plan=com_plan,
                     vel_plan=vel_plan)
+
+
+def _first_knot(sched, feet0, touchdown, com0, vel0, v_cmd, shoulders, t_stance, dt,
+                k_raibert, v_alpha, ground_height) -> FootPlan:
+    """``plan_footholds`` at ``horizon = 1`` (the controller's plan, every control step)
+    without its two time scans: a swing foot's entry is the foothold of its first
+    touchdown ``k``, placed from the planned CoM and velocity at ``k`` in closed form. The
+    relaxation ``ċ_{j+1} = (1 − a) ċ_j + a v`` gives ``ċ_k = v + rᵏ (ċ_0 − v)``,
+    ``r = 1 − a``, and ``c_k = c_0 + dt (k v + (ċ_0 − v)(1 − rᵏ) / a)`` (``k dt ċ_0`` for
+    ``a = 0``): equal to the scans' recursion up to rounding."""
+    dtype = feet0.dtype
+    a = 1.0 - (1.0 - v_alpha) ** (dt / V_ALPHA_DT)
+    k = jnp.argmax(touchdown, axis=0)  # first touchdown of each leg (0: none)
+    rk = jnp.power(jnp.asarray(1.0 - a, dtype), k.astype(dtype))[:, None]
+    kf = k.astype(dtype)[:, None]
+    geo = jnp.where(a > 0, (1.0 - rk) / jnp.where(a > 0, a, 1.0), kf)  # Σ_{j<k} rʲ
+    vel_k = v_cmd + rk * (vel0 - v_cmd)
+    com_k = com0 + dt * (kf * v_cmd + geo * (vel0 - v_cmd))
+    new = jax.vmap(lambda c, v, sh: raibert_foothold(c, v, v_cmd, sh, t_stance, k_raibert,
+                                                     ground_height))(com_k, vel_k, shoulders)
+    swing = ~sched.contact[0] & jnp.any(touchdown, axis=0)
+    foot_pos = jnp.where(swing[:, None], new.astype(dtype), feet0)
+    com1, vel1 = com0 + dt * vel0, relax_velocity(vel0, v_cmd, dt, v_alpha)
+    return FootPlan(foot_pos=foot_pos[None], contact=sched.contact[:1],
+                    time_to_switch=sched.time_to_switch[:1],
+                    com_plan=jnp.stack([com0, com1]), vel_plan=jnp.stack([vel0, vel1]))
