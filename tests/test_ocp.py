@@ -372,7 +372,8 @@ def test_gaits_converge_hold_height_and_follow_command(gait_name):
 
 def test_bad_input_is_reported():
     x0 = jnp.zeros(12).at[2].set(0.21)
-    ocp = make_problem(trot(), x0, jnp.array([0.2, 0.0]), OCP, horizon=30)
+    # T = 60, float32: the single solve of test_vmap_equals_single_solves_and_no_retrace
+    ocp = make_problem(trot(), x0, jnp.array([0.2, 0.0]), OCP, horizon=60)
     with pytest.raises(ValueError, match="x0 must have shape"):
         solve(ocp, jnp.zeros(11))
     with pytest.raises(ValueError, match="foot_pos"):
