@@ -385,7 +385,6 @@ def test_estimate_latency_and_noise(sim):
     assert err.std() == pytest.approx(sigma, rel=0.1)
 
 
-@pytest.mark.slow  # ~23 s: its own controller-step compile
 def test_stance_anchor_follows_rolling_not_slip(sim):
     """A stance foot whose centre moves at v while its sole is still (rolling) keeps a
     zero impedance force: the target moves with it (anchor + k dt v, target velocity v).
