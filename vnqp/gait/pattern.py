@@ -51,9 +51,14 @@ def raibert_foothold(com, vel_plan, v_cmd, shoulder, t_stance, k_raibert=K_RAIBE
     return jnp.concatenate([xy, z], axis=-1)
 
 
+def relax_rate(dt, v_alpha=V_ALPHA):
+    """``a`` of one knot of ``dt`` of :func:`relax_velocity`: ``v_α`` rescaled from its 4 ms."""
+    return 1.0 - (1.0 - v_alpha) ** (dt / V_ALPHA_DT)
+
+
 def relax_velocity(vel_plan, v_cmd, dt, v_alpha=V_ALPHA):
     """One knot of ``ċ_plan ← (1 − v_α) ċ_plan + v_α v_cmd``, rescaled to ``dt``."""
-    a = 1.0 - (1.0 - v_alpha) ** (dt / V_ALPHA_DT)
+    a = relax_rate(dt, v_alpha)
     return (1.0 - a) * vel_plan + a * v_cmd
 
 
@@ -132,7 +137,7 @@ def _first_knot(sched, feet0, touchdown, com0, vel0, v_cmd, shoulders, t_stance,
     ``r = 1 − a``, and ``c_k = c_0 + dt (k v + (ċ_0 − v)(1 − rᵏ) / a)`` (``k dt ċ_0`` for
     ``a = 0``): equal to the scans' recursion up to rounding."""
     dtype = feet0.dtype
-    a = 1.0 - (1.0 - v_alpha) ** (dt / V_ALPHA_DT)
+    a = relax_rate(dt, v_alpha)
     k = jnp.argmax(touchdown, axis=0)  # first touchdown of each leg (0: none)
     rk = jnp.power(jnp.asarray(1.0 - a, dtype), k.astype(dtype))[:, None]
     kf = k.astype(dtype)[:, None]
