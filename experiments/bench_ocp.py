@@ -150,8 +150,11 @@ def main():
     ap.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64])
     ap.add_argument("--hessian", nargs="+", default=["gauss_newton", "full"])
     ap.add_argument("--float32", action="store_true", help="float32 (default float64)")
-    ap.add_argument("--linalg", nargs="+", default=["library"], choices=["library", "unrolled"],
-                    help="BoxDDPOptions.linalg")
+    ap.add_argument("--linalg", nargs="+", default=["library"],
+                    choices=["library", "unrolled", "fused"],
+                    help="BoxDDPOptions.linalg; fused: BoxDDPOptions(kernel='fused'), the "
+                         "passes as one kernel each (vnqp.ocp.fused)")
+    ap.add_argument("--lanes", type=int, default=64, help="kernel=fused: problems a program")
     ap.add_argument("--loop", default="auto", choices=["auto", "vmap", "map"],
                     help="how a batch runs: vmap, or lax.map (one problem after another, "
                          "each to its own convergence); auto: vmap for library, lax.map "
@@ -192,8 +195,10 @@ def main():
           {k: f"{v / 1e9:.1f} GFLOP/s" for k, v in peaks.items() if v}, flush=True)
     for linalg, hessian in [(la, h) for la in args.linalg for h in args.hessian]:
         def one(o, x, u, h=hessian, la=linalg):
+            opts = (BoxDDPOptions(kernel="fused", lanes=args.lanes) if la == "fused"
+                    else BoxDDPOptions(linalg=la))
             return solve(o, x, u, max_iterations=args.max_iterations, hessian=h,
-                         options=BoxDDPOptions(linalg=la))
+                         options=opts)
 
         loop = args.loop if args.loop != "auto" else (
             "map" if cpu and linalg == "unrolled" else "vmap")

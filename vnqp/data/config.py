@@ -81,6 +81,10 @@ class DataConfig:
     # or "library" (on a CPU: ~3x slower solves, half the compile time of "auto"). The
     # samples agree to round-off either way.
     linalg: str = "auto"
+    # The passes (vnqp.ocp.BoxDDPOptions.kernel): "xla" (lax.scans of XLA kernels) or
+    # "fused" (one kernel per pass over a batch, one problem per GPU thread; a GPU's; on a
+    # CPU, where a batch runs one problem after another, the XLA passes run). "auto": xla.
+    kernel: str = "auto"
     # Straggler compaction: short solves first get this many iterations, long ones
     # compaction_iterations_long; those still unconverged continue in a smaller batch.
     # 0: one pass. A batch runs as long as its slowest problem; warm-started short solves
@@ -121,6 +125,9 @@ class DataConfig:
         if self.linalg not in ("auto", "unrolled", "library"):
             raise ValueError(f"data.linalg must be 'auto', 'unrolled' or 'library', got "
                              f"{self.linalg!r}")
+        if self.kernel not in ("auto", "xla", "fused"):
+            raise ValueError(f"data.kernel must be 'auto', 'xla' or 'fused', got "
+                             f"{self.kernel!r}")
         if self.hessian not in ("full", "gauss_newton"):
             raise ValueError(f"data.hessian must be 'full' or 'gauss_newton', got {self.hessian!r}")
         return self
@@ -128,7 +135,8 @@ class DataConfig:
 
 # How the samples are computed, not what they are: left out of the config hash, and a
 # record without one of them takes its default.
-RUNTIME_FIELDS = ("batch_long", "batch_short", "cold_start_probe", "workers", "linalg")
+RUNTIME_FIELDS = ("batch_long", "batch_short", "cold_start_probe", "workers", "linalg",
+                  "kernel")
 
 
 def check_speed(data: DataConfig, gait: GaitConfig) -> None:

@@ -103,10 +103,12 @@ def _sequential() -> bool:
 
 
 def _solver_options(data: DataConfig) -> BoxDDPOptions:
-    """``data.linalg``, "auto" resolved: unrolled where a batch runs one problem after
-    another (a CPU), library calls under ``vmap`` (a GPU)."""
+    """``data.linalg`` and ``data.kernel``, "auto" resolved: unrolled algebra where a batch
+    runs one problem after another (a CPU), library calls under ``vmap`` (a GPU); the XLA
+    passes unless ``data.kernel`` asks for the fused ones (only under ``vmap``)."""
     auto = "unrolled" if _sequential() else "library"
-    return BoxDDPOptions(linalg=auto if data.linalg == "auto" else data.linalg)
+    kernel = "fused" if data.kernel == "fused" and not _sequential() else "xla"
+    return BoxDDPOptions(linalg=auto if data.linalg == "auto" else data.linalg, kernel=kernel)
 
 
 @functools.cache
@@ -189,7 +191,8 @@ class Setup:
     what the manifest records, and later changes to the caller's configs reach nothing).
 
     Its identity, and so the compile key of the functions cached on it, is the dataset's
-    :func:`vnqp.data.config_hash` with the batch sizes (shapes) and ``data.linalg``; ``long_knots``,
+    :func:`vnqp.data.config_hash` with the batch sizes (shapes), ``data.linalg`` and
+    ``data.kernel``; ``long_knots``,
     ``short_knots``, ``sample_knots`` are the horizons in knots.
     """
 
@@ -206,7 +209,7 @@ class Setup:
         g, o = configs_from_record(problem_record(gait, ocp))
         return cls(data=dataclasses.replace(data), gait=g, ocp=o,
                    key=(config_hash(data, gait, ocp), data.batch_long, data.batch_short,
-                        data.linalg),
+                        data.linalg, data.kernel),
                    long_knots=o.knots(data.long_cycles, g),
                    short_knots=o.knots(data.short_cycles, g),
                    sample_knots=o.knots(data.sample_cycles, g))

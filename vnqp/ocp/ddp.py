@@ -82,10 +82,15 @@ class BoxDDPOptions(NamedTuple):
     # "unrolled" (scalar arithmetic XLA fuses: ~3x faster for one problem at a time on a
     # CPU, slower under vmap, longer to compile; docs/results.md).
     linalg: str = "library"
+    # "xla": the passes are lax.scans of XLA kernels (several per knot step); "fused": each
+    # pass is one kernel over a batch of problems, one problem per GPU thread
+    # (vnqp.ocp.fused; under vmap only; on a CPU it runs in Pallas' interpreter, for tests).
+    kernel: str = "xla"
+    lanes: int = 64  # kernel="fused": problems per kernel program (a multiple of 32)
 
     def resolved(self) -> "BoxDDPOptions":
         """Fill the per-backend defaults (call at trace time)."""
-        gpu = jax.default_backend() != "cpu"
+        gpu = jax.default_backend() != "cpu" or self.kernel == "fused"
         unroll = gpu if self.box_qp_unroll is None else self.box_qp_unroll
         return self._replace(
             line_search=self.line_search or ("parallel" if gpu else "sequential"),
@@ -239,7 +244,7 @@ class BoxQPResult(NamedTuple):
 
 
 def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
-           linalg: str = "library") -> BoxQPResult:
+           linalg: str = "library", counted: bool = False) -> BoxQPResult:
     """``min ½ xᵀHx + qᵀx`` s.t. ``lower ≤ x ≤ upper`` by projected Newton (Tassa 2014).
 
     H [n, n] (positive definite on the free subspace), q, lower, upper, x0 [n].
@@ -252,7 +257,9 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
 
     ``unroll``: exactly ``iterations`` iterations, unrolled (no data-dependent loop: on a
     GPU a ``while_loop`` inside the time scan costs a device-host round trip per trip), and
-    one more factorisation at the end. Otherwise a ``while_loop`` runs until convergence
+    one more factorisation at the end; ``counted``: the same iterations and step lengths as
+    counted loops (``fori_loop``) instead of unrolled copies and vectorised candidates: the
+    form a fused kernel compiles quickly (:mod:`vnqp.ocp.fused`). Otherwise a ``while_loop`` runs until convergence
     (under ``vmap``: until every member's); a final factorisation runs only where an
     iteration stopped without converging (also a loop, empty when none did).
     ``linalg``: ``BoxDDPOptions.linalg``.
@@ -274,11 +281,23 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
         full = x + step  # the minimiser on the face of ``free``
         inside = jnp.all((full >= lower) & (full <= upper))
         # Projected Armijo search over a fixed set of step lengths (α = 1 first).
-        cands = jnp.clip(x[None] + alphas[:, None] * step[None], lower, upper)
-        f = 0.5 * jnp.sum(cands * la.mm(cands, H), axis=-1) + jnp.sum(cands * q, axis=-1)
         f0 = 0.5 * jnp.sum(x * la.mm(H, x)) + jnp.sum(q * x)
-        armijo = f0 - f >= 0.1 * jnp.sum(grad * (x[None] - cands), axis=-1)
-        found = jnp.any(armijo)
+        if counted:  # the first acceptable step length, one candidate per loop trip
+            def candidate(_, c):
+                found, best, a = c
+                cand = jnp.clip(x + a * step, lower, upper)
+                f = 0.5 * jnp.sum(cand * la.mm(H, cand)) + jnp.sum(cand * q)
+                ok = f0 - f >= 0.1 * jnp.sum(grad * (x - cand))
+                return found | ok, jnp.where(ok & ~found, cand, best), 0.5 * a
+
+            found, best, _ = jax.lax.fori_loop(0, alphas.shape[0], candidate,
+                                               (jnp.array(False), x, jnp.asarray(1.0, dtype)))
+        else:
+            cands = jnp.clip(x[None] + alphas[:, None] * step[None], lower, upper)
+            f = 0.5 * jnp.sum(cands * la.mm(cands, H), axis=-1) + jnp.sum(cands * q, axis=-1)
+            armijo = f0 - f >= 0.1 * jnp.sum(grad * (x[None] - cands), axis=-1)
+            found = jnp.any(armijo)
+            best = cands[jnp.argmax(armijo)]
         # Where no projected step decreases enough (the projection bent the Newton step
         # uphill), step along it to the first bound it meets instead: a descent on the face;
         # a free entry that blocks at once is held at its bound in the next iteration.
@@ -287,7 +306,7 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
         a_max = jnp.clip(jnp.min(ratio), 0.0, 1.0)
         blocked = free & (ratio <= a_max)
         x_block = jnp.clip(x + a_max * step, lower, upper)
-        x_new = jnp.where(inside, full, jnp.where(found, cands[jnp.argmax(armijo)], x_block))
+        x_new = jnp.where(inside, full, jnp.where(found, best, x_block))
         x_new = jnp.where(done, x, x_new)
         free_new = free_set(x_new, ~inside & ~found & blocked)
         same = jnp.all(free_new == free)
@@ -305,8 +324,11 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
             jnp.array(False), jnp.array(True))
     if unroll:
         state = init
-        for _ in range(iterations):
-            state = body(state)
+        if counted:
+            state = jax.lax.fori_loop(0, iterations, lambda i, s: body(s), state)
+        else:
+            for _ in range(iterations):
+                state = body(state)
         x, free, _, _, _, _, ok = state
         _, ok_f, chol = _masked_solve(H, q, free, la)
         return BoxQPResult(x=x, free=free, chol=chol, ok=ok & ok_f)
@@ -423,6 +445,44 @@ class BackwardPass(NamedTuple):
     ok: jax.Array  # [] bool
 
 
+def backward_knot(derivatives: Derivatives, options: BoxDDPOptions, second_order: bool,
+                  params, mu, carry, inp):
+    """One knot of :func:`backward_pass`: ``carry = (V^x', V^xx', ok)`` of knot t+1 and
+    ``inp = (x, u, u_lb, u_ub, k_warm, t)`` of knot t -> the carry of knot t and
+    ``(k, K, free, dV, V^x, V^xx)`` (the one home of the recursion: the scan and the fused
+    kernels, :mod:`vnqp.ocp.fused`, both run it)."""
+    la = ALGEBRA[options.linalg]
+    px, pu = derivatives.fx_pattern, derivatives.fu_pattern
+    pxT, puT = (None if p is None else np.asarray(p).T for p in (px, pu))
+    Vx, Vxx, ok = carry
+    x, u, lb, ub, kw, t = inp
+    eye_u = jnp.eye(u.shape[-1], dtype=u.dtype)
+    fx, fu, lx, lu, lxx, luu, lux = derivatives.knot(x, u, t, params)
+    fxT_V, fuT_V = la.sparse_mm(fx.T, Vxx, pxT), la.sparse_mm(fu.T, Vxx, puT)
+    Qx, Qu = lx + la.sparse_mm(fx.T, Vx, pxT), lu + la.sparse_mm(fu.T, Vx, puT)
+    Qxx = lxx + la.sparse_mm(fxT_V, fx, None, px)
+    Qux = lux + la.sparse_mm(fuT_V, fx, None, px)
+    Quu = luu + la.sparse_mm(fuT_V, fu, None, pu)
+    if second_order:
+        hxx, hux, huu = derivatives.contract(Vx, x, u, t, params)
+        Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
+    Quu = 0.5 * (Quu + Quu.T)
+    qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, options.box_qp_iterations,
+                options.box_qp_unroll, options.linalg, counted=options.kernel == "fused")
+    k = qp.x
+    K = -la.cho_solve(qp.chol, jnp.where(qp.free[:, None], Qux, 0.0))
+    K = jnp.where(qp.free[:, None], K, 0.0)
+    # V = Q + Kᵀ Quu K + Kᵀ Qux + Quxᵀ K (and its gradient). On the free rows
+    # (Quu + μI) K = −Qux, and K = 0 on the clamped ones, so Kᵀ (Quu K + Qux) = −μ Kᵀ K
+    # and V^xx = Q^xx + (Q^ux − μ K)ᵀ K: one product.
+    Vx_new = Qx + la.mm(K.T, la.mm(Quu, k) + Qu) + la.mm(Qux.T, k)
+    Vxx_new = Qxx + la.mm((Qux - mu * K).T, K)
+    Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
+    ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
+    dv = jnp.stack([jnp.sum(k * Qu), 0.5 * jnp.sum(k * la.mm(Quu, k))])
+    return (Vx_new, Vxx_new, ok), (k, K, qp.free, dv, Vx_new, Vxx_new)
+
+
 def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, params,
                   options: BoxDDPOptions, *, second_order: bool,
                   value: bool = True) -> BackwardPass:
@@ -431,44 +491,18 @@ def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, para
     :class:`BoxDDPOptions` (the box QP's iterations and loop, the algebra). ``value``: also
     return the value expansion at every knot (``Vx``, ``Vxx``; else they are None: an
     iteration needs only the gains, and storing ``Vxx`` would be the pass's largest array)."""
-    la = ALGEBRA[options.linalg]
-    px, pu = derivatives.fx_pattern, derivatives.fu_pattern
-    pxT, puT = (None if p is None else np.asarray(p).T for p in (px, pu))
-    nu = us.shape[-1]
-    eye_u = jnp.eye(nu, dtype=us.dtype)
-    T = us.shape[0]
+    if options.kernel == "fused":
+        from vnqp.ocp import fused
+
+        return fused.backward_pass(derivatives, xs, us, u_lb, u_ub, k_warm, mu, params,
+                                   options, second_order=second_order, value=value)
 
     def step(carry, inp):
-        Vx, Vxx, ok = carry
-        x, u, lb, ub, kw, t = inp
-        fx, fu, lx, lu, lxx, luu, lux = derivatives.knot(x, u, t, params)
-        fxT_V, fuT_V = la.sparse_mm(fx.T, Vxx, pxT), la.sparse_mm(fu.T, Vxx, puT)
-        Qx, Qu = lx + la.sparse_mm(fx.T, Vx, pxT), lu + la.sparse_mm(fu.T, Vx, puT)
-        Qxx = lxx + la.sparse_mm(fxT_V, fx, None, px)
-        Qux = lux + la.sparse_mm(fuT_V, fx, None, px)
-        Quu = luu + la.sparse_mm(fuT_V, fu, None, pu)
-        if second_order:
-            hxx, hux, huu = derivatives.contract(Vx, x, u, t, params)
-            Qxx, Qux, Quu = Qxx + hxx, Qux + hux, Quu + huu
-        Quu = 0.5 * (Quu + Quu.T)
-        qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, options.box_qp_iterations,
-                    options.box_qp_unroll, options.linalg)
-        k = qp.x
-        K = -la.cho_solve(qp.chol, jnp.where(qp.free[:, None], Qux, 0.0))
-        K = jnp.where(qp.free[:, None], K, 0.0)
-        # V = Q + Kᵀ Quu K + Kᵀ Qux + Quxᵀ K (and its gradient). On the free rows
-        # (Quu + μI) K = −Qux, and K = 0 on the clamped ones, so Kᵀ (Quu K + Qux) = −μ Kᵀ K
-        # and V^xx = Q^xx + (Q^ux − μ K)ᵀ K: one product.
-        Vx_new = Qx + la.mm(K.T, la.mm(Quu, k) + Qu) + la.mm(Qux.T, k)
-        Vxx_new = Qxx + la.mm((Qux - mu * K).T, K)
-        Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
-        ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
-        dv = jnp.stack([jnp.sum(k * Qu), 0.5 * jnp.sum(k * la.mm(Quu, k))])
-        out = (k, K, qp.free, dv) + ((Vx_new, Vxx_new) if value else ())
-        return (Vx_new, Vxx_new, ok), out
+        carry, out = backward_knot(derivatives, options, second_order, params, mu, carry, inp)
+        return carry, out[:4] + (out[4:] if value else ())
 
     lx_T, lxx_T = derivatives.terminal(xs[-1], params)
-    inputs = (xs[:-1], us, u_lb, u_ub, k_warm, jnp.arange(T))
+    inputs = (xs[:-1], us, u_lb, u_ub, k_warm, jnp.arange(us.shape[0]))
     (_, _, ok), out = jax.lax.scan(step, (lx_T, lxx_T, jnp.array(True)), inputs, reverse=True)
     k, K, free, dv = out[:4]
     Vx = Vxx = None
@@ -481,16 +515,20 @@ def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, para
 # --- forward pass -------------------------------------------------------------------------
 
 
+def forward_knot(dynamics, la: Algebra, alpha, params, x, inp):
+    """One knot of :func:`forward_pass`: state ``x`` and ``inp = (x̄, ū, k, K, u_lb, u_ub,
+    t)`` -> (the next state, the control)."""
+    x_bar, u_bar, k_t, K_t, lb, ub, t = inp
+    u = jnp.clip(u_bar + alpha * k_t + la.mm(K_t, x - x_bar), lb, ub)
+    return dynamics(x, u, t, params), u
+
+
 def forward_pass(dynamics, xs, us, k, K, u_lb, u_ub, alpha, params, x0=None,
                  linalg: str = "library"):
     """Closed-loop rollout ``u = clip(ū + α k + K (x − x̄))`` from ``x0`` (None: ``xs[0]``)
     along the reference ``x̄ = xs``, ``ū = us``; returns (xs, us)."""
-    la = ALGEBRA[linalg]
-
     def step(x, inp):
-        x_bar, u_bar, k_t, K_t, lb, ub, t = inp
-        u = jnp.clip(u_bar + alpha * k_t + la.mm(K_t, x - x_bar), lb, ub)
-        x_next = dynamics(x, u, t, params)
+        x_next, u = forward_knot(dynamics, ALGEBRA[linalg], alpha, params, x, inp)
         return x_next, (x_next, u)
 
     T = us.shape[0]
@@ -564,11 +602,40 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
                          f"{options.line_search!r}")
     if options.hessian not in ("gauss_newton", "full"):
         raise ValueError(f"hessian must be 'gauss_newton' or 'full', got {options.hessian!r}")
+    if options.kernel not in ("xla", "fused"):
+        raise ValueError(f"kernel must be 'xla' or 'fused', got {options.kernel!r}")
+    if options.kernel == "fused" and (options.line_search != "parallel"
+                                      or not options.box_qp_unroll):
+        raise ValueError("kernel='fused' needs line_search='parallel' and box_qp_unroll=True")
     dtype = jnp.result_type(x0)
     tol = options.tolerance if options.tolerance is not None else default_tolerance(dtype)
     bad_bounds = jnp.any(u_lb > u_ub)
     us0 = jnp.clip(us_init, u_lb, u_ub)
-    if feedback is not None:
+    if options.kernel == "fused":
+        from vnqp.ocp import fused
+
+        def rollouts(xs_ref, us_ref, k, K, alphas, x_start):
+            return fused.rollouts(dynamics, cost, terminal_cost, xs_ref, us_ref, k, K, u_lb,
+                                  u_ub, jnp.asarray(alphas, dtype), params, x_start, options)
+    else:
+        rollouts = None
+    if rollouts is not None:
+        zeros_K = jnp.zeros(us0.shape + x0.shape, dtype)
+        if feedback is not None:
+            xs_ref, K_ref = feedback
+        else:
+            xs_ref, K_ref = jnp.zeros((us0.shape[0] + 1,) + x0.shape, dtype), zeros_K
+        xs_a, us_a, c_a = rollouts(xs_ref, us0, jnp.zeros_like(us0), K_ref, [0.0], x0)
+        xs0, us0, cost0 = xs_a[0], us_a[0], c_a[0]
+        if feedback is None and xs_guess is not None:
+            bp = backward_pass(derivatives, xs_guess, us0, u_lb, u_ub, jnp.zeros_like(us0),
+                               jnp.asarray(0.0, dtype), params, options, second_order=False,
+                               value=False)
+            xs_a, us_a, c_a = rollouts(xs_guess, us0, bp.k, bp.K, [1.0], x0)
+            better = bp.ok & jnp.isfinite(c_a[0]) & ~(c_a[0] > cost0)
+            xs0, us0, cost0 = jax.tree.map(lambda a, b: jnp.where(better, a, b),
+                                           (xs_a[0], us_a[0], c_a[0]), (xs0, us0, cost0))
+    elif feedback is not None:
         xs_ref, K_ref = feedback
         xs0, us0 = forward_pass(dynamics, xs_ref, us0, jnp.zeros_like(us0), K_ref, u_lb, u_ub,
                                 0.0, params, x0=x0, linalg=options.linalg)
@@ -602,7 +669,14 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
                 & (cost_n <= s.cost)
             return ok, xs_n, us_n, cost_n
 
-        if options.line_search == "parallel":
+        if rollouts is not None:
+            xs_all, us_all, costs = rollouts(s.xs, s.us, bp.k, bp.K, alphas[:8], s.xs[0])
+            exp_a = -(alphas[:8] * bp.dV[0] + alphas[:8] ** 2 * bp.dV[1])
+            oks = jnp.isfinite(costs) & (s.cost - costs >= options.accept_ratio * exp_a) \
+                & (costs <= s.cost)
+            best = jnp.argmax(oks)
+            accepted, xs_n, us_n, cost_n = oks[best], xs_all[best], us_all[best], costs[best]
+        elif options.line_search == "parallel":
             oks, xs_all, us_all, costs = jax.vmap(try_step)(alphas[:8])  # α ≥ 1/128
             best = jnp.argmax(oks)  # the largest acceptable step
             accepted, xs_n, us_n, cost_n = oks[best], xs_all[best], us_all[best], costs[best]
