@@ -2,7 +2,9 @@
 ``BoxDDPOptions(kernel="fused")`` where it compiles, a GPU): trot problems of horizon T from
 random states (``bench_ocp.random_batch``), float64, the full value Hessian, each solved by
 both; per field the largest difference relative to the field's largest value, iterations
-and statuses compared, compile and run times. Writes JSON.
+and statuses compared, compile and run times, and each kernel's size (operations in its
+body, loops once: what the GPU compiler must compile). Writes JSON; ``--sizes-only``: the
+kernel sizes alone (no compile; a CPU does it in a minute).
 
     python experiments/check_fused.py --batch 1024 --out experiments/results/x.json
 """
@@ -24,6 +26,7 @@ def main():
     ap.add_argument("--lanes", type=int, default=64)
     ap.add_argument("--hessian", default="full")
     ap.add_argument("--out", default="experiments/results/check_fused.json")
+    ap.add_argument("--sizes-only", action="store_true")
     args = ap.parse_args()
     import jax
 
@@ -38,11 +41,19 @@ def main():
     record = {"benchmark": "check_fused", **environment(), "batch": args.batch,
               "horizon": args.horizon, "hessian": args.hessian, "lanes": args.lanes}
     sols = {}
-    for kernel in ("xla", "fused"):
+    for kernel in (("fused",) if args.sizes_only else ("xla", "fused")):
         opts = BoxDDPOptions(kernel=kernel, lanes=args.lanes, line_search="parallel",
                              box_qp_unroll=True)
         f = jax.jit(jax.vmap(lambda o, x, u, opts=opts: solve(
             o, x, u, max_iterations=200, hessian=args.hessian, options=opts)))
+        if kernel == "fused":
+            from vnqp.benchmarking import pallas_kernel_sizes
+
+            record["kernels"] = pallas_kernel_sizes(jax.make_jaxpr(f)(ocps, x0, us0))
+            print("kernels", record["kernels"], flush=True)
+            if args.sizes_only:
+                write_json(args.out, record)
+                return
         t0 = time.perf_counter()
         c = f.lower(ocps, x0, us0).compile()
         compile_s = time.perf_counter() - t0

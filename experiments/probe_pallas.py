@@ -1,13 +1,21 @@
 """Probe: Pallas Triton, float64, lanes = problems; an unrolled Cholesky + solves per knot
 inside a fori_loop over T knots. Compile time and throughput against XLA's vmapped
-library path on the same work."""
-import json, sys, time, os
+library path on the same work (docs/results.md, "Fused kernels"). Settings by environment:
+T (knots), BK (problems a program), REPS (factorisations a knot), WARPS, BATCHES, OUT.
+
+    OUT=/tmp BATCHES="4096 16384" python experiments/probe_pallas.py
+"""
+import json
+import os
+import time
+
 import jax
-jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import numpy as np
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
+
+jax.config.update("jax_enable_x64", True)
 
 N = 12
 T = int(os.environ.get("T", 250))
@@ -94,14 +102,19 @@ def xla(h, b):  # h [B, T, N, N], b [B, T, N]; the library path, a scan over kno
 
 
 def timeit(f, *a, n=3):
-    t0 = time.perf_counter(); jax.block_until_ready(f(*a)); c = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(*a))
+    c = time.perf_counter() - t0
     ts = []
     for _ in range(n):
-        t0 = time.perf_counter(); jax.block_until_ready(f(*a)); ts.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(*a))
+        ts.append(time.perf_counter() - t0)
     return c, min(ts)
 
 
-out = {"jax": jax.__version__, "device": str(jax.devices()[0].device_kind), "T": T, "BK": BK, "REPS": REPS}
+out = {"jax": jax.__version__, "device": str(jax.devices()[0].device_kind), "T": T, "BK": BK,
+       "REPS": REPS}
 rng = np.random.default_rng(0)
 for B in [int(s) for s in os.environ.get("BATCHES", "4096 65536").split()]:
     key = jax.random.PRNGKey(B)
@@ -117,7 +130,8 @@ for B in [int(s) for s in os.environ.get("BATCHES", "4096 65536").split()]:
         r["fused_first_s"], r["fused_s"] = timeit(jf, hf, bf)
         xf = np.asarray(jf(hf, bf)).transpose(2, 0, 1)
     except Exception as e:
-        r["fused_error"] = repr(e)[:2000]; xf = None
+        r["fused_error"] = repr(e)[:2000]
+        xf = None
     r["xla_first_s"], r["xla_s"] = timeit(jx, hx, bx)
     xx = np.asarray(jx(hx, bx))
     if xf is not None:
@@ -127,4 +141,5 @@ for B in [int(s) for s in os.environ.get("BATCHES", "4096 65536").split()]:
     r["xla_knots_per_s"] = B * T / r["xla_s"]
     out.setdefault("runs", []).append(r)
     print(json.dumps(r), flush=True)
-json.dump(out, open(os.path.join(os.environ.get("OUT", "/tmp"), f"probe_{REPS}_{BK}.json"), "w"), indent=1)
+with open(os.path.join(os.environ.get("OUT", "/tmp"), f"probe_{REPS}_{BK}.json"), "w") as f:
+    json.dump(out, f, indent=1)

@@ -6,6 +6,8 @@ quadratic problem; the gradient of the total cost through the rollout (jax.grad,
 code) for the box-QP optimality conditions.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -482,14 +484,18 @@ def test_closed_form_derivatives_equal_automatic_differentiation(x64):
     assert np.abs(np.asarray(hxu)).max() > 1.0  # the bilinear term is there to be checked
 
 
-@pytest.mark.parametrize("unroll", [False, True])
+@pytest.mark.parametrize("unroll", [False, True, "counted"])
 def test_box_qp_matches_proxqp(x64, unroll):
     """box_qp against ProxQP on random box QPs with bounds active, pinned (lb = ub) and free
-    entries, cold and warm-started; the returned factor is the free block's Cholesky."""
+    entries, cold and warm-started; the returned factor is the free block's Cholesky.
+    "counted": the unrolled iterations as counted loops (the fused kernels' form)."""
     proxsuite = pytest.importorskip("proxsuite")
     from vnqp.ocp import box_qp
 
-    qp = jax.jit(box_qp, static_argnames=("iterations", "unroll"))  # one compile, 40 calls
+    counted = unroll == "counted"
+    unroll = bool(unroll)
+    qp = jax.jit(functools.partial(box_qp, counted=counted),
+                 static_argnames=("iterations", "unroll"))  # one compile, 40 calls
     rng = np.random.default_rng(4)
     n = 12
     for trial in range(20):
@@ -564,3 +570,68 @@ def test_unrolled_linear_algebra_gives_the_library_solution(x64):
     assert not bool(np.all(ref.free)), "the case should clamp some controls"
     with pytest.raises(ValueError, match="linalg must be"):
         solve(ocp, x0, options=BoxDDPOptions(linalg="lapack"))
+
+
+def test_lanes_interpreter_evaluates_the_knot_code_per_element(x64):
+    """vnqp.ocp.lanes (the fused kernels' interpreter) runs the centroidal model's closed-form
+    derivatives, dynamics, cost and second-order terms on lanes (each element a vector over
+    problems, the parameters read from rows as a kernel reads them) with the results of
+    jax.vmap of the same functions, to round-off."""
+    from vnqp.ocp import centroidal, lanes
+
+    T, B = 5, 7
+    rng = np.random.default_rng(0)
+    x0s = jnp.stack([_x0(jnp.float64, i) for i in range(B)])
+    v = jnp.asarray(rng.uniform(-0.3, 0.3, (B, 2)))
+    ocps = jax.vmap(lambda x, v_: make_problem(bound(), x, v_, OCP, horizon=T))(x0s, v)
+    P = centroidal._Params(ocps, jax.vmap(jnp.linalg.inv)(ocps.inertia))
+    x, u = x0s, jnp.asarray(rng.normal(size=(B, 12)))
+
+    def f(x, u, t, p):
+        d = centroidal.DERIVATIVES
+        return (d.knot(x, u, t, p), centroidal._dynamics(x, u, t, p),
+                centroidal._cost(x, u, t, p), d.contract(x, x, u, t, p))
+
+    ref = jax.vmap(f, (0, 0, None, 0))(x, u, 3, P)
+    leaves, tree = jax.tree.flatten(P)
+    flat = [a.reshape(B, -1).astype(x.dtype).T for a in leaves]
+    rows = [lanes.loads(lambda i, f=f: f[i], a.shape[1:])
+            for f, a in zip(flat, leaves, strict=True)]
+    avals = (jax.ShapeDtypeStruct((12,), x.dtype), jax.ShapeDtypeStruct((12,), x.dtype),
+             jax.ShapeDtypeStruct((), jnp.int32),
+             jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape[1:], a.dtype), P))
+    out = lanes.evaluate(f, avals, [lanes.objects(list(x.T), (12,)),
+                                    lanes.objects(list(u.T), (12,)),
+                                    lanes.objects([jnp.int32(3)], ()),
+                                    jax.tree.unflatten(tree, rows)], B)
+    got_leaves = jax.tree.leaves(out, is_leaf=lambda a: isinstance(a, np.ndarray))
+    for r, o in zip(jax.tree.leaves(ref), got_leaves, strict=True):
+        got = np.stack([np.broadcast_to(np.asarray(e), (B,)) for e in o.ravel()], -1)
+        np.testing.assert_allclose(got.reshape(r.shape), r, rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.slow  # ~5 min: Pallas' interpreter compiles the kernels' long bodies on XLA:CPU
+def test_fused_kernels_give_the_xla_solution(x64):
+    """BoxDDPOptions(kernel="fused") under vmap (each pass one Pallas kernel; here in Pallas'
+    interpreter) solves bound problems with clamped controls as the XLA passes with the same
+    loop structure do: the same iterations and free sets, controls, cost, gains and full
+    value expansion to round-off. On a GPU: experiments/check_fused.py."""
+    n, T = 3, 3
+    x0s = jnp.stack([_x0(jnp.float64, i, scale=0.5) for i in range(n)])
+    v = jnp.asarray(np.random.default_rng(0).uniform(-0.3, 0.3, (n, 2)))
+    ocps = jax.vmap(lambda x, v_: make_problem(bound(), x, v_, OCPConfig(fz_max=20.0),
+                                               horizon=T))(x0s, v)
+    base = BoxDDPOptions(line_search="parallel", box_qp_unroll=True)
+    sols = [jax.jit(jax.vmap(lambda o, x, opts=opts: solve(
+        o, x, max_iterations=60, hessian="full", options=opts)))(ocps, x0s)
+        for opts in (base, base._replace(kernel="fused", lanes=32))]
+    ref, fused = sols
+    assert bool(jnp.all(ref.converged)) and not bool(jnp.all(ref.free))
+    np.testing.assert_array_equal(fused.iterations, ref.iterations)
+    np.testing.assert_array_equal(fused.free, ref.free)
+    for name in ("xs", "us", "cost", "K", "Vx", "Vxx"):
+        a, b = np.asarray(getattr(ref, name)), np.asarray(getattr(fused, name))
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12 * np.abs(a).max(), err_msg=name)
+    with pytest.raises(ValueError, match="kernel must be"):
+        solve(jax.tree.map(lambda a: a[0], ocps), x0s[0],
+              options=BoxDDPOptions(kernel="triton"))

@@ -149,3 +149,42 @@ def loops_with_trip(census: dict, trip: int) -> list[dict]:
             out.append(lp["body"])
         out += loops_with_trip(lp["body"], trip)
     return out
+
+
+def pallas_kernel_sizes(closed_jaxpr) -> list[dict]:
+    """Per Pallas kernel of a traced program (``jax.make_jaxpr(f)(...)``): the operations its
+    body is written with, loop bodies counted once (what its compiler must compile; the
+    fused BoxDDP kernels' size) and its grid."""
+    out = []
+
+    def count(jaxpr) -> int:
+        n = 0
+        for e in jaxpr.eqns:
+            subs = [v for v in e.params.values() if hasattr(v, "eqns") or hasattr(v, "jaxpr")]
+            if subs:
+                for v in subs:
+                    n += count(v.jaxpr if hasattr(v, "jaxpr") else v)
+            else:
+                n += 1
+        return n
+
+    def walk(jaxpr):
+        for e in jaxpr.eqns:
+            if e.primitive.name == "pallas_call":
+                grid = getattr(e.params.get("grid_mapping"), "grid", None)
+                name = getattr(e.params.get("name_and_src_info"), "name", "")
+                out.append({"name": name, "operations": count(e.params["jaxpr"]),
+                            "grid": list(grid) if grid is not None else None})
+                continue
+            for v in e.params.values():
+                if hasattr(v, "eqns"):
+                    walk(v)
+                elif hasattr(v, "jaxpr") and hasattr(v.jaxpr, "eqns"):
+                    walk(v.jaxpr)
+                elif isinstance(v, (tuple, list)):
+                    for w in v:
+                        if hasattr(w, "jaxpr") and hasattr(w.jaxpr, "eqns"):
+                            walk(w.jaxpr)
+
+    walk(closed_jaxpr.jaxpr)
+    return out

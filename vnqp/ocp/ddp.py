@@ -259,7 +259,8 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
     GPU a ``while_loop`` inside the time scan costs a device-host round trip per trip), and
     one more factorisation at the end; ``counted``: the same iterations and step lengths as
     counted loops (``fori_loop``) instead of unrolled copies and vectorised candidates: the
-    form a fused kernel compiles quickly (:mod:`vnqp.ocp.fused`). Otherwise a ``while_loop`` runs until convergence
+    form a fused kernel compiles quickly (:mod:`vnqp.ocp.fused`). Otherwise a
+    ``while_loop`` runs until convergence
     (under ``vmap``: until every member's); a final factorisation runs only where an
     iteration stopped without converging (also a loop, empty when none did).
     ``linalg``: ``BoxDDPOptions.linalg``.

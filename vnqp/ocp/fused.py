@@ -27,7 +27,7 @@ def _interpret() -> bool:
     return jax.default_backend() != "gpu"
 
 
-def _call(kernel, inputs, outputs, grid, in_blocks, out_blocks, n_lanes):
+def _call(name, kernel, inputs, outputs, grid, in_blocks, out_blocks, n_lanes):
     kwargs = {"interpret": True} if _interpret() else {}
     if not _interpret():
         from jax.experimental.pallas import triton as plt
@@ -35,7 +35,7 @@ def _call(kernel, inputs, outputs, grid, in_blocks, out_blocks, n_lanes):
         kwargs["compiler_params"] = plt.CompilerParams(num_warps=max(1, n_lanes // 32),
                                                        num_stages=1)
     return pl.pallas_call(kernel, out_shape=outputs, grid=grid, in_specs=in_blocks,
-                          out_specs=out_blocks, **kwargs)(*inputs)
+                          out_specs=out_blocks, name=name, **kwargs)(*inputs)
 
 
 def _rows(a, n_pad):
@@ -79,7 +79,7 @@ def _batched(fn, reference):
     @f.def_vmap
     def rule(axis_size, in_batched, *leaves):
         leaves = [a if b else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a))
-                  for a, b in zip(leaves, in_batched)]
+                  for a, b in zip(leaves, in_batched, strict=True)]
         out = fn(axis_size, *leaves)
         return out, jax.tree.map(lambda _: True, out)
 
@@ -148,7 +148,7 @@ def _backward_batch(derivatives, options, second_order, value, treedef, B, leave
     def kernel(*refs):
         ins, outs = refs[:len(rows)], refs[len(rows):]
         args = [lanes.loads(_reader(r), av.shape, av.dtype == jnp.bool_)
-                for r, av in zip(ins, avals)]
+                for r, av in zip(ins, avals, strict=True)]
         lx_T, lxx_T = lanes.evaluate(terminal, avals, args, n)
         if value:
             _store(outs[5], T * nx, lx_T, n)
@@ -185,7 +185,8 @@ def _backward_batch(derivatives, options, second_order, value, treedef, B, leave
     in_blocks = [pl.BlockSpec((r.shape[0], n), lambda p: (0, p)) for r in rows]
     out_blocks = [pl.BlockSpec((m, n), lambda p: (0, p)) for m, _ in out_rows]
     outputs = [jax.ShapeDtypeStruct((m, Bp), dt) for m, dt in out_rows]
-    res = _call(kernel, rows, outputs, grid, in_blocks, out_blocks, n)
+    name = "boxddp_backward" + ("_value" if value else "") + ("_full" if second_order else "")
+    res = _call(name, kernel, rows, outputs, grid, in_blocks, out_blocks, n)
     k = _unrows(res[0], B, (T, nu), dtype)
     K = _unrows(res[1], B, (T, nu, nx), dtype)
     free = _unrows(res[2], B, (T, nu), jnp.bool_)
@@ -253,7 +254,7 @@ def _rollout_batch(dynamics, cost, terminal_cost, options, treedef, B, leaves):
     def kernel(*refs):
         ins, (xs_out, us_out, c_out) = refs[:len(rows)], refs[len(rows):]
         args = [lanes.loads(_reader(r), av.shape, av.dtype == jnp.bool_)
-                for r, av in zip(ins, avals)]
+                for r, av in zip(ins, avals, strict=True)]
         alpha = ins[6][pl.program_id(1), :]
         x0 = [ins[7][j, :] for j in range(nx)]
         _store(xs_out, 0, lanes.objects(x0, (nx,)), n)
@@ -280,7 +281,7 @@ def _rollout_batch(dynamics, cost, terminal_cost, options, treedef, B, leaves):
     out_rows = [((T + 1) * nx, dtype), (T * nu, dtype), (1, dtype)]
     out_blocks = [pl.BlockSpec((sq, m, n), lambda p, a: (a, 0, p)) for m, _ in out_rows]
     outputs = [jax.ShapeDtypeStruct((A, m, Bp), dt) for m, dt in out_rows]
-    res = _call(kernel, rows, outputs, grid, in_blocks, out_blocks, n)
+    res = _call("boxddp_rollouts", kernel, rows, outputs, grid, in_blocks, out_blocks, n)
     xs_all = jnp.moveaxis(_unrows(res[0], B, (T + 1, nx), dtype), 0, 1)
     us_all = jnp.moveaxis(_unrows(res[1], B, (T, nu), dtype), 0, 1)
     costs = jnp.moveaxis(_unrows(res[2], B, (), dtype), 0, 1)

@@ -95,7 +95,8 @@ def _lanes_bind(ctx, prim, params, args, dtypes):
     for v in vals:
         if not _is_const(v) and jnp.ndim(v) > 0:
             shape = jnp.shape(v)
-    vals = [jnp.broadcast_to(jnp.asarray(v, dt), shape) for v, dt in zip(vals, dtypes)]
+    vals = [jnp.broadcast_to(jnp.asarray(v, dt), shape)
+            for v, dt in zip(vals, dtypes, strict=True)]
     return prim.bind(*vals, **params)
 
 
@@ -148,7 +149,7 @@ ELEMENTWISE = {
 STRUCTURAL = {
     "broadcast_in_dim", "reshape", "transpose", "squeeze", "expand_dims", "slice",
     "concatenate", "pad", "rev", "stack", "tile", "gather", "scatter", "dynamic_slice",
-    "dynamic_update_slice", "iota", "split",
+    "dynamic_update_slice", "iota", "split", "unstack",
 }
 INDEX_OPERANDS = {"gather": (1,), "scatter": (1,), "dynamic_slice": "rest1",
                   "dynamic_update_slice": "rest2"}
@@ -232,7 +233,7 @@ def _dynamic_slice(ctx, eqn, args):
                 continue
             a0 = np.take(operand, 0, axis=ax)
             a1 = np.take(operand, 1, axis=ax)
-            d = {e1.index - e0.index for e0, e1 in zip(a0.ravel(), a1.ravel())}
+            d = {e1.index - e0.index for e0, e1 in zip(a0.ravel(), a1.ravel(), strict=True)}
             offs = {id(e.offset) for e in flat}
             if len(d) != 1 or len(offs) != 1:
                 break
@@ -247,7 +248,7 @@ def _dynamic_slice(ctx, eqn, args):
                     s = jnp.clip(ctx.value(starts[ax]), 0, n[ax] - sizes[ax])
                     shift = shift + s * strides[ax]
             for idx in np.ndindex(*sizes):
-                e = operand[tuple(b + i for b, i in zip(base, idx))]
+                e = operand[tuple(b + i for b, i in zip(base, idx, strict=True))]
                 out[idx] = e._replace(offset=shift)
             return [out]
     # A select over every possible start (small operands: e.g. the chosen line-search step).
@@ -258,12 +259,12 @@ def _dynamic_slice(ctx, eqn, args):
         acc = None
         for combo in np.ndindex(*[len(r) for r in ranges]):
             st = [ranges[i][c] for i, c in enumerate(combo)]
-            e = ctx.value(operand[tuple(s + i for s, i in zip(st, idx))])
+            e = ctx.value(operand[tuple(s + i for s, i in zip(st, idx, strict=True))])
             if acc is None:
                 acc = e
                 continue
             pred = None
-            for i, c in enumerate(combo):
+            for i, _c in enumerate(combo):
                 if const[i] is None:
                     p = ctx.value(starts[i]) == st[i]
                     pred = p if pred is None else pred & p
@@ -344,7 +345,7 @@ def _dot_general(ctx, eqn, args):
     for idx in np.ndindex(*shape):
         b, i, j = idx[:nbd], idx[nbd:nbd + nlf], idx[nbd + nlf:]
         acc = np.zeros((), dtype)[()]
-        for x, y in zip(L[b + i], R[b + j]):
+        for x, y in zip(L[b + i], R[b + j], strict=True):
             if (_is_const(x) and x == 0) or (_is_const(y) and y == 0):
                 continue
             acc = _binary(ctx, "add", lax.add_p, acc,
@@ -357,16 +358,18 @@ def _scan(ctx, eqn, args):
     """A counted loop without per-trip inputs or outputs (``fori_loop``): a loop in the
     kernel whose trip is the interpreted body (constants in the carry become lanes)."""
     p = eqn.params
-    nc, nk = p["num_consts"], p["num_carry"]
-    if len(args) != nc + nk or len(eqn.outvars) != nk:
-        raise NotImplementedError("lanes: a scan with per-trip inputs or outputs")
+    nk = len(eqn.outvars)  # no per-trip outputs: the outputs are the carry
+    nc = p.get("num_consts", len(args) - nk)
+    if p.get("num_carry", nk) != nk or len(args) != nc + nk or "length" not in p:
+        raise NotImplementedError(f"lanes: a scan with per-trip inputs or outputs "
+                                  f"(params {sorted(p)})")
     consts, init = args[:nc], args[nc:]
     body = p["jaxpr"]
     avals = [v.aval for v in eqn.invars[nc:]]
 
     def flat(arrs):
         out = []
-        for a, av in zip(arrs, avals):
+        for a, av in zip(arrs, avals, strict=True):
             out += [jnp.broadcast_to(jnp.asarray(ctx.value(e), av.dtype), (ctx.lanes,))
                     for e in a.ravel()]
         return out
@@ -409,9 +412,9 @@ def run(ctx: Context, jaxpr, consts, args):
             return constant(np.asarray(v.val, dtype=v.aval.dtype))
         return env[v]
 
-    for v, c in zip(jaxpr.constvars, consts):
+    for v, c in zip(jaxpr.constvars, consts, strict=True):
         env[v] = constant(c)
-    for v, a in zip(jaxpr.invars, args):
+    for v, a in zip(jaxpr.invars, args, strict=True):
         env[v] = a
     for eqn in jaxpr.eqns:
         ins = [read(v) for v in eqn.invars]
@@ -440,7 +443,7 @@ def run(ctx: Context, jaxpr, consts, args):
             outs = run(ctx, sub, sub_consts, ins[len(ins) - n_in:])
         else:
             raise NotImplementedError(f"lanes: primitive {name!r}")
-        for v, o in zip(eqn.outvars, outs):
+        for v, o in zip(eqn.outvars, outs, strict=True):
             env[v] = o
     return [read(v) for v in jaxpr.outvars]
 
