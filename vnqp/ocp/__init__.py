@@ -1,5 +1,6 @@
 """Optimal control: a generic box-constrained DDP and the centroidal locomotion OCP."""
 
+from vnqp.ocp import fused  # noqa: F401  (registers BoxDDPOptions(kernel="fused"))
 from vnqp.ocp.centroidal import (
     CentroidalOCP,
     force_bounds,

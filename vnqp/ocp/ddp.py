@@ -125,6 +125,12 @@ def default_tolerance(dtype) -> float:
     return 1e-9 if jnp.finfo(dtype).bits == 64 else 1e-4
 
 
+# Pass implementations besides the XLA scans, by ``BoxDDPOptions.kernel``: a module with
+# ``backward_pass`` (this module's signature) and ``rollouts``; :mod:`vnqp.ocp.fused`
+# registers "fused" when imported (``vnqp.ocp`` imports it), so this module imports none.
+KERNELS: dict = {}
+
+
 # --- linear algebra -----------------------------------------------------------------------
 
 
@@ -492,11 +498,10 @@ def backward_pass(derivatives: Derivatives, xs, us, u_lb, u_ub, k_warm, mu, para
     :class:`BoxDDPOptions` (the box QP's iterations and loop, the algebra). ``value``: also
     return the value expansion at every knot (``Vx``, ``Vxx``; else they are None: an
     iteration needs only the gains, and storing ``Vxx`` would be the pass's largest array)."""
-    if options.kernel == "fused":
-        from vnqp.ocp import fused
-
-        return fused.backward_pass(derivatives, xs, us, u_lb, u_ub, k_warm, mu, params,
-                                   options, second_order=second_order, value=value)
+    if options.kernel != "xla":
+        return KERNELS[options.kernel].backward_pass(
+            derivatives, xs, us, u_lb, u_ub, k_warm, mu, params, options,
+            second_order=second_order, value=value)
 
     def step(carry, inp):
         carry, out = backward_knot(derivatives, options, second_order, params, mu, carry, inp)
@@ -603,21 +608,21 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
                          f"{options.line_search!r}")
     if options.hessian not in ("gauss_newton", "full"):
         raise ValueError(f"hessian must be 'gauss_newton' or 'full', got {options.hessian!r}")
-    if options.kernel not in ("xla", "fused"):
-        raise ValueError(f"kernel must be 'xla' or 'fused', got {options.kernel!r}")
-    if options.kernel == "fused" and (options.line_search != "parallel"
-                                      or not options.box_qp_unroll):
-        raise ValueError("kernel='fused' needs line_search='parallel' and box_qp_unroll=True")
+    if options.kernel not in ("xla", *KERNELS):
+        raise ValueError(f"kernel must be one of {['xla', *KERNELS]}, got {options.kernel!r}")
+    if options.kernel != "xla" and (options.line_search != "parallel"
+                                    or not options.box_qp_unroll):
+        raise ValueError(f"kernel={options.kernel!r} needs line_search='parallel' and "
+                         "box_qp_unroll=True")
     dtype = jnp.result_type(x0)
     tol = options.tolerance if options.tolerance is not None else default_tolerance(dtype)
     bad_bounds = jnp.any(u_lb > u_ub)
     us0 = jnp.clip(us_init, u_lb, u_ub)
-    if options.kernel == "fused":
-        from vnqp.ocp import fused
-
+    if options.kernel != "xla":
         def rollouts(xs_ref, us_ref, k, K, alphas, x_start):
-            return fused.rollouts(dynamics, cost, terminal_cost, xs_ref, us_ref, k, K, u_lb,
-                                  u_ub, jnp.asarray(alphas, dtype), params, x_start, options)
+            return KERNELS[options.kernel].rollouts(
+                dynamics, cost, terminal_cost, xs_ref, us_ref, k, K, u_lb, u_ub,
+                jnp.asarray(alphas, dtype), params, x_start, options)
     else:
         rollouts = None
     if rollouts is not None:

@@ -14,6 +14,8 @@ without Pallas' GPU compiler (a CPU) the kernels run in Pallas' interpreter: slo
 tests of the same code.
 """
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -288,3 +290,6 @@ def _rollout_batch(dynamics, cost, terminal_cost, options, treedef, B, leaves):
     return xs_all, us_all, costs
 
 
+
+
+ddp.KERNELS["fused"] = sys.modules[__name__]
