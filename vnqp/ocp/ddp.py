@@ -562,6 +562,42 @@ def _start_from_guess(dynamics, cost, terminal_cost, derivatives: Derivatives, x
     return jax.tree.map(lambda a, b: jnp.where(better, a, b), (xs_g, us_g, cost_g), open_loop)
 
 
+def _first_rollout(dynamics, cost, terminal_cost, derivatives, x0, us0, u_lb, u_ub, params,
+                   options, feedback, xs_guess, rollouts):
+    """The first iterate of :func:`boxddp` (xs, us, cost): tracking ``feedback``, or the
+    open-loop rollout of ``us0`` improved by the start from ``xs_guess``; ``rollouts``: a
+    kernel's rollouts (None: the XLA scans)."""
+    dtype = jnp.result_type(x0)
+    if rollouts is None:
+        if feedback is not None:
+            xs_ref, K_ref = feedback
+            xs0, us0 = forward_pass(dynamics, xs_ref, us0, jnp.zeros_like(us0), K_ref, u_lb,
+                                    u_ub, 0.0, params, x0=x0, linalg=options.linalg)
+            return xs0, us0, trajectory_cost(cost, terminal_cost, xs0, us0, params)
+        xs0 = rollout(dynamics, x0, us0, params)
+        first = (xs0, us0, trajectory_cost(cost, terminal_cost, xs0, us0, params))
+        if xs_guess is None:
+            return first
+        return _start_from_guess(dynamics, cost, terminal_cost, derivatives, x0, xs_guess,
+                                 us0, u_lb, u_ub, params, options, first)
+    if feedback is not None:
+        xs_ref, K_ref = feedback
+    else:  # open loop: no feedback on a zero reference
+        xs_ref = jnp.zeros((us0.shape[0] + 1,) + x0.shape, dtype)
+        K_ref = jnp.zeros(us0.shape + x0.shape, dtype)
+    xs_a, us_a, c_a = rollouts(xs_ref, us0, jnp.zeros_like(us0), K_ref, [0.0], x0)
+    first = (xs_a[0], us_a[0], c_a[0])
+    if feedback is not None or xs_guess is None:
+        return first
+    bp = backward_pass(derivatives, xs_guess, us0, u_lb, u_ub, jnp.zeros_like(us0),
+                       jnp.asarray(0.0, dtype), params, options, second_order=False,
+                       value=False)
+    xs_a, us_a, c_a = rollouts(xs_guess, us0, bp.k, bp.K, [1.0], x0)
+    better = bp.ok & jnp.isfinite(c_a[0]) & ~(c_a[0] > first[2])
+    return jax.tree.map(lambda a, b: jnp.where(better, a, b), (xs_a[0], us_a[0], c_a[0]),
+                        first)
+
+
 class _LoopState(NamedTuple):
     xs: jax.Array
     us: jax.Array
@@ -618,41 +654,15 @@ def boxddp(dynamics: Dynamics, cost: Cost, terminal_cost: TerminalCost, x0, us_i
     tol = options.tolerance if options.tolerance is not None else default_tolerance(dtype)
     bad_bounds = jnp.any(u_lb > u_ub)
     us0 = jnp.clip(us_init, u_lb, u_ub)
+    rollouts = None
     if options.kernel != "xla":
         def rollouts(xs_ref, us_ref, k, K, alphas, x_start):
             return KERNELS[options.kernel].rollouts(
                 dynamics, cost, terminal_cost, xs_ref, us_ref, k, K, u_lb, u_ub,
                 jnp.asarray(alphas, dtype), params, x_start, options)
-    else:
-        rollouts = None
-    if rollouts is not None:
-        zeros_K = jnp.zeros(us0.shape + x0.shape, dtype)
-        if feedback is not None:
-            xs_ref, K_ref = feedback
-        else:
-            xs_ref, K_ref = jnp.zeros((us0.shape[0] + 1,) + x0.shape, dtype), zeros_K
-        xs_a, us_a, c_a = rollouts(xs_ref, us0, jnp.zeros_like(us0), K_ref, [0.0], x0)
-        xs0, us0, cost0 = xs_a[0], us_a[0], c_a[0]
-        if feedback is None and xs_guess is not None:
-            bp = backward_pass(derivatives, xs_guess, us0, u_lb, u_ub, jnp.zeros_like(us0),
-                               jnp.asarray(0.0, dtype), params, options, second_order=False,
-                               value=False)
-            xs_a, us_a, c_a = rollouts(xs_guess, us0, bp.k, bp.K, [1.0], x0)
-            better = bp.ok & jnp.isfinite(c_a[0]) & ~(c_a[0] > cost0)
-            xs0, us0, cost0 = jax.tree.map(lambda a, b: jnp.where(better, a, b),
-                                           (xs_a[0], us_a[0], c_a[0]), (xs0, us0, cost0))
-    elif feedback is not None:
-        xs_ref, K_ref = feedback
-        xs0, us0 = forward_pass(dynamics, xs_ref, us0, jnp.zeros_like(us0), K_ref, u_lb, u_ub,
-                                0.0, params, x0=x0, linalg=options.linalg)
-        cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
-    else:
-        xs0 = rollout(dynamics, x0, us0, params)
-        cost0 = trajectory_cost(cost, terminal_cost, xs0, us0, params)
-        if xs_guess is not None:
-            xs0, us0, cost0 = _start_from_guess(dynamics, cost, terminal_cost, derivatives,
-                                                x0, xs_guess, us0, u_lb, u_ub, params,
-                                                options, (xs0, us0, cost0))
+    xs0, us0, cost0 = _first_rollout(dynamics, cost, terminal_cost, derivatives, x0, us0,
+                                     u_lb, u_ub, params, options, feedback, xs_guess,
+                                     rollouts)
     finite0 = jnp.all(jnp.isfinite(xs0)) & jnp.isfinite(cost0)
     status0 = jnp.where(bad_bounds, Status.INVALID_BOUNDS,
                         jnp.where(finite0, -1, Status.NONFINITE))
