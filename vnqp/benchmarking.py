@@ -172,7 +172,8 @@ def pallas_kernel_sizes(closed_jaxpr) -> list[dict]:
         for e in jaxpr.eqns:
             if e.primitive.name == "pallas_call":
                 grid = getattr(e.params.get("grid_mapping"), "grid", None)
-                name = getattr(e.params.get("name_and_src_info"), "name", "")
+                name = e.params.get("name") or getattr(e.params.get("name_and_src_info"),
+                                                        "name", "")
                 out.append({"name": name, "operations": count(e.params["jaxpr"]),
                             "grid": list(grid) if grid is not None else None})
                 continue

@@ -452,6 +452,18 @@ class BackwardPass(NamedTuple):
     ok: jax.Array  # [] bool
 
 
+def _by_columns(f, A):
+    """``stack([f(A[:, j]) for j], axis=1)`` in a counted loop (one copy of ``f``)."""
+    out = jax.eval_shape(f, A[:, 0])
+
+    def column(j, res):
+        a = jax.lax.dynamic_index_in_dim(A, j, axis=1, keepdims=False)
+        return jax.lax.dynamic_update_index_in_dim(res, f(a), j, axis=1)
+
+    return jax.lax.fori_loop(0, A.shape[1], column,
+                             jnp.zeros(out.shape + (A.shape[1],), out.dtype))
+
+
 def backward_knot(derivatives: Derivatives, options: BoxDDPOptions, second_order: bool,
                   params, mu, carry, inp):
     """One knot of :func:`backward_pass`: ``carry = (V^x', V^xx', ok)`` of knot t+1 and
@@ -477,13 +489,19 @@ def backward_knot(derivatives: Derivatives, options: BoxDDPOptions, second_order
     qp = box_qp(Quu + mu * eye_u, Qu, lb - u, ub - u, kw, options.box_qp_iterations,
                 options.box_qp_unroll, options.linalg, counted=options.kernel == "fused")
     k = qp.x
-    K = -la.cho_solve(qp.chol, jnp.where(qp.free[:, None], Qux, 0.0))
+    # (fused kernels: the gains' solves and the value update column by column, in counted
+    # loops, so their code is compiled once, not twelve times)
+    counted = options.kernel != "xla"
+    Qux_f = jnp.where(qp.free[:, None], Qux, 0.0)
+    K = -(_by_columns(lambda b: la.cho_solve(qp.chol, b), Qux_f) if counted
+          else la.cho_solve(qp.chol, Qux_f))
     K = jnp.where(qp.free[:, None], K, 0.0)
     # V = Q + Kᵀ Quu K + Kᵀ Qux + Quxᵀ K (and its gradient). On the free rows
     # (Quu + μI) K = −Qux, and K = 0 on the clamped ones, so Kᵀ (Quu K + Qux) = −μ Kᵀ K
     # and V^xx = Q^xx + (Q^ux − μ K)ᵀ K: one product.
     Vx_new = Qx + la.mm(K.T, la.mm(Quu, k) + Qu) + la.mm(Qux.T, k)
-    Vxx_new = Qxx + la.mm((Qux - mu * K).T, K)
+    M = Qux - mu * K
+    Vxx_new = Qxx + (_by_columns(lambda m: la.mm(m, K), M).T if counted else la.mm(M.T, K))
     Vxx_new = 0.5 * (Vxx_new + Vxx_new.T)
     ok = ok & qp.ok & jnp.all(jnp.isfinite(Vxx_new)) & jnp.all(jnp.isfinite(Vx_new))
     dv = jnp.stack([jnp.sum(k * Qu), 0.5 * jnp.sum(k * la.mm(Quu, k))])

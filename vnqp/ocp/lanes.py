@@ -21,6 +21,7 @@ shifted :class:`Load` where the operand is in memory, else a select over the can
 Primitives outside these kinds raise ``NotImplementedError`` naming them.
 """
 
+import itertools
 from typing import Any
 
 import jax
@@ -273,6 +274,33 @@ def _dynamic_slice(ctx, eqn, args):
     return [out]
 
 
+def _dynamic_update_slice(ctx, eqn, args):
+    """dynamic_update_slice at a traced start: each element a select over the starts that
+    put an update element on it."""
+    operand, update, starts = args[0], args[1], [a[()] for a in args[2:]]
+    n, m = operand.shape, update.shape
+    const = [min(max(int(s), 0), n[i] - m[i]) if _is_const(s) else None
+             for i, s in enumerate(starts)]
+    out = np.empty(n, dtype=object)
+    for idx in np.ndindex(*n):
+        ranges = [[c] if c is not None else range(max(0, i - m[a] + 1), min(i, n[a] - m[a]) + 1)
+                  for a, (i, c) in enumerate(zip(idx, const, strict=True))]
+        acc = operand[idx]
+        for st in itertools.product(*ranges):
+            rel = tuple(i - s for i, s in zip(idx, st, strict=True))
+            if any(r < 0 or r >= mm for r, mm in zip(rel, m, strict=True)):
+                continue
+            pred = None
+            for a, c in enumerate(const):
+                if c is None:
+                    p = ctx.value(starts[a]) == st[a]
+                    pred = p if pred is None else pred & p
+            u = update[rel]
+            acc = u if pred is None else jnp.where(pred, ctx.value(u), ctx.value(acc))
+        out[idx] = acc
+    return [out]
+
+
 def _reduce(ctx, eqn, args):
     name = eqn.primitive.name
     (x,) = args
@@ -426,6 +454,8 @@ def run(ctx: Context, jaxpr, consts, args):
             outs = _structural(eqn, ins)
             if outs is None and name == "dynamic_slice":
                 outs = _dynamic_slice(ctx, eqn, ins)
+            elif outs is None and name == "dynamic_update_slice":
+                outs = _dynamic_update_slice(ctx, eqn, ins)
             elif outs is None:
                 raise NotImplementedError(f"lanes: {name} at a traced index")
         elif name in ("reduce_sum", "reduce_max", "reduce_min", "reduce_and", "reduce_or",
