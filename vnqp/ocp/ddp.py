@@ -282,6 +282,9 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
         return ~(out | pinned | blocked)
 
     def body(state):
+        return trip(state)[0]
+
+    def trip(state):  # (the next state, and the factor of this state's free set)
         x, free, _, _, it, done, ok = state
         grad = q + la.mm(H, x)
         step, ok_i, L = _masked_solve(H, -grad, free, la)
@@ -323,19 +326,26 @@ def box_qp(H, q, lower, upper, x0, iterations: int = 20, unroll: bool = False,
         keep = done  # a finished member keeps its state
         return (x_new, jnp.where(keep, free, free_new), jnp.where(keep, state[2], L),
                 jnp.where(keep, state[3], converged & ok_i), it + 1, stop,
-                jnp.where(keep, ok, ok & ok_i))
+                jnp.where(keep, ok, ok & ok_i)), L, ok_i
 
     x0 = jnp.clip(x0, lower, upper)
     eye = jnp.eye(H.shape[0], dtype=dtype)
     init = (x0, free_set(x0, jnp.zeros_like(pinned)), eye, jnp.array(False), jnp.array(0),
             jnp.array(False), jnp.array(True))
     if unroll:
+        if counted:  # one trip more, which only factors the final free set
+            def counted_trip(i, c):
+                new, L, ok_i = trip(c[0])
+                new = jax.tree.map(lambda a, b: jnp.where(i == iterations, a, b), c[0], new)
+                return new, L, ok_i
+
+            state, chol, ok_f = jax.lax.fori_loop(0, iterations + 1, counted_trip,
+                                                  (init, eye, jnp.array(True)))
+            x, free, _, _, _, _, ok = state
+            return BoxQPResult(x=x, free=free, chol=chol, ok=ok & ok_f)
         state = init
-        if counted:
-            state = jax.lax.fori_loop(0, iterations, lambda i, s: body(s), state)
-        else:
-            for _ in range(iterations):
-                state = body(state)
+        for _ in range(iterations):
+            state = body(state)
         x, free, _, _, _, _, ok = state
         _, ok_f, chol = _masked_solve(H, q, free, la)
         return BoxQPResult(x=x, free=free, chol=chol, ok=ok & ok_f)
