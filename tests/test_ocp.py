@@ -610,7 +610,7 @@ def test_lanes_interpreter_evaluates_the_knot_code_per_element(x64):
         np.testing.assert_allclose(got.reshape(r.shape), r, rtol=1e-14, atol=1e-14)
 
 
-@pytest.mark.slow  # ~5 min: Pallas' interpreter compiles the kernels' long bodies on XLA:CPU
+@pytest.mark.slow  # ~2-3 min: Pallas' interpreter compiles the kernels' long bodies on XLA:CPU
 def test_fused_kernels_give_the_xla_solution(x64):
     """BoxDDPOptions(kernel="fused") under vmap (each pass one Pallas kernel; here in Pallas'
     interpreter) solves bound problems with clamped controls as the XLA passes with the same
