@@ -126,7 +126,7 @@ def _fold(name, args, ctx, out_dtype):
             return a
     elif name == "and":
         if (ca and not a) or (cb and not b):
-            return np.zeros((), out_dtype)[()]
+            return zero
         if ca:
             return b
         if cb:
